@@ -22,3 +22,8 @@ def templates_dir() -> Path:
 def firmware_dir() -> Path:
     """Directory of the hand-written C runtime."""
     return _locate("firmware_c", "codegen._firmware_c")
+
+
+def package_file(*parts: str) -> Path:
+    """A data file shipped inside the ``codegen`` package (e.g. the simulation kernel)."""
+    return Path(str(resources.files("codegen").joinpath(*parts)))

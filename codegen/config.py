@@ -1,0 +1,260 @@
+"""Design configuration: TOML files and presets, validated with errors that name the field.
+
+Every parameter of the model, the path and move, the harmonics, the optimizer and
+the evaluation lives here. ``load_config`` rejects unknown keys, wrong types and
+out-of-range values; geometric checks that need the model (workspace, singularity,
+zero-dynamics stability) run at the start of the design, before anything is written.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from .params import ArmParams, LinkParams
+from .trajectory import BASES
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    length_m: float = 0.5
+    mass_kg: float = 0.5
+    EI_Nm2: float = 300.0
+    damping_ratio: tuple[float, ...] = (0.01, 0.01, 0.01)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    link1: LinkConfig = field(default_factory=LinkConfig)
+    link2: LinkConfig = field(default_factory=LinkConfig)
+    elbow_mass_kg: float = 1.0
+    elbow_inertia_kgm2: float = 1e-3
+    base_rotor_inertia_kgm2: float = 1e-3
+    payload_mass_kg: float = 1.0
+    payload_inertia_kgm2: float = 1e-4
+    gravity_mps2: float = 9.81
+    output_lambda: float = 0.0
+
+
+@dataclass(frozen=True)
+class PathConfig:
+    elbow_angle_rad: float = math.pi / 4      # eq. (29)
+    radius_m: float = 0.0                     # 0: from eq. (29)
+    start_angle_rad: float = -math.pi / 4
+    span_rad: float = math.pi / 2             # signed: + counter-clockwise
+    elbow_sign: float = 1.0                   # +1 elbow-left, -1 elbow-right solution
+    compensate_static_sag: bool = False
+
+
+@dataclass(frozen=True)
+class MoveConfig:
+    periods: int = 16                         # T = periods / f_N (paper: 16)
+    hold_s: float = 3.0                       # evaluation window after the move
+    natural_motion_duration_s: float = 1.0    # w_A-only move of sec. 3.3.1
+    natural_motion_hold_s: float = 12.0       # residual vibration recorded for the PSD
+    dt_s: float = 2.5e-4                      # integration step (aligned to period boundaries)
+    tracking_bandwidth_hz: float = 0.5        # output-space PD, well below the first mode
+
+
+@dataclass(frozen=True)
+class HarmonicsConfig:
+    k: tuple[float, ...] = (1.0, 0.5, 2.5)
+    phase_rad: float = -math.pi / 2
+    basis: str = "paper"
+
+
+@dataclass(frozen=True)
+class OptimizerConfig:
+    objective: str = "lsq"                    # "lsq" (energy norm) or "l1" (paper eq. 30)
+    l1_weights: tuple[float, float, float, float] = (1.0, 1.0, 0.0, 0.0)   # a1..a4; 0 -> 1/omega_N for a3, a4
+    max_iterations: int = 10
+    tolerance: float = 1e-13                  # relative to the computed-torque residual
+    step: float = 1e-3                        # finite-difference amplitude step [rad/s^2]
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    stiffness_scales: tuple[float, ...] = (0.8, 0.9, 1.1, 1.2)
+    shapers: tuple[str, ...] = ("zv", "zvd")
+
+
+@dataclass(frozen=True)
+class DesignConfig:
+    name: str = "custom"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    path: PathConfig = field(default_factory=PathConfig)
+    move: MoveConfig = field(default_factory=MoveConfig)
+    harmonics: HarmonicsConfig = field(default_factory=HarmonicsConfig)
+    optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+
+    def arm_params(self) -> ArmParams:
+        m = self.model
+
+        def link(c: LinkConfig) -> LinkParams:
+            return LinkParams(c.length_m, c.mass_kg, c.EI_Nm2, tuple(c.damping_ratio))
+
+        return ArmParams(
+            link(m.link1), link(m.link2), m.elbow_mass_kg, m.elbow_inertia_kgm2,
+            m.base_rotor_inertia_kgm2, m.payload_mass_kg, m.payload_inertia_kgm2,
+            m.gravity_mps2, m.output_lambda,
+        )
+
+    def to_dict(self) -> dict:
+        return _plain(asdict(self))
+
+
+def _plain(v):
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+# --- validation -------------------------------------------------------------------------
+_POSITIVE = {
+    "length_m", "mass_kg", "EI_Nm2", "elbow_mass_kg", "payload_mass_kg", "dt_s", "hold_s",
+    "natural_motion_duration_s", "natural_motion_hold_s", "tracking_bandwidth_hz", "step", "tolerance",
+}
+_NONNEGATIVE = {"elbow_inertia_kgm2", "base_rotor_inertia_kgm2", "payload_inertia_kgm2", "gravity_mps2", "radius_m"}
+
+
+def _check_range(path: str, key: str, v: Any) -> None:
+    def bad(msg: str):
+        raise ConfigError(f"{path}: {msg} (got {v!r})")
+
+    if key in _POSITIVE and not v > 0:
+        bad("must be > 0")
+    if key in _NONNEGATIVE and not v >= 0:
+        bad("must be >= 0")
+    if key == "output_lambda" and not 0.0 <= v <= 1.0:
+        bad("must be in [0, 1]")
+    if key == "damping_ratio":
+        if not 1 <= len(v) <= 8:
+            bad("needs 1 to 8 entries (one per assumed mode)")
+        if any(not 0.0 <= z < 1.0 for z in v):
+            bad("each ratio must be in [0, 1)")
+    if key == "elbow_angle_rad" and not 0.0 < abs(v) < math.pi:
+        bad("must be in (0, pi) in magnitude: 0 and pi are kinematic singularities (arm stretched or folded)")
+    if key == "span_rad" and not 0.0 < abs(v) <= 2 * math.pi:
+        bad("must be nonzero and at most 2 pi in magnitude")
+    if key == "elbow_sign" and v not in (-1.0, 1.0):
+        bad("must be +1 or -1")
+    if key == "periods" and not 1 <= v <= 1000:
+        bad("must be an integer in [1, 1000]")
+    if key == "dt_s" and not v <= 2e-3:
+        bad("must be <= 2e-3 s (RK4 stability of the highest assumed mode)")
+    if key == "k":
+        if not v:
+            bad("needs at least one harmonic")
+        if any(not x > 0 for x in v):
+            bad("every multiplication factor must be > 0")
+    if key == "phase_rad" and abs(math.cos(v)) > 1e-9:
+        bad("must be +-pi/2: only then is each period's integral and double integral zero (eq. 16)")
+    if key == "basis" and v not in BASES:
+        bad(f"must be one of {', '.join(BASES)}")
+    if key == "objective" and v not in ("lsq", "l1"):
+        bad("must be 'lsq' or 'l1'")
+    if key == "l1_weights" and (len(v) != 4 or any(not x >= 0 for x in v)):
+        bad("must be 4 non-negative weights a1..a4")
+    if key == "max_iterations" and not 1 <= v <= 100:
+        bad("must be in [1, 100]")
+    if key == "stiffness_scales" and any(not 0.1 <= s <= 10 for s in v):
+        bad("each scale must be in [0.1, 10]")
+    if key == "shapers" and any(s not in ("zv", "zvd", "ei") for s in v):
+        bad("allowed shapers: zv, zvd, ei")
+
+
+def _build(cls, data: dict, where: str):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or 'config'}: must be a table, got {type(data).__name__}")
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(
+            f"{where or 'config'}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(known)}"
+        )
+    kwargs = {}
+    defaults = cls()
+    for name, f in known.items():
+        if name not in data:
+            continue
+        v = data[name]
+        path = f"{where}.{name}" if where else name
+        default = getattr(defaults, name)
+        if is_dataclass(default):
+            kwargs[name] = _build(type(default), v, path)
+            continue
+        if isinstance(default, bool):
+            if not isinstance(v, bool):
+                raise ConfigError(f"{path}: must be true or false (got {v!r})")
+        elif isinstance(default, int):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ConfigError(f"{path}: must be an integer (got {v!r})")
+        elif isinstance(default, float):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"{path}: must be a number (got {v!r})")
+            v = float(v)
+        elif isinstance(default, str):
+            if not isinstance(v, str):
+                raise ConfigError(f"{path}: must be a string (got {v!r})")
+        elif isinstance(default, tuple):
+            if not isinstance(v, list):
+                raise ConfigError(f"{path}: must be a list (got {v!r})")
+            if default and isinstance(default[0], str):
+                if not all(isinstance(x, str) for x in v):
+                    raise ConfigError(f"{path}: must be a list of strings (got {v!r})")
+            else:
+                if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+                    raise ConfigError(f"{path}: must be a list of numbers (got {v!r})")
+                v = [float(x) for x in v]
+            v = tuple(v)
+        _check_range(path, name, v)
+        kwargs[name] = v
+    return cls(**kwargs)
+
+
+def config_from_dict(data: dict, name: str = "custom") -> DesignConfig:
+    data = dict(data)
+    name = data.pop("name", name)
+    if not isinstance(name, str):
+        raise ConfigError(f"name: must be a string (got {name!r})")
+    cfg = _build(DesignConfig, data, "")
+    return replace(cfg, name=name)
+
+
+def load_config(path: str | Path) -> DesignConfig:
+    """Read and validate a TOML design configuration."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file {p} does not exist")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    return config_from_dict(data, name=p.stem)
+
+
+def preset_names() -> list[str]:
+    return sorted(f.name[:-5] for f in resources.files("codegen.presets").iterdir() if f.name.endswith(".toml"))
+
+
+def load_preset(name: str) -> DesignConfig:
+    names = preset_names()
+    if name not in names:
+        raise ConfigError(f"unknown preset {name!r}; available: {', '.join(names)}")
+    text = resources.files("codegen.presets").joinpath(f"{name}.toml").read_text()
+    return config_from_dict(tomllib.loads(text), name=name)

@@ -1,0 +1,115 @@
+"""The input-output linearizing law: eq. (28) and the reduced form of eq. (12).
+
+Both take the measured state ``(q, qd)`` and a desired output acceleration; the
+output-space PD (``kp``, ``kd``) closes the loop on the controlled point's error
+against ``P(p(t))`` and contributes nothing on the path with exact state. These
+NumPy versions are the reference; the simulation kernel has the same law in C
+(``ivm_law``) and the tests hold them equal.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .model import ArmModel
+from .path import ArcPath
+
+
+def desired_output_accel(model: ArmModel, q, qd, pc, path: ArcPath, ref, gains) -> np.ndarray:
+    """``P' p'' + P'' p'^2 + kd (P' p' - J qd) + kp (P - y)``."""
+    p, pd, pdd = ref
+    P, dP, ddP = path.eval(p)
+    y, J = model.output(q, pc)
+    return dP * pdd + ddP * pd**2 + gains[1] * (dP * pd - J @ qd) + gains[0] * (P - y)
+
+
+def law_eq28(model: ArmModel, q, qd, pc, path: ArcPath, ref, gains=(0.0, 0.0)) -> np.ndarray:
+    """``u = (J M^-1 B)^-1 (ydd_des - J M^-1 F - Jdot qd)``."""
+    q, qd = np.asarray(q, float), np.asarray(qd, float)
+    M = model.mass(q, pc)
+    F = model.forces(q, qd, pc)
+    _, J = model.output(q, pc)
+    dJ = model.output_dJ(q, qd, pc)
+    a = desired_output_accel(model, q, qd, pc, path, ref, gains)
+    MiB = np.linalg.solve(M, model.B)
+    MiF = np.linalg.solve(M, F)
+    return np.linalg.solve(J @ MiB, a - J @ MiF - dJ)
+
+
+def law_eq12(model: ArmModel, q, qd, pc, path: ArcPath, ref, gains=(0.0, 0.0)) -> np.ndarray:
+    """The reduced form: partition ``q = (q_a, q_z)``, eliminate ``q_z'' `` (eq. 10-12).
+
+    With ``y = f(q_a, q_z)``: ``q_a'' = J_y y'' + J_z q_z'' + S`` where ``J_y = f_a^-1``,
+    ``J_z = -f_a^-1 f_z``, ``S = -f_a^-1 (Jdot qd)``; the path acceleration
+    ``J_p p'' + T`` is replaced by the desired output acceleration (equal on the path).
+    """
+    q, qd = np.asarray(q, float), np.asarray(qd, float)
+    M = model.mass(q, pc)
+    F = model.forces(q, qd, pc)
+    _, J = model.output(q, pc)
+    dJ = model.output_dJ(q, qd, pc)
+    ydd = desired_output_accel(model, q, qd, pc, path, ref, gains)
+    a = slice(0, 2)
+    z = slice(2, model.n)
+    B = model.B
+    Ba, Bz = B[a], B[z]
+    fa, fz = J[:, a], J[:, z]
+    Jy = np.linalg.inv(fa)
+    Jz = -Jy @ fz
+    S = -Jy @ dJ
+    Maa, Maz, Mza, Mzz = M[a, a], M[a, z], M[z, a], M[z, z]
+    Ba_inv = np.linalg.inv(Ba)
+    # eq. (10)-(11) with the output acceleration as the new input (J_p p'' + T -> ydd)
+    Maa_ = Maa @ Jy
+    Maz_ = Maz + Maa @ Jz
+    Mza_ = (Mza - Bz @ Ba_inv @ Maa) @ Jy
+    Mzz_ = Mzz + Mza @ Jz - Bz @ Ba_inv @ (Maz + Maa @ Jz)
+    Fa_ = F[a] - Maa @ S
+    Fz_ = F[z] - Mza @ S - Bz @ Ba_inv @ (F[a] - Maa @ S)
+    # eq. (12)
+    X = np.linalg.solve(Mzz_, np.column_stack([Mza_, Fz_]))
+    return Ba_inv @ ((Maa_ - Maz_ @ X[:, :2]) @ ydd + Maz_ @ X[:, 2] - Fa_)
+
+
+def kernel_law(model: ArmModel, q, qd, pc, path: ArcPath, ref, gains=(0.0, 0.0)) -> np.ndarray:
+    """The C kernel's law (what the simulations use)."""
+    ffi, lib = model.ffi, model.lib
+    vals = [np.ascontiguousarray(v, float) for v in (q, qd, pc, path.coefficients(), ref, gains)]
+    u = np.empty(2)
+    ptrs = [ffi.cast("double *", ffi.from_buffer(v)) for v in vals + [u]]
+    if not lib.ivm_law(*ptrs):
+        raise RuntimeError("control law failed: mass matrix not positive definite or output Jacobian singular")
+    return u
+
+
+def settled_state(model: ArmModel, pp, pc, path: ArcPath, p_hold: float, gains, q_guess,
+                  tol: float = 1e-14, max_iter: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """Rest state of plant ``pp`` held by the law built on model ``pc`` at ``p = p_hold``.
+
+    With a perturbed plant the nominal law leaves a small static offset (PD without
+    integral); this is the configuration the residual vibration decays to.
+    """
+    n = model.n
+    zero = np.zeros(n)
+    ref = np.array([p_hold, 0.0, 0.0])
+
+    def resid(q):
+        u = kernel_law(model, q, zero, pc, path, ref, gains)
+        return model.accel(q, zero, u, pp), u
+
+    q = np.array(q_guess, float)
+    for _ in range(max_iter):
+        r, u = resid(q)
+        if np.max(np.abs(r)) < tol * 1e3:
+            return q, u
+        Jn = np.empty((n, n))
+        h = 1e-7
+        for k in range(n):
+            e = np.zeros(n)
+            e[k] = h
+            Jn[:, k] = (resid(q + e)[0] - resid(q - e)[0]) / (2 * h)
+        dq = np.linalg.lstsq(Jn, -r, rcond=None)[0]
+        q += dq
+        if np.max(np.abs(dq)) < 1e-16:
+            break
+    r, u = resid(q)
+    return q, u

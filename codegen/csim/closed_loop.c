@@ -1,0 +1,191 @@
+/*
+ * Closed-loop simulation kernel: fixed-step RK4 of the flexible arm under the
+ * input-output linearizing law of eq. (28) with an output-space PD term.
+ *
+ * Hand-written; it calls the model functions generated from sympy (ivm_*).
+ * Double precision: this is the plant and float reference, not the embedded controller.
+ * Trajectories of a batch are independent, so they run in parallel (OpenMP).
+ */
+#include <math.h>
+#include <string.h>
+
+#include "ivm_model.h"
+#include "closed_loop.h"
+
+#define N IVM_N
+#define NS (2 * IVM_N)
+
+/* Cholesky solve of the SPD system A X = R (A n x n, R n x m, in place). Returns 0 if not SPD. */
+static int chol_solve(double *A, double *R, int n, int m)
+{
+    for (int j = 0; j < n; ++j) {
+        double d = A[j * n + j];
+        for (int k = 0; k < j; ++k) d -= A[j * n + k] * A[j * n + k];
+        if (!(d > 0.0)) return 0;
+        d = sqrt(d);
+        A[j * n + j] = d;
+        for (int i = j + 1; i < n; ++i) {
+            double s = A[i * n + j];
+            for (int k = 0; k < j; ++k) s -= A[i * n + k] * A[j * n + k];
+            A[i * n + j] = s / d;
+        }
+    }
+    for (int c = 0; c < m; ++c) {
+        for (int i = 0; i < n; ++i) {
+            double s = R[i * m + c];
+            for (int k = 0; k < i; ++k) s -= A[i * n + k] * R[k * m + c];
+            R[i * m + c] = s / A[i * n + i];
+        }
+        for (int i = n - 1; i >= 0; --i) {
+            double s = R[i * m + c];
+            for (int k = i + 1; k < n; ++k) s -= A[k * n + i] * R[k * m + c];
+            R[i * m + c] = s / A[i * n + i];
+        }
+    }
+    return 1;
+}
+
+/* Polar path P(p) = r(p) e(th(p)), r = path[0] + path[1] p, th = path[2] + path[3] p. */
+static void path_eval(const double *path, double p, double *P, double *dP, double *ddP)
+{
+    const double r = path[0] + path[1] * p, rb = path[1];
+    const double th = path[2] + path[3] * p, tb = path[3];
+    const double c = cos(th), s = sin(th);
+    P[0] = r * c; P[1] = r * s;
+    dP[0] = rb * c - r * tb * s; dP[1] = rb * s + r * tb * c;
+    ddP[0] = -2.0 * rb * tb * s - r * tb * tb * c;
+    ddP[1] = 2.0 * rb * tb * c - r * tb * tb * s;
+}
+
+static int law_impl(const double *q, const double *qd, const double *pc, const double *path,
+                    const double *ref, const double *gains, double *u, double *qdd)
+{
+    double M[N * N], R[N * 3], F[N], y[2], J[2 * N], dJ[2];
+    double P[2], dP[2], ddP[2];
+    ivm_mass(q, pc, M);
+    ivm_forces(q, qd, pc, F);
+    ivm_output(q, pc, y, J);
+    ivm_output_dJ(q, qd, pc, dJ);
+    path_eval(path, ref[0], P, dP, ddP);
+    double a[2];
+    for (int i = 0; i < 2; ++i) {
+        double ydot = 0.0;
+        for (int k = 0; k < N; ++k) ydot += J[i * N + k] * qd[k];
+        const double yd_dot = dP[i] * ref[1];
+        const double yd_ddot = dP[i] * ref[2] + ddP[i] * ref[1] * ref[1];
+        a[i] = yd_ddot + gains[1] * (yd_dot - ydot) + gains[0] * (P[i] - y[i]);
+    }
+    /* columns: B(:,0), B(:,1), F ; B of eq. (20) */
+    for (int i = 0; i < N; ++i) {
+        R[i * 3 + 0] = (i == 0) ? 1.0 : 0.0;
+        R[i * 3 + 1] = (i == 0) ? -1.0 : (i == 1 ? 1.0 : 0.0);
+        R[i * 3 + 2] = F[i];
+    }
+    if (!chol_solve(M, R, N, 3)) return 0;
+    double A[4], b[2];
+    for (int i = 0; i < 2; ++i) {
+        double s0 = 0.0, s1 = 0.0, sf = 0.0;
+        for (int k = 0; k < N; ++k) {
+            s0 += J[i * N + k] * R[k * 3 + 0];
+            s1 += J[i * N + k] * R[k * 3 + 1];
+            sf += J[i * N + k] * R[k * 3 + 2];
+        }
+        A[i * 2 + 0] = s0; A[i * 2 + 1] = s1;
+        b[i] = a[i] - sf - dJ[i];
+    }
+    const double det = A[0] * A[3] - A[1] * A[2];
+    if (!(fabs(det) > 0.0)) return 0;
+    u[0] = (A[3] * b[0] - A[1] * b[1]) / det;
+    u[1] = (-A[2] * b[0] + A[0] * b[1]) / det;
+    if (qdd)  /* plant == model: qdd = M^-1 (F + B u) from the same factorization */
+        for (int i = 0; i < N; ++i) qdd[i] = R[i * 3 + 2] + R[i * 3 + 0] * u[0] + R[i * 3 + 1] * u[1];
+    return 1;
+}
+
+int ivm_law(const double *q, const double *qd, const double *pc, const double *path,
+            const double *ref, const double *gains, double *u)
+{
+    return law_impl(q, qd, pc, path, ref, gains, u, 0);
+}
+
+int ivm_accel(const double *q, const double *qd, const double *pp, const double *u, double *qdd)
+{
+    double M[N * N], F[N];
+    ivm_mass(q, pp, M);
+    ivm_forces(q, qd, pp, F);
+    F[0] += u[0] - u[1];
+    F[1] += u[1];
+    if (!chol_solve(M, F, N, 1)) return 0;
+    memcpy(qdd, F, sizeof F);
+    return 1;
+}
+
+/* derivative of the closed-loop state; u_out receives the torque used */
+static int rhs(const double *x, const double *pp, const double *pc, const double *path,
+               const double *ref, const double *gains, int mode, const double *u_fixed,
+               double *dx, double *u_out)
+{
+    double u[2] = {0.0, 0.0};
+    if (mode == IVM_MODE_LAW && memcmp(pp, pc, IVM_NP * sizeof(double)) == 0) {
+        if (!law_impl(x, x + N, pc, path, ref, gains, u, dx + N)) return 0;
+        memcpy(dx, x + N, N * sizeof(double));
+        if (u_out) { u_out[0] = u[0]; u_out[1] = u[1]; }
+        return 1;
+    }
+    if (mode == IVM_MODE_LAW) {
+        if (!ivm_law(x, x + N, pc, path, ref, gains, u)) return 0;
+    } else if (mode == IVM_MODE_FIXED_U) {
+        u[0] = u_fixed[0]; u[1] = u_fixed[1];
+    }
+    memcpy(dx, x + N, N * sizeof(double));
+    if (!ivm_accel(x, x + N, pp, u, dx + N)) return 0;
+    if (u_out) { u_out[0] = u[0]; u_out[1] = u[1]; }
+    return 1;
+}
+
+static int simulate_one(const ivm_sim_t *s, int b)
+{
+    double x[NS], k1[NS], k2[NS], k3[NS], k4[NS], xt[NS], u[2];
+    const double *pp = s->plant_params + (size_t)b * IVM_NP;
+    const double *pc = s->ctrl_params + (size_t)b * IVM_NP;
+    const double *path = s->path + (size_t)b * 4;
+    const double *gains = s->gains + (size_t)b * 2;
+    const double *ref = s->ref + (size_t)b * (size_t)s->n_steps * 9;
+    const double *uf = s->u_fixed ? s->u_fixed + (size_t)b * 2 : 0;
+    double *out = s->out + (size_t)b * (size_t)s->n_rec * (NS + 2);
+    const double h = s->dt;
+    memcpy(x, s->x0 + (size_t)b * NS, sizeof x);
+    int rec = 0;
+    for (int k = 0; k <= s->n_steps; ++k) {
+        /* per step: reference at its start (right limit), middle and end (left limit) */
+        const double *r0 = (k < s->n_steps) ? ref + (size_t)k * 9 : ref + (size_t)(k - 1) * 9 + 6;
+        if (k % s->decimate == 0 && rec < s->n_rec) {
+            /* torque at the recorded instant (law evaluated at this state) */
+            if (!rhs(x, pp, pc, path, r0, gains, s->mode, uf, k1, u)) return -(k + 1);
+            double *o = out + (size_t)rec * (NS + 2);
+            memcpy(o, x, sizeof x);
+            o[NS] = u[0]; o[NS + 1] = u[1];
+            ++rec;
+        }
+        if (k == s->n_steps) break;
+        const double *rm = r0 + 3, *r1 = r0 + 6;  /* k < n_steps here */
+        if (!rhs(x, pp, pc, path, r0, gains, s->mode, uf, k1, 0)) return -(k + 1);
+        for (int i = 0; i < NS; ++i) xt[i] = x[i] + 0.5 * h * k1[i];
+        if (!rhs(xt, pp, pc, path, rm, gains, s->mode, uf, k2, 0)) return -(k + 1);
+        for (int i = 0; i < NS; ++i) xt[i] = x[i] + 0.5 * h * k2[i];
+        if (!rhs(xt, pp, pc, path, rm, gains, s->mode, uf, k3, 0)) return -(k + 1);
+        for (int i = 0; i < NS; ++i) xt[i] = x[i] + h * k3[i];
+        if (!rhs(xt, pp, pc, path, r1, gains, s->mode, uf, k4, 0)) return -(k + 1);
+        for (int i = 0; i < NS; ++i) x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        for (int i = 0; i < NS; ++i) if (!isfinite(x[i])) return -(k + 1);
+    }
+    memcpy(s->x_final + (size_t)b * NS, x, sizeof x);
+    return rec;
+}
+
+void ivm_simulate(const ivm_sim_t *s, int *status)
+{
+    int b;
+#pragma omp parallel for schedule(dynamic)
+    for (b = 0; b < s->batch; ++b) status[b] = simulate_one(s, b);
+}

@@ -1,0 +1,27 @@
+/* Interface of the closed-loop simulation kernel (also used as the cffi cdef). */
+#define IVM_MODE_LAW 0
+#define IVM_MODE_ZERO_U 1
+#define IVM_MODE_FIXED_U 2
+
+typedef struct {
+    int batch;                   /* number of independent trajectories */
+    int n_steps;                 /* RK4 steps */
+    double dt;                   /* step [s] */
+    int mode;                    /* IVM_MODE_* */
+    int decimate;                /* record every `decimate` steps */
+    int n_rec;                   /* records per trajectory */
+    const double *x0;            /* batch x 2N initial state */
+    const double *plant_params;  /* batch x NP */
+    const double *ctrl_params;   /* batch x NP (model inside the law) */
+    const double *path;          /* batch x 4: r0, r1, th0, th1 (polar path) */
+    const double *gains;         /* batch x 2: kp, kd of the output PD */
+    const double *ref;           /* batch x n_steps x 3 x 3: (p, pdot, pddot) at each step's start (right limit), middle, end (left limit) */
+    const double *u_fixed;       /* batch x 2, for IVM_MODE_FIXED_U (may be NULL otherwise) */
+    double *out;                 /* batch x n_rec x (2N + 2): state and torque */
+    double *x_final;             /* batch x 2N */
+} ivm_sim_t;
+
+int ivm_law(const double *q, const double *qd, const double *pc, const double *path,
+            const double *ref, const double *gains, double *u);
+int ivm_accel(const double *q, const double *qd, const double *pp, const double *u, double *qdd);
+void ivm_simulate(const ivm_sim_t *s, int *status);

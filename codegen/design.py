@@ -1,0 +1,496 @@
+"""The offline design pipeline: model -> path and move -> natural motion -> invariant harmonics -> evaluation.
+
+``design(config)`` returns a :class:`DesignResult` (serializable to design.json);
+nothing here writes files (see :mod:`codegen.report` and the CLI).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .config import DesignConfig
+from .control_law import kernel_law, settled_state
+from .model import ArmModel
+from .natural_motion import Spectrum, peak_frequency
+from .optimize import OptimizerResult, optimize
+from .params import ArmParams
+from .path import ArcPath, radius_from_elbow, rigid_ik
+from .sim import Run, SimResult, simulate
+from .statics import static_equilibrium
+from .trajectory import Harmonic, Quintic, Reference, periods_in_move, shaper_ei, shaper_zv, shaper_zvd
+from .zero_dynamics import ZeroDynamics, check_stable, linearize
+
+Progress = Callable[[str], None]
+
+
+class DesignError(ValueError):
+    """The configuration is valid on its own but not realizable (workspace, singularity, stability)."""
+
+
+@dataclass
+class Plant:
+    """A plant (possibly perturbed) with its rest states at both ends of the move."""
+
+    label: str
+    stiffness_scale: float
+    payload_scale: float
+    params: np.ndarray
+    q_start: np.ndarray
+    q_end: np.ndarray
+    u_end: np.ndarray
+
+
+@dataclass
+class Problem:
+    """Everything fixed before the harmonics are chosen."""
+
+    config: DesignConfig
+    arm: ArmParams
+    model: ArmModel
+    params: np.ndarray
+    arc: ArcPath                  # the nominal arc the true endpoint should follow
+    path: ArcPath                 # the controlled point's path (arc, or sag-compensated)
+    gains: tuple[float, float]
+    f_n: float
+    zeta_n: float
+    duration: float
+    dt: float
+    n_move: int
+    nominal: Plant
+
+    def plant(self, stiffness: float = 1.0, payload: float = 1.0) -> Plant:
+        """A perturbed plant, at rest with the controlled point on the path at both ends."""
+        if stiffness == 1.0 and payload == 1.0:
+            return self.nominal
+        pp = self.arm.scaled(stiffness, payload).vector()
+        q0, _ = static_equilibrium(self.model, pp, self.path.eval(0.0)[0], self.nominal.q_start)
+        q1, u1 = static_equilibrium(self.model, pp, self.path.eval(self.path.length)[0], self.nominal.q_end)
+        return Plant(f"k{stiffness:g}-m{payload:g}", stiffness, payload, pp, q0, q1, u1)
+
+    def run(self, reference: Reference, plant: Plant | None = None) -> Run:
+        """The design's reference on ``plant`` with ideal output tracking.
+
+        The linearizing law is built on the plant's own model, so the controlled point
+        follows ``P(p(t))`` of the (nominal) design exactly and only the zero dynamics
+        see the perturbation. A law on the nominal model applied to a stiffness-perturbed
+        plant is not an option to evaluate: it feeds the measured modal coordinates back
+        through the wrong elastic forces and is unstable already at 1% stiffness error
+        (see ``mismatch_closed_loop_eigenvalues``).
+        """
+        plant = plant or self.nominal
+        x0 = np.concatenate([plant.q_start, np.zeros(self.model.n)])
+        return Run(plant.params, plant.params, self.path, reference, x0, self.gains)
+
+    def quintic(self, duration: float | None = None) -> Quintic:
+        return Quintic(self.path.length, duration or self.duration)
+
+
+# --- geometry and statics ----------------------------------------------------------------
+def _arc(cfg: DesignConfig) -> ArcPath:
+    m, pc = cfg.model, cfg.path
+    l1, l2 = m.link1.length_m, m.link2.length_m
+    r = pc.radius_m or radius_from_elbow(l1, l2, pc.elbow_angle_rad)
+    lo, hi = abs(l1 - l2), l1 + l2
+    margin = 1e-3 * hi
+    if not lo + margin < r < hi - margin:
+        raise DesignError(
+            f"path.radius_m = {r:.6g} m leaves the workspace or reaches a kinematic singularity: "
+            f"the reachable annulus is ({lo:.6g}, {hi:.6g}) m and its boundary is singular"
+        )
+    return ArcPath(r, pc.start_angle_rad, pc.span_rad)
+
+
+def _check_path(model: ArmModel, p: np.ndarray, path: ArcPath, elbow_sign: float, min_sin: float = 0.05) -> None:
+    """The elbow must stay away from the stretched/folded singularity along the whole path."""
+    for s in np.linspace(0.0, path.length, 33):
+        P = path.eval(s)[0]
+        phi = rigid_ik(P, p[0], p[1], elbow_sign)
+        if abs(math.sin(phi[1] - phi[0])) < min_sin:
+            raise DesignError(
+                f"path passes near a kinematic singularity at p = {s:.4g} rad (elbow angle "
+                f"{phi[1] - phi[0]:.4g} rad); change path.radius_m or path.elbow_angle_rad"
+            )
+
+
+def _compensate(model: ArmModel, p: np.ndarray, arc: ArcPath, q_guess: list[np.ndarray]) -> ArcPath:
+    """Shift the controlled path so that the *true* endpoint rests on the arc at both ends."""
+    rho, alpha = [0.0, 0.0], [0.0, 0.0]
+    for i, s in enumerate((0.0, arc.length)):
+        target = arc.nominal_point(s)
+        y_target = target.copy()
+        q = q_guess[i]
+        for _ in range(6):
+            q, _ = static_equilibrium(model, p, y_target, q)
+            y, _ = model.output(q, p)
+            tip = model.points(q, p)["tip"]
+            y_target = y_target + (target - tip)
+        th = arc.start_rad + arc.direction * s
+        rho[i] = float(np.hypot(*y_target) - arc.radius)
+        alpha[i] = float(math.atan2(y_target[1], y_target[0]) - th)
+        alpha[i] = (alpha[i] + math.pi) % (2 * math.pi) - math.pi
+    return arc.compensated(tuple(rho), tuple(alpha))
+
+
+def zero_dynamics_along(model: ArmModel, p: np.ndarray, path: ArcPath, elbow_sign: float, n: int = 9) -> list[tuple[float, ZeroDynamics, np.ndarray]]:
+    out = []
+    q = None
+    for s in np.linspace(0.0, path.length, n):
+        q, _ = static_equilibrium(model, p, path.eval(s)[0], q, elbow_sign)
+        out.append((float(s), linearize(model, p, q), q.copy()))
+    return out
+
+
+def lambda_stability_limit(model: ArmModel, arm: ArmParams, path: ArcPath, elbow_sign: float, tol: float = 1e-3) -> float:
+    """Largest lambda in [0, 1] with stable zero dynamics at both ends of the path (bisection)."""
+    def stable(lam: float) -> bool:
+        p = arm.with_lambda(lam).vector()
+        for s in (0.0, path.length):
+            q, _ = static_equilibrium(model, p, path.eval(s)[0], None, elbow_sign)
+            if linearize(model, p, q).max_real > 0:
+                return False
+        return True
+
+    if stable(1.0):
+        return 1.0
+    lo, hi = 0.0, 1.0
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
+
+
+# --- residual measures -------------------------------------------------------------------
+def tip_deflection_m(problem: Problem, q: np.ndarray) -> np.ndarray:
+    L = np.array([problem.arm.link1.length_m, problem.arm.link2.length_m])
+    return problem.model.tip_deflections(q) * L
+
+
+@dataclass
+class MethodRun:
+    name: str
+    plant: Plant
+    reference: Reference
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+
+    @property
+    def duration(self) -> float:
+        return self.reference.duration
+
+
+def metrics(problem: Problem, r: MethodRun, hold_s: float) -> dict:
+    n = problem.model.n
+    T = r.duration
+    q = r.x[:, :n]
+    after = (r.t >= T - 1e-12) & (r.t <= T + hold_s + 1e-12)
+    during = r.t <= T + 1e-12
+    d = tip_deflection_m(problem, q)
+    d_static = tip_deflection_m(problem, r.plant.q_end)
+    peak_defl = float(np.max(np.abs(d[after] - d_static)))
+    ripple = float(np.max(np.abs(r.u[after] - r.plant.u_end)))
+    pa = Reference(r.reference.quintic).eval(r.t)[0]
+    dp = r.reference.eval(r.t)[0] - pa
+    return {
+        "peak_beam_deflection_m": peak_defl,
+        "peak_torque_ripple_nm": ripple,
+        "max_torque_nm": float(np.max(np.abs(r.u))),
+        "duration_s": float(T),
+        "max_abs_delta_p_rad": float(np.max(np.abs(dp[during]))),
+        "peak_dynamic_deflection_m": float(np.max(np.abs(d[during] - d_static))),
+    }
+
+
+def path_errors(problem: Problem, r: MethodRun, stride: int = 1) -> dict:
+    """Controlled point against ``P(p(t))`` and true endpoint against the arc."""
+    m, pc = problem.model, problem.params
+    idx = np.arange(0, len(r.t), stride)
+    p_t = r.reference.eval(r.t[idx])[0]
+    P = problem.path.eval(p_t)[0]
+    ctrl, tip = np.empty((len(idx), 2)), np.empty((len(idx), 2))
+    for j, i in enumerate(idx):
+        q = r.x[i, : m.n]
+        ctrl[j] = m.output(q, pc)[0]
+        tip[j] = m.points(q, r.plant.params)["tip"]
+    tip_arc = problem.arc.distance_from_arc(tip)
+    return {
+        "controlled_point_max_error_m": float(np.max(np.linalg.norm(ctrl - P, axis=1))),
+        "true_endpoint_max_deviation_m": float(np.max(tip_arc)),
+        "true_endpoint_start_deviation_m": float(tip_arc[0]),
+        "true_endpoint_end_deviation_m": float(tip_arc[-1]),
+        "_series": {"t": r.t[idx], "controlled": np.linalg.norm(ctrl - P, axis=1), "true_endpoint": tip_arc},
+    }
+
+
+# --- pipeline ------------------------------------------------------------------------------
+def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Problem, dict]:
+    """Model, path, stability checks and the natural motion; returns the problem and diagnostics."""
+    say = progress or (lambda s: None)
+    arm = cfg.arm_params()
+    say(f"model: {arm.n_modes[0]}+{arm.n_modes[1]} assumed modes (derivation and C kernel cached)")
+    model = ArmModel.get(*arm.n_modes)
+    p = arm.vector()
+    arc = _arc(cfg)
+    sign = cfg.path.elbow_sign
+    _check_path(model, p, arc, sign)
+
+    zd_path = zero_dynamics_along(model, p, arc, sign)
+    worst = max(zd_path, key=lambda e: e[1].max_real)
+    check_stable(arm.output_lambda, worst[1].max_real, f" at p = {worst[0]:.3g} rad")
+    q_start, q_end = zd_path[0][2], zd_path[-1][2]
+    path = _compensate(model, p, arc, [q_start, q_end]) if cfg.path.compensate_static_sag else arc
+    if path is not arc:
+        q_start, _ = static_equilibrium(model, p, path.eval(0.0)[0], q_start)
+        q_end, _ = static_equilibrium(model, p, path.eval(path.length)[0], q_end)
+
+    zd_end = linearize(model, p, q_end)
+    f_eig = float(zd_end.frequencies_hz()[0])
+    zeta = float(zd_end.damping_ratios()[0])
+    wc = 2 * math.pi * cfg.move.tracking_bandwidth_hz
+    if cfg.move.tracking_bandwidth_hz > 0.5 * f_eig:
+        raise DesignError(
+            f"move.tracking_bandwidth_hz = {cfg.move.tracking_bandwidth_hz:g} Hz is not well below the "
+            f"first zero-dynamics mode ({f_eig:.4g} Hz); use at most {0.5 * f_eig:.3g} Hz"
+        )
+    gains = (wc * wc, 2 * wc)
+
+    # natural motion: w_A only over natural_motion_duration_s, then hold
+    say("natural motion: w_A-only move and residual vibration")
+    Tn = cfg.move.natural_motion_duration_s
+    dtn = min(cfg.move.dt_s * 2, 5e-4)
+    nn = int(round((Tn + cfg.move.natural_motion_hold_s) / dtn))
+    x0 = np.concatenate([q_start, np.zeros(model.n)])
+    dec = max(1, int(round(1e-3 / dtn)))
+    nat = simulate(model, [Run(p, p, path, Reference(Quintic(path.length, Tn)), x0, gains)], dtn, nn, dec)
+    after = nat.t >= Tn + 0.5
+    sig = nat.x[0, after, 2 : model.n]
+    spec = peak_frequency(sig, fs=1.0 / (dtn * dec))
+    f_n = spec.peak_hz
+
+    duration = cfg.move.periods / f_n
+    counts = []
+    for k in cfg.harmonics.k:
+        try:
+            counts.append(periods_in_move(k, f_n, duration))
+        except ValueError as e:
+            raise DesignError(f"harmonics.k: {e} (move.periods = {cfg.move.periods})") from None
+    lcm = 1
+    for c in counts:
+        lcm = lcm * c // math.gcd(lcm, c)
+    n_move = int(math.ceil(duration / cfg.move.dt_s / lcm)) * lcm
+    dt = duration / n_move
+    u_end = static_equilibrium(model, p, path.eval(path.length)[0], q_end)[1]
+    nominal = Plant("nominal", 1.0, 1.0, p, q_start, q_end, u_end)
+    problem = Problem(cfg, arm, model, p, arc, path, gains, f_n, zeta, duration, dt, n_move, nominal)
+    diag = {
+        "f_psd": f_n, "f_eigen": f_eig, "zeta": zeta, "spectrum": spec, "natural": nat,
+        "natural_move_s": Tn, "zero_dynamics_path": [(s, z.max_real) for s, z, _ in zd_path],
+        "zero_dynamics_end": zd_end, "period_counts": counts,
+    }
+    return problem, diag
+
+
+def mismatch_closed_loop_eigenvalues(problem: Problem, stiffness: float) -> np.ndarray:
+    """Eigenvalues of the closed loop at rest when the law keeps the nominal model and the
+    plant's stiffness is scaled (linearized by central differences)."""
+    m = problem.model
+    pp = problem.arm.scaled(stiffness).vector()
+    ref = np.array([problem.path.length, 0.0, 0.0])
+
+    def f(x):
+        q, qd = x[: m.n], x[m.n :]
+        u = kernel_law(m, q, qd, problem.params, problem.path, ref, problem.gains)
+        return np.concatenate([qd, m.accel(q, qd, u, pp)])
+
+    x = np.concatenate([problem.nominal.q_end, np.zeros(m.n)])
+    A = np.empty((2 * m.n, 2 * m.n))
+    h = 1e-7
+    for k in range(2 * m.n):
+        e = np.zeros(2 * m.n)
+        e[k] = h
+        A[:, k] = (f(x + e) - f(x - e)) / (2 * h)
+    return np.linalg.eigvals(A)
+
+
+def invariant_reference(problem: Problem, amplitudes: np.ndarray | None = None) -> Reference:
+    cfg = problem.config.harmonics
+    hs, k0 = [], 0
+    for k in cfg.k:
+        n = periods_in_move(k, problem.f_n, problem.duration)
+        a = np.zeros(n) if amplitudes is None else amplitudes[k0 : k0 + n]
+        hs.append(Harmonic(k, problem.f_n, tuple(float(v) for v in a), cfg.phase_rad, cfg.basis))
+        k0 += n
+    return Reference(problem.quintic(), tuple(hs))
+
+
+def residual_weights(problem: Problem, plant: Plant | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Energy-norm weights: ``||r||^2 / 2`` is the linearized residual vibration energy."""
+    from .statics import force_jacobians
+    plant = plant or problem.nominal
+    m = problem.model
+    M = m.mass(plant.q_end, plant.params)
+    K, _ = force_jacobians(m, plant.q_end, np.zeros(m.n), plant.params)
+    K = -0.5 * (K + K.T)
+    w, V = np.linalg.eigh(K)
+    floor = 1e-6 * np.max(np.abs(w))
+    Kw = (V * np.sqrt(np.maximum(np.abs(w), floor))) @ V.T
+    Mw = np.linalg.cholesky(M).T
+    return Kw, Mw
+
+
+def end_residual(problem: Problem, x_end: np.ndarray, plant: Plant, objective: str,
+                 weights: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    n = problem.model.n
+    dq = x_end[..., :n] - plant.q_end
+    dv = x_end[..., n:]
+    if objective == "lsq":
+        Kw, Mw = weights
+        return np.concatenate([dq @ Kw.T, dv @ Mw.T], axis=-1)
+    a = problem.config.optimizer.l1_weights
+    wn = 2 * math.pi * problem.f_n
+    a3 = a[2] or 1.0 / wn
+    a4 = a[3] or 1.0 / wn
+    return np.concatenate([a[0] * dq[..., :2], a[1] * dq[..., 2:], a3 * dv[..., :2], a4 * dv[..., 2:]], axis=-1)
+
+
+def optimize_harmonics(problem: Problem, progress: Progress | None = None) -> tuple[Reference, OptimizerResult]:
+    cfg = problem.config.optimizer
+    base = invariant_reference(problem)
+    n_amp = len(base.amplitude_vector())
+    weights = residual_weights(problem)
+    plant = problem.nominal
+
+    def evaluate(amps: list[np.ndarray]) -> np.ndarray:
+        runs = [problem.run(base.with_amplitudes(a), plant) for a in amps]
+        res = simulate(problem.model, runs, problem.dt, problem.n_move, decimate=problem.n_move)
+        return end_residual(problem, res.x_final, plant, cfg.objective, weights)
+
+    opt = optimize(evaluate, n_amp, cfg.objective, cfg.step, cfg.max_iterations, cfg.tolerance, progress=progress)
+    return base.with_amplitudes(opt.amplitudes), opt
+
+
+def shaped_reference(problem: Problem, name: str) -> Reference:
+    f, z = problem.f_n, problem.zeta_n
+    sh = {"zv": shaper_zv, "zvd": shaper_zvd, "ei": shaper_ei}[name](f, z)
+    return Reference(problem.quintic(), (), sh)
+
+
+def run_methods(problem: Problem, refs: dict[str, Reference], plants: list[Plant], hold_s: float) -> list[MethodRun]:
+    """Every method on every plant in one batched simulation, through ``hold_s`` after each move."""
+    longest = max(r.duration for r in refs.values()) + hold_s
+    n_steps = int(math.ceil(longest / problem.dt))
+    dec = max(1, int(round(1e-3 / problem.dt)))
+    n_steps = int(math.ceil(n_steps / dec)) * dec
+    combos = [(name, ref, pl) for pl in plants for name, ref in refs.items()]
+    res = simulate(problem.model, [problem.run(ref, pl) for _, ref, pl in combos], problem.dt, n_steps, dec)
+    return [MethodRun(name, pl, ref, res.t, res.x[i], res.u[i]) for i, (name, ref, pl) in enumerate(combos)]
+
+
+@dataclass
+class DesignResult:
+    """The design and its evaluation; ``to_json()`` is design.json."""
+
+    problem: Problem
+    reference: Reference
+    optimizer: OptimizerResult
+    diagnostics: dict
+    runs: list[MethodRun]
+    summary: dict
+    timings: dict = field(default_factory=dict)
+
+    def run(self, method: str, plant_label: str = "nominal") -> MethodRun:
+        for r in self.runs:
+            if r.name == method and r.plant.label == plant_label:
+                return r
+        raise KeyError((method, plant_label))
+
+    def to_json(self) -> dict:
+        return self.summary
+
+
+def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
+    """Run the whole offline design on ``cfg``."""
+    from . import __version__
+    say = progress or (lambda s: None)
+    timings = {}
+    t = time.perf_counter()
+    problem, diag = prepare(cfg, say)
+    timings["model_and_natural_motion_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    say(f"invariant control: optimizing {sum(diag['period_counts'])} amplitudes ({cfg.optimizer.objective})")
+    ref_inv, opt = optimize_harmonics(problem, say)
+    timings["optimizer_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    say("evaluating computed torque, invariant and input-shaping baselines, and the robustness sweep")
+    refs = {"computed_torque": Reference(problem.quintic()), "invariant": ref_inv}
+    for s in cfg.evaluation.shapers:
+        refs[s] = shaped_reference(problem, s)
+    plants = [problem.nominal] + [problem.plant(k) for k in cfg.evaluation.stiffness_scales]
+    runs = run_methods(problem, refs, plants, cfg.move.hold_s)
+    timings["evaluation_s"] = time.perf_counter() - t
+
+    nominal = {r.name: r for r in runs if r.plant is problem.nominal}
+    residual = {name: metrics(problem, r, cfg.move.hold_s) for name, r in nominal.items()}
+    ct, inv = nominal["computed_torque"], nominal["invariant"]
+    move = ct.t <= problem.duration + 1e-12
+    du = np.max(np.abs(inv.u[move] - ct.u[move]))
+    torque_change = float(du / np.max(np.abs(ct.u[move])))
+    att = 20 * math.log10(residual["computed_torque"]["peak_beam_deflection_m"] / max(residual["invariant"]["peak_beam_deflection_m"], 1e-300))
+
+    # invariance: p(T), pdot(T) with and without w_I
+    pT = ref_inv.eval(np.array([problem.duration]))
+    pA = Reference(problem.quintic()).eval(np.array([problem.duration]))
+    inv_err = {"p_end": float(abs(pT[0][0] - pA[0][0])), "pdot_end": float(abs(pT[1][0] - pA[1][0]))}
+    errs = {name: path_errors(problem, r, stride=4) for name, r in nominal.items()}
+    robustness = [
+        {"stiffness_scale": r.plant.stiffness_scale, "payload_scale": r.plant.payload_scale, "method": r.name,
+         "peak_beam_deflection_m": metrics(problem, r, cfg.move.hold_s)["peak_beam_deflection_m"]}
+        for r in runs
+    ]
+    largest_step = {}
+    for name, r in nominal.items():
+        largest_step[name] = float(np.max(np.abs(np.diff(r.u, axis=0))))
+    zd = diag["zero_dynamics_end"]
+    summary = {
+        "generator": {"name": "invctl", "version": __version__},
+        "preset": cfg.name,
+        "config": cfg.to_dict(),
+        "natural_frequency_hz": {"psd": diag["f_psd"], "eigen": diag["f_eigen"],
+                                 "relative_difference": abs(diag["f_psd"] - diag["f_eigen"]) / diag["f_eigen"]},
+        "zero_dynamics": {
+            "output_lambda": problem.arm.output_lambda,
+            "max_real_part_along_path": max(v for _, v in diag["zero_dynamics_path"]),
+            "frequencies_hz_at_end": [float(f) for f in zd.frequencies_hz()],
+            "damping_ratio_first_mode": diag["zeta"],
+            "lambda_stability_limit": lambda_stability_limit(problem.model, problem.arm, problem.arc, cfg.path.elbow_sign),
+        },
+        "move": {"duration_s": problem.duration, "arc_rad": problem.arc.span_rad, "radius_m": problem.arc.radius,
+                 "start_angle_rad": problem.arc.start_rad, "dt_s": problem.dt, "steps": problem.n_move,
+                 "path_coefficients": [float(v) for v in problem.path.coefficients()],
+                 "static_sag_compensated": cfg.path.compensate_static_sag},
+        "control": {"tracking_kp": problem.gains[0], "tracking_kd": problem.gains[1]},
+        "model": {"params": problem.arm.to_dict(), "param_vector": [float(v) for v in problem.params],
+                  "q_start": [float(v) for v in problem.nominal.q_start],
+                  "q_end": [float(v) for v in problem.nominal.q_end],
+                  "u_end_nm": [float(v) for v in problem.nominal.u_end]},
+        "harmonics": [{"k": h.k, "frequency_hz": h.k * h.f_n, "phase_rad": h.phase, "basis": h.basis,
+                       "periods": len(h.amplitudes), "amplitudes": list(h.amplitudes)} for h in ref_inv.harmonics],
+        "invariance_error": inv_err,
+        "residual": residual,
+        "attenuation_db": att,
+        "torque_change_ratio": torque_change,
+        "largest_torque_step_nm": largest_step,
+        "path_error": {k: {a: b for a, b in v.items() if not a.startswith("_")} for k, v in errs.items()},
+        "robustness": robustness,
+        "optimizer": {"objective": cfg.optimizer.objective, "wall_s": opt.wall_s, "simulations": opt.simulations,
+                      "iterations": opt.iterations, "initial_residual": opt.initial_residual_norm,
+                      "final_residual": opt.residual_norm, "history": opt.history},
+    }
+    diag["path_errors"] = errs
+    return DesignResult(problem, ref_inv, opt, diag, runs, summary, timings)

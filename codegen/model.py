@@ -1,0 +1,172 @@
+"""The numerical flexible-arm model: symbolic derivation (cached) turned into a C kernel.
+
+``ArmModel.get(n1, n2)`` derives the equations once per mode count (and per
+derivation version), pickles the sympy result and the printed C in the cache
+directory, and compiles the kernel; later runs load both in well under a second.
+"""
+from __future__ import annotations
+
+import pickle
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from . import derive as _derive
+from .csource import model_c_source
+from .native import build_and_load, cache_dir, file_lock
+from .resources import package_file
+
+
+def _symbolic_path(n1: int, n2: int):
+    return cache_dir() / f"arm-symbolic-n{n1}-{n2}-v{_derive.DERIVATION_VERSION}.pkl"
+
+
+@lru_cache(maxsize=None)
+def symbolic_arm(n1: int, n2: int) -> _derive.SymbolicArm:
+    """The derived sympy model, from the on-disk cache when present."""
+    path = _symbolic_path(n1, n2)
+    with file_lock(path.name):
+        if path.exists():
+            with open(path, "rb") as fh:
+                return pickle.load(fh)
+        arm = _derive.derive(n1, n2)
+        tmp = path.with_suffix(".tmp")
+        with open(tmp, "wb") as fh:
+            pickle.dump(arm, fh)
+        tmp.replace(path)
+        return arm
+
+
+@lru_cache(maxsize=None)
+def _kernel_source(n1: int, n2: int) -> tuple[str, str]:
+    path = cache_dir() / f"arm-kernel-n{n1}-{n2}-v{_derive.DERIVATION_VERSION}.c"
+    cdef_path = path.with_suffix(".cdef")
+    with file_lock(path.name):
+        if path.exists() and cdef_path.exists():
+            return path.read_text(), cdef_path.read_text()
+        src, cdef = model_c_source(symbolic_arm(n1, n2))
+        path.with_suffix(".tmp").write_text(src)
+        path.with_suffix(".tmp").replace(path)
+        cdef_path.write_text(cdef)
+        return src, cdef
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """Numerical model functions for ``n1 + n2`` assumed modes; parameters are passed per call."""
+
+    n1: int
+    n2: int
+    lib: object
+    ffi: object
+
+    @staticmethod
+    @lru_cache(maxsize=None)
+    def get(n1: int = 3, n2: int = 3) -> "ArmModel":
+        model_src, model_cdef = _kernel_source(n1, n2)
+        header = package_file("csim", "closed_loop.h").read_text()
+        kernel = package_file("csim", "closed_loop.c").read_text()
+        proto = "\n".join(line for line in model_src.splitlines() if line.startswith("void ivm_"))
+        model_h = (
+            f"#ifndef IVM_MODEL_H\n#define IVM_MODEL_H\n#define IVM_N {2 + n1 + n2}\n"
+            f"#define IVM_NP {len(_derive.param_names(n1, n2))}\n"
+            + "\n".join(p + ";" for p in proto.splitlines()) + "\n#endif\n"
+        )
+        main = '#include "ivm_model.c"\n#include "closed_loop.c"\n'
+        mod = build_and_load(
+            "_ivm_kernel",
+            {"ivm_model.c": model_src, "ivm_model.h": model_h, "closed_loop.c": kernel,
+             "closed_loop.h": header, "main.c": main},
+            model_cdef + "\n" + _strip_preprocessor(header),
+            "main.c",
+            extra_compile_args=["-fopenmp", "-Wall", "-Wextra", "-Wno-unused-parameter"],
+            extra_link_args=["-fopenmp"],
+        )
+        return ArmModel(n1, n2, mod.lib, mod.ffi)
+
+    @property
+    def n(self) -> int:
+        return 2 + self.n1 + self.n2
+
+    @property
+    def n_params(self) -> int:
+        return len(_derive.param_names(self.n1, self.n2))
+
+    # -- pointwise evaluation (one state) ---------------------------------------------------
+    def _ptr(self, a: np.ndarray):
+        return self.ffi.cast("double *", self.ffi.from_buffer(a))
+
+    def _vec(self, a) -> np.ndarray:
+        return np.ascontiguousarray(a, dtype=float)
+
+    def mass(self, q, p) -> np.ndarray:
+        out = np.empty((self.n, self.n))
+        self.lib.ivm_mass(self._ptr(self._vec(q)), self._ptr(self._vec(p)), self._ptr(out))
+        return out
+
+    def forces(self, q, qd, p) -> np.ndarray:
+        out = np.empty(self.n)
+        self.lib.ivm_forces(self._ptr(self._vec(q)), self._ptr(self._vec(qd)), self._ptr(self._vec(p)), self._ptr(out))
+        return out
+
+    def output(self, q, p) -> tuple[np.ndarray, np.ndarray]:
+        y = np.empty(2)
+        J = np.empty((2, self.n))
+        self.lib.ivm_output(self._ptr(self._vec(q)), self._ptr(self._vec(p)), self._ptr(y), self._ptr(J))
+        return y, J
+
+    def output_dJ(self, q, qd, p) -> np.ndarray:
+        out = np.empty(2)
+        self.lib.ivm_output_dJ(self._ptr(self._vec(q)), self._ptr(self._vec(qd)), self._ptr(self._vec(p)), self._ptr(out))
+        return out
+
+    def points(self, q, p) -> dict[str, np.ndarray]:
+        """Elbow, true endpoint and rigid endpoint positions."""
+        out = np.empty(6)
+        self.lib.ivm_points(self._ptr(self._vec(q)), self._ptr(self._vec(p)), self._ptr(out))
+        return {"elbow": out[0:2], "tip": out[2:4], "rigid_tip": out[4:6]}
+
+    def potential(self, q, p) -> float:
+        out = np.empty(1)
+        self.lib.ivm_potential(self._ptr(self._vec(q)), self._ptr(self._vec(p)), self._ptr(out))
+        return float(out[0])
+
+    def energy(self, q, qd, p) -> float:
+        qd = self._vec(qd)
+        return 0.5 * qd @ self.mass(q, p) @ qd + self.potential(q, p)
+
+    @property
+    def B(self) -> np.ndarray:
+        B = np.zeros((self.n, 2))
+        B[0, 0], B[0, 1], B[1, 1] = 1.0, -1.0, 1.0
+        return B
+
+    def accel(self, q, qd, u, p) -> np.ndarray:
+        M = self.mass(q, p)
+        return np.linalg.solve(M, self.forces(q, qd, p) + self.B @ np.asarray(u, float))
+
+    def tip_deflections(self, q) -> np.ndarray:
+        """Tip deflection of each link, ``d_k = sum Phi_ki delta_ki``, divided by L_k
+        (multiply by the lengths for metres; see :meth:`tip_deflections_m`)."""
+        from .beam_modes import modal_integrals
+        q = np.asarray(q)
+        t1 = np.array(modal_integrals(self.n1).tip)
+        t2 = np.array(modal_integrals(self.n2).tip)
+        return np.stack([q[..., 2 : 2 + self.n1] @ t1, q[..., 2 + self.n1 :] @ t2], axis=-1)
+
+
+def _strip_preprocessor(text: str) -> str:
+    """cffi's cdef takes declarations only; drop comments and #-lines, keep #define constants."""
+    out = []
+    for line in text.splitlines():
+        s = line.strip()
+        if s.startswith("#define"):
+            parts = s.split()
+            if len(parts) == 3 and parts[2].lstrip("-").isdigit():
+                out.append(f"#define {parts[1]} {parts[2]}")
+            continue
+        if s.startswith("#"):
+            continue
+        out.append(line.split("/*")[0] if "/*" in line and "*/" in line else line)
+    return "\n".join(out)

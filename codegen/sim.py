@@ -1,0 +1,102 @@
+"""Batched closed-loop simulation on the C kernel (fixed-step RK4, parallel over runs)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .model import ArmModel
+from .path import ArcPath
+from .trajectory import Reference
+
+MODE_LAW, MODE_ZERO_U, MODE_FIXED_U = 0, 1, 2
+
+
+@dataclass
+class Run:
+    """One trajectory: plant, model inside the law, path, reference and initial state."""
+
+    plant_params: np.ndarray
+    ctrl_params: np.ndarray
+    path: ArcPath
+    reference: Reference
+    x0: np.ndarray
+    gains: tuple[float, float] = (0.0, 0.0)   # kp [1/s^2], kd [1/s] of the output PD
+    mode: int = MODE_LAW
+
+
+@dataclass
+class SimResult:
+    t: np.ndarray          # (n_rec,)
+    x: np.ndarray          # (batch, n_rec, 2n)
+    u: np.ndarray          # (batch, n_rec, 2)
+    x_final: np.ndarray    # (batch, 2n)
+    dt: float
+
+    def q(self, n: int) -> np.ndarray:
+        return self.x[..., :n]
+
+    def qd(self, n: int) -> np.ndarray:
+        return self.x[..., n:]
+
+
+class SimulationError(RuntimeError):
+    pass
+
+
+def reference_samples(refs: list[Reference], dt: float, n_steps: int) -> np.ndarray:
+    """``(batch, n_steps, 3, 3)``: p, pdot, pddot at each step's start, middle and end.
+
+    The start is taken just after the step's left end and the end just before its right
+    end: ``pddot`` of the paper's basis jumps at period boundaries, which fall on step
+    boundaries, and RK4 must see the one-sided values there (p and pdot are continuous,
+    so the offset of 1e-9 dt changes them by nothing measurable).
+    """
+    k = np.arange(n_steps)
+    eps = 1e-9 * dt
+    t = np.stack([k * dt + eps, (k + 0.5) * dt, (k + 1) * dt - eps], axis=1).ravel()
+    out = np.empty((len(refs), n_steps * 3, 3))
+    for i, r in enumerate(refs):
+        out[i, :, 0], out[i, :, 1], out[i, :, 2] = r.eval(t)
+    return out.reshape(len(refs), n_steps, 3, 3)
+
+
+def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate: int = 1) -> SimResult:
+    """Integrate all ``runs`` over ``n_steps`` steps of ``dt``; record every ``decimate`` steps."""
+    if not runs:
+        raise ValueError("no runs to simulate")
+    modes = {r.mode for r in runs}
+    if len(modes) != 1:
+        raise ValueError("all runs of a batch must use the same mode")
+    b = len(runs)
+    n = model.n
+    ns = 2 * n
+    ref = reference_samples([r.reference for r in runs], dt, n_steps)
+    x0 = np.ascontiguousarray([r.x0 for r in runs], float)
+    pp = np.ascontiguousarray([r.plant_params for r in runs], float)
+    pc = np.ascontiguousarray([r.ctrl_params for r in runs], float)
+    path = np.ascontiguousarray([r.path.coefficients() for r in runs], float)
+    gains = np.ascontiguousarray([r.gains for r in runs], float)
+    n_rec = n_steps // decimate + 1
+    out = np.zeros((b, n_rec, ns + 2))
+    xf = np.zeros((b, ns))
+    status = np.zeros(b, dtype=np.int32)
+    ffi, lib = model.ffi, model.lib
+    keep = [ref, x0, pp, pc, path, gains, out, xf]
+    s = ffi.new("ivm_sim_t *")
+    s.batch, s.n_steps, s.dt, s.mode, s.decimate, s.n_rec = b, n_steps, dt, runs[0].mode, decimate, n_rec
+    s.x0, s.plant_params, s.ctrl_params = (ffi.cast("double *", ffi.from_buffer(a)) for a in (x0, pp, pc))
+    s.path, s.gains, s.ref = (ffi.cast("double *", ffi.from_buffer(a)) for a in (path, gains, ref))
+    s.u_fixed = ffi.NULL
+    s.out = ffi.cast("double *", ffi.from_buffer(out))
+    s.x_final = ffi.cast("double *", ffi.from_buffer(xf))
+    lib.ivm_simulate(s, ffi.cast("int *", ffi.from_buffer(status)))
+    del keep
+    bad = np.nonzero(status < 0)[0]
+    if len(bad):
+        k = -int(status[bad[0]]) - 1
+        raise SimulationError(
+            f"simulation of run {int(bad[0])} failed at step {k} (t = {k * dt:.4f} s): "
+            "mass matrix not positive definite, singular output Jacobian or non-finite state"
+        )
+    return SimResult(np.arange(n_rec) * dt * decimate, out[..., :ns], out[..., ns:], xf, dt)

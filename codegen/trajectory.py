@@ -1,0 +1,177 @@
+"""Parameter trajectories p(t): the rest-to-rest quintic ``w_A`` and the invariant harmonics ``w_I``.
+
+Every harmonic is a sum of single-period pulses, one amplitude per full period.
+Each pulse has zero integral and zero first moment over its period, so its
+contribution to ``pdot`` and ``p`` returns exactly to zero at the period's end
+(invariance conditions (16)), and the closed forms below give ``Δp``, ``Δpdot``,
+``Δpddot`` exactly at any time.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+PAPER = "paper"     # A sin(w tau + phi), phi = +-pi/2  (eq. 19); jumps at period boundaries
+SMOOTH = "smooth"   # A (cos(w tau) - cos(2 w tau)); zero at both ends of every period
+BASES = (PAPER, SMOOTH)
+
+
+@dataclass(frozen=True)
+class Quintic:
+    """``p(t) = span * (10 s^3 - 15 s^4 + 6 s^5)``, ``s = t / T``; held at ``span`` after ``T``."""
+
+    span: float
+    duration: float
+
+    def eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        T = self.duration
+        s = np.clip(np.asarray(t, float) / T, 0.0, 1.0)
+        p = self.span * (10 * s**3 - 15 * s**4 + 6 * s**5)
+        pd = self.span / T * (30 * s**2 - 60 * s**3 + 30 * s**4)
+        pdd = self.span / T**2 * (60 * s - 180 * s**2 + 120 * s**3)
+        return p, pd, pdd
+
+
+@dataclass(frozen=True)
+class Harmonic:
+    """One harmonic ``k * f_N`` with an amplitude per full period, starting at t = 0."""
+
+    k: float
+    f_n: float
+    amplitudes: tuple[float, ...]
+    phase: float = -math.pi / 2
+    basis: str = PAPER
+
+    @property
+    def omega(self) -> float:
+        return 2 * math.pi * self.k * self.f_n
+
+    @property
+    def period(self) -> float:
+        return 1.0 / (self.k * self.f_n)
+
+    def eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Δp, Δpdot, Δpddot)`` contributed by this harmonic."""
+        t = np.asarray(t, float)
+        P, w = self.period, self.omega
+        n = len(self.amplitudes)
+        j = np.floor(t / P).astype(int)
+        inside = (t >= 0) & (j < n)
+        jj = np.clip(j, 0, max(n - 1, 0))
+        A = np.where(inside, np.asarray(self.amplitudes, float)[jj] if n else 0.0, 0.0)
+        tau = t - jj * P
+        if self.basis == PAPER:
+            ph = self.phase
+            acc = A * np.sin(w * tau + ph)
+            vel = A * (math.cos(ph) - np.cos(w * tau + ph)) / w
+            pos = A * (tau * math.cos(ph) / w - (np.sin(w * tau + ph) - math.sin(ph)) / w**2)
+        elif self.basis == SMOOTH:
+            acc = A * (np.cos(w * tau) - np.cos(2 * w * tau))
+            vel = A * (np.sin(w * tau) / w - np.sin(2 * w * tau) / (2 * w))
+            pos = A * ((1 - np.cos(w * tau)) / w**2 - (1 - np.cos(2 * w * tau)) / (4 * w**2))
+        else:
+            raise ValueError(f"unknown harmonic basis {self.basis!r}; allowed: {', '.join(BASES)}")
+        return pos, vel, acc
+
+    def pulse_response(self, t: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Contribution of a unit amplitude in period ``j`` alone (for sensitivities)."""
+        amps = [0.0] * len(self.amplitudes)
+        amps[j] = 1.0
+        return Harmonic(self.k, self.f_n, tuple(amps), self.phase, self.basis).eval(t)
+
+
+@dataclass(frozen=True)
+class Shaper:
+    """An input shaper: impulses ``amplitudes`` at ``times`` (sum of amplitudes = 1)."""
+
+    name: str
+    amplitudes: tuple[float, ...]
+    times: tuple[float, ...]
+
+    @property
+    def duration(self) -> float:
+        return max(self.times)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """``p(t) = sum_i a_i p_A(t - t_i) + sum harmonics``: the whole parameter trajectory."""
+
+    quintic: Quintic
+    harmonics: tuple[Harmonic, ...] = ()
+    shaper: Shaper | None = None
+
+    @property
+    def duration(self) -> float:
+        return self.quintic.duration + (self.shaper.duration if self.shaper else 0.0)
+
+    def arbitrary(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(t, float)
+        if self.shaper is None:
+            return self.quintic.eval(t)
+        out = [np.zeros_like(t) for _ in range(3)]
+        for a, ti in zip(self.shaper.amplitudes, self.shaper.times):
+            for o, v in zip(out, self.quintic.eval(t - ti)):
+                o += a * v
+        return tuple(out)
+
+    def invariant(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(t, float)
+        out = [np.zeros_like(t) for _ in range(3)]
+        for h in self.harmonics:
+            for o, v in zip(out, h.eval(t)):
+                o += v
+        return tuple(out)
+
+    def eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a = self.arbitrary(t)
+        d = self.invariant(t)
+        return a[0] + d[0], a[1] + d[1], a[2] + d[2]
+
+    def with_amplitudes(self, flat: np.ndarray) -> "Reference":
+        """Same harmonics with new amplitudes (flattened in harmonic order)."""
+        hs, k = [], 0
+        for h in self.harmonics:
+            n = len(h.amplitudes)
+            hs.append(Harmonic(h.k, h.f_n, tuple(float(a) for a in flat[k : k + n]), h.phase, h.basis))
+            k += n
+        return Reference(self.quintic, tuple(hs), self.shaper)
+
+    def amplitude_vector(self) -> np.ndarray:
+        return np.array([a for h in self.harmonics for a in h.amplitudes], float)
+
+
+def periods_in_move(k: float, f_n: float, duration: float) -> int:
+    """Number of full periods of ``k f_N`` in the move; raises if they do not fit exactly."""
+    n = duration * k * f_n
+    if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
+        raise ValueError(
+            f"harmonic k={k}: {n:.6g} periods of {k * f_n:.6g} Hz in a {duration:.6g} s move; "
+            "the periods must fit the move exactly (choose k * move periods integral)"
+        )
+    return int(round(n))
+
+
+def shaper_zv(f_hz: float, zeta: float) -> Shaper:
+    K = math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
+    Td = 1.0 / f_hz
+    return Shaper("zv", (1 / (1 + K), K / (1 + K)), (0.0, Td / 2))
+
+
+def shaper_zvd(f_hz: float, zeta: float) -> Shaper:
+    K = math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
+    Td = 1.0 / f_hz
+    s = (1 + K) ** 2
+    return Shaper("zvd", (1 / s, 2 * K / s, K**2 / s), (0.0, Td / 2, Td))
+
+
+def shaper_ei(f_hz: float, zeta: float, vtol: float = 0.05) -> Shaper:
+    """Extra-insensitive shaper (Singhose), with the damped correction of its amplitudes."""
+    Td = 1.0 / f_hz
+    a1 = 0.24968 + 0.24961 * vtol + 0.80008 * zeta + 1.23328 * vtol * zeta + 0.49599 * zeta**2 + 3.60470 * vtol * zeta**2
+    a3 = 0.25149 + 0.21474 * vtol - 0.83249 * zeta + 1.41498 * vtol * zeta + 0.85181 * zeta**2 - 4.90094 * vtol * zeta**2
+    a2 = 1 - a1 - a3
+    t2 = (0.49990 + 0.46159 * vtol * zeta + 4.26169 * vtol * zeta**2 + 1.75601 * vtol * zeta**3 + 8.57843 * vtol**2 * zeta - 108.644 * vtol**2 * zeta**2 + 336.989 * vtol**2 * zeta**3) * Td
+    return Shaper("ei", (a1, a2, a3), (0.0, t2, Td))
