@@ -1,0 +1,79 @@
+"""``invctl``: command-line entry point."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from . import __version__
+
+
+def _progress(quiet: bool):
+    t0 = time.perf_counter()
+
+    def say(msg: str) -> None:
+        if not quiet:
+            print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    return say
+
+
+def _load_cfg(args):
+    from .config import load_config, load_preset
+    if args.config and args.preset:
+        raise SystemExit("invctl: give either --preset or --config, not both")
+    return load_config(args.config) if args.config else load_preset(args.preset or "neusser2022")
+
+
+def cmd_design(args) -> int:
+    from .atomic import atomic_directory
+    from .design import design
+    from .report import write_design
+    cfg = _load_cfg(args)
+    say = _progress(args.quiet)
+    res = design(cfg, say)
+    say(f"writing {args.out}")
+    with atomic_directory(Path(args.out)) as tmp:
+        write_design(res, tmp)
+    s = res.summary
+    print(f"f_N = {s['natural_frequency_hz']['psd']:.4f} Hz (eigen {s['natural_frequency_hz']['eigen']:.4f} Hz); "
+          f"attenuation {s['attenuation_db']:.1f} dB; torque change {100 * s['torque_change_ratio']:.2f} %; "
+          f"design written to {args.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="invctl",
+        description="Invariant harmonic control of a flexible two-link arm: offline design, "
+                    "fixed-point C generation, verification and SocketCAN HIL.",
+    )
+    ap.add_argument("--version", action="version", version=f"invctl {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    d = sub.add_parser("design", help="run the offline design and write design.json, report.md and figures",
+                       description="Model, natural motion, invariant harmonics (optimized), baselines "
+                                   "(computed torque, ZV/ZVD shaping) and robustness sweep; writes DIR/design.json, "
+                                   "DIR/report.md and its PNG figures. DIR is replaced as a whole or not at all.")
+    d.add_argument("--preset", help="built-in preset (default: neusser2022)")
+    d.add_argument("--config", help="TOML configuration file")
+    d.add_argument("--out", required=True, help="output directory")
+    d.add_argument("--quiet", action="store_true", help="no progress messages")
+    d.set_defaults(func=cmd_design)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .config import ConfigError
+    from .design import DesignError
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, DesignError) as e:
+        print(f"invctl: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

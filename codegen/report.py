@@ -1,0 +1,240 @@
+"""design.json, report.md and the figures of a design (written into a directory)."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .design import DesignResult, Reference, tip_deflection_m  # noqa: E402
+
+METHOD_LABEL = {"computed_torque": "computed torque", "invariant": "invariant (harmonics)",
+                "zv": "ZV shaper", "zvd": "ZVD shaper", "ei": "EI shaper", "robust": "robust invariant"}
+
+
+def _fig_natural(res: DesignResult, path: Path) -> None:
+    d = res.diagnostics
+    nat, spec = d["natural"], d["spectrum"]
+    pr = res.problem
+    defl = tip_deflection_m(pr, nat.x[0, :, : pr.model.n]) - tip_deflection_m(pr, pr.nominal.q_end)
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    ax[0].plot(nat.t, defl[:, 0] * 1e3, label="link 1 tip")
+    ax[0].plot(nat.t, defl[:, 1] * 1e3, label="link 2 tip")
+    ax[0].axvline(d["natural_move_s"], color="k", ls=":", lw=1, label="end of w_A move")
+    ax[0].set(xlabel="t [s]", ylabel="tip deflection - static [mm]", title="Natural motion: residual vibration")
+    ax[0].legend()
+    ax[1].semilogy(spec.freqs_hz, spec.psd)
+    ax[1].axvline(spec.peak_hz, color="r", ls="--", label=f"f_N = {spec.peak_hz:.4f} Hz (PSD)")
+    ax[1].axvline(d["f_eigen"], color="g", ls=":", label=f"eigen {d['f_eigen']:.4f} Hz")
+    ax[1].set(xlim=(0, 40), xlabel="f [Hz]", ylabel="PSD (normalized)", title="Welch PSD of the modal coordinates")
+    ax[1].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_parameter(res: DesignResult, path: Path) -> None:
+    pr = res.problem
+    t = np.linspace(0, pr.duration, 4000)
+    p, pd, pdd = res.reference.eval(t)
+    dp, dpd, dpdd = res.reference.invariant(t)
+    fig, ax = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    for a, v, lab in zip(ax, (p, pd, pdd, dp), ("p [rad]", "pdot [rad/s]", "pddot [rad/s^2]", "Δp [rad]")):
+        a.plot(t, v)
+        a.set_ylabel(lab)
+        a.grid(alpha=0.3)
+    ax[0].set_title("Parameter p: quintic w_A plus invariant harmonics w_I (paper Figs. 3, 5)")
+    ax[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_torques(res: DesignResult, path: Path) -> None:
+    ct, inv = res.run("computed_torque"), res.run("invariant")
+    fig, ax = plt.subplots(2, 2, figsize=(12, 7), sharex=True)
+    for j in range(2):
+        ax[0, j].plot(ct.t, ct.u[:, j], label="computed torque")
+        ax[0, j].plot(inv.t, inv.u[:, j], "--", label="invariant")
+        ax[0, j].set(ylabel=f"u{j + 1} [N m]", title=f"Torque u{j + 1} (paper Fig. {6 + j})")
+        ax[0, j].legend()
+        ax[1, j].plot(ct.t, inv.u[:, j] - ct.u[:, j], color="r", label="invariant - computed torque")
+        ax[1, j].plot(ct.t, ct.u[:, j] - res.problem.nominal.u_end[j] * (ct.t > ct.duration), color="b", lw=0.8,
+                      label="computed torque: residual after the move")
+        ax[1, j].set(xlabel="t [s]", ylabel=f"Δu{j + 1} [N m]")
+        ax[1, j].legend(fontsize=8)
+        for a in ax[:, j]:
+            a.axvline(res.problem.duration, color="k", ls=":", lw=1)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_residual(res: DesignResult, path: Path) -> None:
+    pr = res.problem
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    for name in res.summary["residual"]:
+        r = res.run(name)
+        after = r.t >= r.duration
+        d = tip_deflection_m(pr, r.x[after, : pr.model.n]) - tip_deflection_m(pr, pr.nominal.q_end)
+        ax.semilogy(r.t[after] - r.duration, np.maximum(np.abs(d).max(axis=1), 1e-16), label=METHOD_LABEL.get(name, name), lw=0.8)
+    ax.set(xlabel="time after arrival [s]", ylabel="|tip deflection - static| [m]",
+           title="Residual beam deflection after the move (nominal plant)")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_robustness(res: DesignResult, path: Path) -> None:
+    rows = res.summary["robustness"]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for m in dict.fromkeys(r["method"] for r in rows):
+        pts = sorted((r["stiffness_scale"], r["peak_beam_deflection_m"]) for r in rows if r["method"] == m and r["payload_scale"] == 1.0)
+        ax.semilogy([a for a, _ in pts], [b for _, b in pts], "o-", label=METHOD_LABEL.get(m, m))
+    ax.set(xlabel="plant link stiffness / nominal", ylabel="peak residual deflection [m]",
+           title="Robustness: nominal designs on perturbed plants")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_path(res: DesignResult, path: Path) -> None:
+    errs = res.diagnostics["path_errors"]
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4))
+    for name in ("computed_torque", "invariant"):
+        s = errs[name]["_series"]
+        ax[0].semilogy(s["t"], np.maximum(s["controlled"], 1e-18), label=METHOD_LABEL[name])
+        ax[1].plot(s["t"], s["true_endpoint"] * 1e3, label=METHOD_LABEL[name])
+    ax[0].set(xlabel="t [s]", ylabel="|y - P(p(t))| [m]", title="Controlled point: distance from P(p(t))")
+    ax[1].set(xlabel="t [s]", ylabel="distance from the arc [mm]", title="True endpoint: deviation from the arc")
+    for a in ax:
+        a.legend()
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+FIGURES = {
+    "natural_motion.png": _fig_natural,
+    "parameter.png": _fig_parameter,
+    "torques.png": _fig_torques,
+    "residual.png": _fig_residual,
+    "robustness.png": _fig_robustness,
+    "path_error.png": _fig_path,
+}
+
+
+def _table(rows: list[list], head: list[str]) -> str:
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def report_markdown(res: DesignResult) -> str:
+    s = res.summary
+    nf, mv, zd = s["natural_frequency_hz"], s["move"], s["zero_dynamics"]
+    rows = []
+    for m, v in s["residual"].items():
+        rows.append([METHOD_LABEL.get(m, m), f"{v['duration_s']:.4f}", f"{v['peak_beam_deflection_m']:.3e}",
+                     f"{v['peak_torque_ripple_nm']:.3e}", f"{v['max_torque_nm']:.4f}", f"{v['max_abs_delta_p_rad']:.3e}",
+                     f"{s['largest_torque_step_nm'][m]:.3e}"])
+    scales = sorted({r["stiffness_scale"] for r in s["robustness"]})
+    methods = list(dict.fromkeys(r["method"] for r in s["robustness"]))
+    rob = []
+    for m in methods:
+        row = [METHOD_LABEL.get(m, m)]
+        for k in scales:
+            v = [r["peak_beam_deflection_m"] for r in s["robustness"] if r["method"] == m and r["stiffness_scale"] == k]
+            row.append(f"{v[0]:.2e}" if v else "")
+        rob.append(row)
+    pe = s["path_error"]
+    harm = _table([[h["k"], f"{h['frequency_hz']:.4f}", h["periods"], h["basis"],
+                    f"{max(abs(a) for a in h['amplitudes']):.4e}"] for h in s["harmonics"]],
+                  ["k", "f [Hz]", "periods", "basis", "max |A| [rad/s²]"])
+    return f"""# invctl design report: {s['preset']}
+
+Generated by invctl {s['generator']['version']}. Figures are in this folder; numbers are in `design.json`.
+
+## Natural motion (paper sec. 2.3, 3.3.1)
+A {res.diagnostics['natural_move_s']:g} s move with the quintic `w_A` only, then hold; the residual vibration of the modal
+coordinates gives, by Welch PSD with parabolic peak interpolation, **f_N = {nf['psd']:.5f} Hz**. The eigenfrequency of the
+zero dynamics linearized at the end configuration is {nf['eigen']:.5f} Hz (relative difference {nf['relative_difference']:.2e}).
+
+![natural motion](natural_motion.png)
+
+## Zero dynamics and the controlled point
+Controlled point `y = R_rigid + lambda * elastic`, lambda = {zd['output_lambda']:g}. Largest real part of the zero dynamics'
+eigenvalues along the path: {zd['max_real_part_along_path']:.4g} 1/s (stable). The zero dynamics stay stable up to
+lambda = {zd['lambda_stability_limit']:.3f}; above it (towards the true endpoint, lambda = 1) they are unstable and the tool refuses the choice.
+Zero-dynamics frequencies at the end: {', '.join(f'{f:.2f}' for f in zd['frequencies_hz_at_end'])} Hz.
+
+| method | controlled point max error [m] | true endpoint max deviation from arc [m] | at start [m] | at end [m] |
+|---|---|---|---|---|
+""" + "\n".join(
+        f"| {METHOD_LABEL.get(m, m)} | {v['controlled_point_max_error_m']:.2e} | {v['true_endpoint_max_deviation_m']:.3e} | "
+        f"{v['true_endpoint_start_deviation_m']:.3e} | {v['true_endpoint_end_deviation_m']:.3e} |" for m, v in pe.items()
+    ) + f"""
+
+The true endpoint's deviation is the static gravity sag plus the dynamic deflection; `path.compensate_static_sag = true`
+shifts the controlled path so that the true endpoint rests on the arc at both ends (static sag compensated here: {mv['static_sag_compensated']}).
+
+![path error](path_error.png)
+
+## Move and invariant control
+Arc of {math.degrees(mv['arc_rad']):.1f} deg at radius {mv['radius_m']:.4f} m, move time T = {mv['duration_s']:.5f} s
+(= {s['config']['move']['periods']}/f_N), integration step {mv['dt_s']:.3e} s aligned with every harmonic period boundary.
+
+{harm}
+
+Invariance: |p(T) - p_A(T)| = {s['invariance_error']['p_end']:.2e} rad, |pdot(T) - pdot_A(T)| = {s['invariance_error']['pdot_end']:.2e} rad/s.
+The paper's Table 1 lists 24 amplitudes for k = 2.5, but 16 periods of f_N hold 40 periods of 2.5 f_N: invctl uses the
+consistent count (one amplitude per full period of each harmonic).
+
+![parameter](parameter.png)
+
+Optimizer ({s['optimizer']['objective']}): {s['optimizer']['simulations']} simulations, {s['optimizer']['wall_s']:.2f} s, end-of-move
+residual {s['optimizer']['initial_residual']:.3e} -> {s['optimizer']['final_residual']:.3e}.
+
+![torques](torques.png)
+
+## Residual vibration: invariant control against computed torque and input shaping
+Attenuation over computed torque: **{s['attenuation_db']:.1f} dB**; torque change during the move {100 * s['torque_change_ratio']:.2f} % of the
+computed-torque peak (paper: within 5 %).
+
+{_table(rows, ['method', 'duration [s]', 'peak residual deflection [m]', 'peak torque ripple [N m]', 'max torque [N m]', 'max |Δp| [rad]', 'largest torque step per ms [N m]'])}
+
+Residual figures are over the {s['config']['move']['hold_s']:g} s after each method's arrival, relative to the static deflection at the end.
+
+![residual](residual.png)
+
+## Robustness
+The same designs on plants whose link stiffness is scaled (the design keeps the nominal model; the controlled point
+follows the designed p(t) exactly, the perturbed plant's zero dynamics respond). Peak residual deflection [m]:
+
+{_table(rob, ['method'] + [f'k x {k:g}' for k in scales])}
+
+Note: the exact linearizing law built on the nominal model and applied to a plant with a different stiffness is
+unstable (closed-loop eigenvalues with positive real parts already at 1 % stiffness error), because it feeds the
+measured modal coordinates back through the model's elastic forces.
+
+![robustness](robustness.png)
+"""
+
+
+def write_design(res: DesignResult, out: Path) -> None:
+    """Write design.json, report.md and the figures into the (new, empty) directory ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "design.json").write_text(json.dumps(res.to_json(), indent=2, allow_nan=False) + "\n")
+    for name, fn in FIGURES.items():
+        fn(res, out / name)
+    (out / "report.md").write_text(report_markdown(res))
