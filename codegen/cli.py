@@ -66,11 +66,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from .config import ConfigError
     from .design import DesignError
+    from .zero_dynamics import UnstableZeroDynamics
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, DesignError) as e:
+    except (ConfigError, DesignError, UnstableZeroDynamics) as e:
         print(f"invctl: error: {e}", file=sys.stderr)
         return 2
 

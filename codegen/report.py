@@ -64,8 +64,8 @@ def _fig_torques(res: DesignResult, path: Path) -> None:
         ax[0, j].set(ylabel=f"u{j + 1} [N m]", title=f"Torque u{j + 1} (paper Fig. {6 + j})")
         ax[0, j].legend()
         ax[1, j].plot(ct.t, inv.u[:, j] - ct.u[:, j], color="r", label="invariant - computed torque")
-        ax[1, j].plot(ct.t, ct.u[:, j] - res.problem.nominal.u_end[j] * (ct.t > ct.duration), color="b", lw=0.8,
-                      label="computed torque: residual after the move")
+        after = np.where(ct.t > ct.duration, ct.u[:, j] - res.problem.nominal.u_end[j], np.nan)
+        ax[1, j].plot(ct.t, after, color="b", lw=0.8, label="computed torque: residual after the move")
         ax[1, j].set(xlabel="t [s]", ylabel=f"Δu{j + 1} [N m]")
         ax[1, j].legend(fontsize=8)
         for a in ax[:, j]:

@@ -1,0 +1,61 @@
+"""The done-when figures of issue 2 on the default preset, and the CLI output."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+
+def test_design_meets_targets(design_result):
+    s = design_result.summary
+    nf = s["natural_frequency_hz"]
+    assert 4.25 <= nf["psd"] <= 4.33 and 4.25 <= nf["eigen"] <= 4.33
+    assert nf["relative_difference"] < 0.01
+    assert s["attenuation_db"] >= 40
+    assert s["torque_change_ratio"] <= 0.05
+    assert s["invariance_error"]["p_end"] < 1e-9 and s["invariance_error"]["pdot_end"] < 1e-9
+    counts = [h["periods"] for h in s["harmonics"]]
+    assert counts == [16, 8, 40]
+    for m in ("computed_torque", "invariant", "zv", "zvd"):
+        assert set(s["residual"][m]) >= {"peak_beam_deflection_m", "peak_torque_ripple_nm", "max_torque_nm", "duration_s"}
+    # shaped moves are longer by the shaper's duration
+    f = nf["psd"]
+    assert abs(s["residual"]["zvd"]["duration_s"] - s["move"]["duration_s"] - 1 / f) < 1e-3
+    scales = {(r["stiffness_scale"], r["method"]) for r in s["robustness"]}
+    assert {(k, "invariant") for k in (0.8, 0.9, 1.1, 1.2)} <= scales
+    assert s["optimizer"]["simulations"] > 0 and s["optimizer"]["wall_s"] > 0
+
+
+def test_smooth_basis_has_smaller_torque_steps(preset):
+    from dataclasses import replace
+    from codegen.design import design
+    cfg = replace(preset, harmonics=replace(preset.harmonics, basis="smooth"),
+                  evaluation=replace(preset.evaluation, stiffness_scales=(), shapers=()))
+    r = design(cfg)
+    assert r.summary["attenuation_db"] >= 40
+    assert r.summary["invariance_error"]["p_end"] < 1e-9
+    # the smooth basis is zero at period ends: no torque jump at t = 0+
+    inv = r.run("invariant")
+    assert abs(inv.u[1, 0] - inv.u[0, 0]) < 0.05
+
+
+def test_cli_design_writes_all_outputs(tmp_path):
+    out = tmp_path / "d"
+    proc = subprocess.run([sys.executable, "-m", "codegen.cli", "design", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "natural motion" in proc.stderr            # progress shown
+    data = json.loads((out / "design.json").read_text())
+    for key in ("natural_frequency_hz", "move", "harmonics", "invariance_error", "residual", "attenuation_db",
+                "torque_change_ratio", "robustness", "optimizer"):
+        assert key in data
+    report = (out / "report.md").read_text()
+    for fig in ("natural_motion.png", "parameter.png", "torques.png", "residual.png", "robustness.png"):
+        assert f"]({fig})" in report
+        assert (out / fig).stat().st_size > 10_000
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_cli_help():
+    proc = subprocess.run([sys.executable, "-m", "codegen.cli", "design", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "--preset" in proc.stdout

@@ -1,0 +1,114 @@
+"""Model checks of issue 2: SPD mass matrix, energy conservation, rigid limit, cantilever frequencies."""
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from codegen.beam_modes import cantilever_beta, modal_integrals
+from codegen.params import ArmParams, LinkParams
+from codegen.path import ArcPath
+from codegen.sim import MODE_ZERO_U, Run, simulate
+from codegen.trajectory import Quintic, Reference
+
+
+def test_cantilever_roots():
+    assert np.allclose(cantilever_beta(3), [1.8751, 4.6941, 7.8548], atol=1e-4)
+
+
+def test_shapes_orthonormal():
+    m = modal_integrals(3)
+    assert np.allclose(m.mass, np.eye(3), atol=1e-10)
+    assert np.allclose(np.diag(m.stiff), np.array(m.beta) ** 4, rtol=1e-9)
+
+
+def test_mass_matrix_spd_over_workspace(model, arm):
+    rng = np.random.default_rng(1)
+    p = arm.vector()
+    for _ in range(300):
+        q = np.concatenate([rng.uniform(-math.pi, math.pi, 2), rng.normal(0, 0.02, 6)])
+        M = model.mass(q, p)
+        assert np.allclose(M, M.T, rtol=0, atol=1e-12 * np.abs(M).max())
+        assert np.linalg.eigvalsh(M).min() > 0
+
+
+def test_energy_conserved_without_damping_and_inputs(model, arm):
+    und = replace(arm, link1=replace(arm.link1, damping_ratio=(0.0,) * 3), link2=replace(arm.link2, damping_ratio=(0.0,) * 3))
+    p = und.vector()
+    # first modes deflected; the stiff third modes start at rest (RK4's (w h)^6 dissipation
+    # acts on them, so they should hold little of the energy)
+    q0 = np.array([-0.8, 0.2, 0.01, -0.0005, 0.0, 0.006, 0.0, 0.0])
+    qd0 = np.array([0.5, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    dummy = Reference(Quintic(1.0, 1.0))
+    run = Run(p, p, ArcPath(0.9, 0.0, 1.0), dummy, np.concatenate([q0, qd0]), mode=MODE_ZERO_U)
+    dt = 6.25e-6
+    res = simulate(model, [run], dt, int(5.0 / dt), decimate=16000)
+    E = np.array([model.energy(x[:8], x[8:], p) for x in res.x[0]])
+    E0 = E[0]
+    scale = max(abs(E0), abs(0.5 * qd0 @ model.mass(q0, p) @ qd0))
+    assert np.max(np.abs(E - E0)) / scale < 1e-7
+    assert np.ptp(res.x[0, :, 0]) > 0.5   # it really moved
+
+
+def _rigid_double_pendulum(q, qd, a: ArmParams):
+    """Independent rigid model: uniform rods, point masses, absolute angles."""
+    l1, l2 = a.link1.length_m, a.link2.length_m
+    m1, m2 = a.link1.mass_kg, a.link2.mass_kg
+    ma, mp, g = a.elbow_mass_kg, a.payload_mass_kg, a.gravity_mps2
+    Jb, Ja, Jp = a.base_rotor_inertia_kgm2, a.elbow_inertia_kgm2, a.payload_inertia_kgm2
+    p1, p2 = q
+    c = math.cos(p2 - p1)
+    s = math.sin(p2 - p1)
+    M11 = m1 * l1**2 / 3 + (m2 + ma + mp) * l1**2 + Jb
+    M22 = m2 * l2**2 / 3 + mp * l2**2 + Ja + Jp
+    M12 = (m2 * l2 / 2 + mp * l2) * l1 * c
+    M = np.array([[M11, M12], [M12, M22]])
+    h = (m2 * l2 / 2 + mp * l2) * l1 * s
+    cor = np.array([h * qd[1] ** 2, -h * qd[0] ** 2])
+    grav = -g * np.array([(m1 * l1 / 2 + (m2 + ma + mp) * l1) * math.cos(p1), (m2 * l2 / 2 + mp * l2) * math.cos(p2)])
+    return M, cor + grav
+
+
+def test_stiff_limit_matches_rigid_double_pendulum(model, arm):
+    stiff = arm.scaled(stiffness=1e8)
+    p = stiff.vector()
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        qa = rng.uniform(-math.pi, math.pi, 2)
+        qda = rng.normal(0, 2, 2)
+        q = np.concatenate([qa, np.zeros(6)])
+        qd = np.concatenate([qda, np.zeros(6)])
+        M, F = model.mass(q, p), model.forces(q, qd, p)
+        Mr, Fr = _rigid_double_pendulum(qa, qda, stiff)
+        assert np.allclose(M[:2, :2], Mr, rtol=1e-12, atol=1e-12)
+        assert np.allclose(F[:2], Fr, rtol=1e-10, atol=1e-10)
+    # and in motion: joint accelerations of the stiff arm (modes statically condensed) approach the rigid ones
+    q = np.array([0.3, 1.2] + [0.0] * 6)
+    qd = np.array([0.4, -0.3] + [0.0] * 6)
+    M, F = model.mass(q, p), model.forces(q, qd, p)
+    Mr, Fr = _rigid_double_pendulum(q[:2], qd[:2], stiff)
+    qdd_rigid = np.linalg.solve(Mr, Fr)
+    # with delta = 0 and a rigid constraint on the modes: solve the joint rows with zero modal acceleration
+    qdd_joint = np.linalg.solve(M[:2, :2], F[:2])
+    assert np.allclose(qdd_joint, qdd_rigid, rtol=1e-10)
+
+
+def test_single_cantilever_frequencies(model):
+    # link 1 alone: no tip masses, a vanishing link 2, no gravity; joints clamped
+    a = ArmParams(LinkParams(0.7, 0.9, 50.0, (0.0,) * 3), LinkParams(1e-3, 1e-9, 1e-3, (0.0,) * 3),
+                  elbow_mass_kg=0.0, elbow_inertia_kgm2=0.0, base_rotor_inertia_kgm2=0.0,
+                  payload_mass_kg=0.0, payload_inertia_kgm2=0.0, gravity_mps2=0.0)
+    p = a.vector()
+    q = np.zeros(8)
+    from codegen.statics import force_jacobians
+    K, _ = force_jacobians(model, q, np.zeros(8), p)
+    M = model.mass(q, p)
+    z = slice(2, 5)
+    w2 = np.sort(np.linalg.eigvals(np.linalg.solve(M[z, z], -K[z, z])).real)
+    beta = (w2 * a.link1.mass_kg * a.link1.length_m**3 / a.link1.EI_Nm2) ** 0.25
+    assert np.allclose(beta, [1.8751, 4.6941, 7.8548], atol=2e-4)
+
+
+def test_derivation_is_cached(model):
+    from codegen.model import _symbolic_path
+    assert _symbolic_path(3, 3).exists()
