@@ -1,0 +1,325 @@
+"""Build C from Python: cached cffi modules, sanitizer runs, Cortex-M4 cross builds.
+
+* ``build_module``: cffi API-mode extension, named ``_ivc_<hash>`` after all
+  inputs (sources, cdef, flags, compiler), cached under ``$INVCTL_CACHE_DIR``
+  (default ``~/.cache/invctl/cffi``) and reused.  Strict flags; ``-fno-wrapv``
+  comes after CPython's ``-fwrapv`` so signed overflow stays undefined and
+  UBSan can see it.
+* ``run_sanitized``: an ASan extension can only be loaded in a process that
+  has libasan first in its link map, so sanitized modules run in a child
+  Python with ``LD_PRELOAD=libasan.so``; its stderr is scanned for reports.
+* ``cross_compile_cortex_m4`` / ``check_no_float``: object sizes and the
+  undefined symbols of an arm-none-eabi build, and a check that no
+  soft-float helper is referenced.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.machinery
+import importlib.util
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+STRICT_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fno-wrapv", "-O2")
+SANITIZE_FLAGS = ("-fsanitize=undefined,address", "-fno-sanitize-recover=undefined",
+                  "-fno-omit-frame-pointer", "-g")
+# cffi's own wrapper code is not -pedantic clean (function/object pointer
+# casts), so the user sources are compiled strictly on their own first and the
+# wrapper translation unit gets the same flags minus -pedantic.
+_WRAPPER_RELAX = ("-pedantic",)
+
+Sources = Mapping[str, str] | Sequence[str | os.PathLike]
+
+
+class BuildError(RuntimeError):
+    """A C compile or link step failed."""
+
+
+class SanitizerError(RuntimeError):
+    """A sanitized child process reported undefined behaviour or a memory error."""
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("INVCTL_CACHE_DIR", Path.home() / ".cache" / "invctl" / "cffi"))
+
+
+def _read_sources(sources: Sources) -> dict[str, str]:
+    if isinstance(sources, Mapping):
+        return {str(k): str(v) for k, v in sources.items()}
+    out: dict[str, str] = {}
+    for p in sources:
+        p = Path(p)
+        if p.name in out:
+            raise ValueError(f"duplicate source file name {p.name}")
+        out[p.name] = p.read_text()
+    return out
+
+
+def _check_cdef(cdef: str) -> None:
+    for line in cdef.splitlines():
+        if line.lstrip().startswith("#"):
+            raise ValueError(f"cdef must not contain preprocessor lines, got: {line.strip()!r}")
+
+
+@dataclass(frozen=True)
+class BuiltModule:
+    """A compiled (not necessarily loaded) cffi extension."""
+
+    name: str
+    path: Path
+    sanitize: bool
+
+
+def _cc_version() -> str:
+    try:
+        return subprocess.run(["gcc", "--version"], capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _without_preload() -> dict[str, str]:
+    env = dict(os.environ)
+    env.pop("LD_PRELOAD", None)  # compilers must not run under a preloaded ASan
+    return env
+
+
+def _strict_check(files: dict[str, str], build_dir: Path, cflags: list[str], include_dirs: list[str]) -> None:
+    """Compile every .c file with the full strict flag set (warnings are errors)."""
+    for name in files:
+        if not name.endswith(".c"):
+            continue
+        cmd = ["gcc", *cflags, *[f"-I{d}" for d in [str(build_dir), *include_dirs]],
+               "-c", str(build_dir / name), "-o", os.devnull]
+        res = subprocess.run(cmd, capture_output=True, text=True, env=_without_preload())
+        if res.returncode != 0:
+            raise BuildError(f"strict compile of {name} failed:\n{' '.join(cmd)}\n{res.stderr}")
+
+
+def compile_module(sources: Sources, cdef: str, include_dirs: Sequence[str | os.PathLike] = (),
+                   extra_cflags: Sequence[str] = (), sanitize: bool = False,
+                   preamble: str | None = None) -> BuiltModule:
+    """Compile (or find in the cache) a cffi API-mode module without loading it.
+
+    sources: file name -> text, or paths; ``.h`` files are written next to the
+    ``.c`` files (so ``#include "x.h"`` works) and, unless ``preamble`` is
+    given, all ``.h`` files are included in the wrapper in the given order.
+    """
+    import cffi
+
+    _check_cdef(cdef)
+    files = _read_sources(sources)
+    incs = [str(Path(d).resolve()) for d in include_dirs]
+    inc_texts = []
+    for d in incs:  # headers from include dirs take part in the hash too
+        for h in sorted(Path(d).glob("*.h")):
+            inc_texts.append(f"{h.name}\0{h.read_text()}")
+    cflags = [*STRICT_CFLAGS, *extra_cflags, *(SANITIZE_FLAGS if sanitize else ())]
+    if preamble is None:
+        preamble = "\n".join(f'#include "{n}"' for n in files if n.endswith(".h"))
+    h = hashlib.sha256()
+    for part in [cdef, preamble, *cflags, *inc_texts, sys.version, cffi.__version__, _cc_version(),
+                 *(f"{k}\0{v}" for k, v in sorted(files.items()))]:
+        h.update(part.encode())
+        h.update(b"\1")
+    name = "_ivc_" + h.hexdigest()[:20]
+    final = cache_dir() / name
+    found = sorted(final.glob(f"{name}*.so")) if final.is_dir() else []
+    if found:
+        return BuiltModule(name, found[0], sanitize)
+
+    cache_dir().mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=name + ".", dir=cache_dir()))
+    try:
+        for fname, text in files.items():
+            (tmp / fname).write_text(text)
+        _strict_check(files, tmp, cflags, incs)
+        ffi = cffi.FFI()
+        ffi.cdef(cdef)
+        ffi.set_source(
+            name, preamble,
+            sources=[str(tmp / n) for n in files if n.endswith(".c")],
+            include_dirs=[str(tmp), *incs],
+            extra_compile_args=[f for f in cflags if f not in _WRAPPER_RELAX],
+            extra_link_args=list(SANITIZE_FLAGS if sanitize else ()),
+        )
+        saved = os.environ.pop("LD_PRELOAD", None)
+        try:
+            so = ffi.compile(tmpdir=str(tmp), verbose=False)
+        except Exception as exc:  # distutils raises several types
+            raise BuildError(f"cffi build of {name} failed: {exc}") from exc
+        finally:
+            if saved is not None:
+                os.environ["LD_PRELOAD"] = saved
+        try:
+            tmp.rename(final)
+        except OSError:  # another process won the race; use its build
+            shutil.rmtree(tmp, ignore_errors=True)
+        found = sorted(final.glob(f"{name}*.so"))
+        if not found:
+            raise BuildError(f"no shared object produced for {name} ({so})")
+        return BuiltModule(name, found[0], sanitize)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def load_module(built: BuiltModule) -> tuple[Any, Any]:
+    """Import a built module; returns (ffi, lib)."""
+    if built.sanitize and "libasan" not in os.environ.get("LD_PRELOAD", ""):
+        raise RuntimeError("an ASan-instrumented module can only be loaded in a process started with "
+                           "LD_PRELOAD=libasan.so; use codegen.cbuild.run_sanitized")
+    if built.name in sys.modules:
+        mod = sys.modules[built.name]
+    else:
+        loader = importlib.machinery.ExtensionFileLoader(built.name, str(built.path))
+        spec = importlib.util.spec_from_file_location(built.name, str(built.path), loader=loader)
+        assert spec is not None
+        mod = importlib.util.module_from_spec(spec)
+        loader.exec_module(mod)
+        sys.modules[built.name] = mod
+    return mod.ffi, mod.lib
+
+
+def build_module(sources: Sources, cdef: str, include_dirs: Sequence[str | os.PathLike] = (),
+                 extra_cflags: Sequence[str] = (), sanitize: bool = False,
+                 preamble: str | None = None) -> tuple[Any, Any]:
+    """Compile (cached) and load a cffi module; returns (ffi, lib).
+
+    With sanitize=True this only works inside run_sanitized's child process.
+    """
+    return load_module(compile_module(sources, cdef, include_dirs, extra_cflags, sanitize, preamble))
+
+
+# ------------------------------------------------------------------ sanitizers
+
+_SAN_PATTERNS = ("runtime error:", "ERROR: AddressSanitizer", "ERROR: LeakSanitizer",
+                 "UndefinedBehaviorSanitizer")
+
+
+def asan_runtime() -> str:
+    path = subprocess.run(["gcc", "-print-file-name=libasan.so"], capture_output=True, text=True,
+                          check=True).stdout.strip()
+    if not os.path.isabs(path) or not os.path.exists(path):
+        raise BuildError("gcc has no libasan.so (install libasan / gcc with sanitizers)")
+    return os.path.realpath(path)
+
+
+def run_sanitized(script: str, *, cwd: str | os.PathLike | None = None, timeout: float = 600,
+                  env: Mapping[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """Run ``python -c script`` with ASan preloaded; raise SanitizerError on a report.
+
+    The script typically calls ``build_module(..., sanitize=True)`` (a cache
+    hit if the parent compiled it with compile_module first) and exercises the
+    library.  A non-zero exit also raises (UBSan aborts on the first error
+    because of -fno-sanitize-recover).
+    """
+    child_env = dict(os.environ)
+    child_env.update(env or {})
+    child_env["LD_PRELOAD"] = asan_runtime()
+    child_env["ASAN_OPTIONS"] = "detect_leaks=0:abort_on_error=0"
+    child_env["UBSAN_OPTIONS"] = "print_stacktrace=1:halt_on_error=1"
+    root = str(Path(__file__).resolve().parent.parent)
+    child_env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [child_env.get("PYTHONPATH")])])
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         cwd=cwd, env=child_env, timeout=timeout)
+    if any(p in res.stderr for p in _SAN_PATTERNS):
+        raise SanitizerError(f"sanitizer report:\n{res.stderr[-6000:]}")
+    if res.returncode != 0:
+        raise SanitizerError(f"sanitized child exited with {res.returncode}:\n{res.stderr[-6000:]}")
+    return res
+
+
+# ------------------------------------------------------------------- Cortex-M4
+
+CORTEX_M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=soft", "-O2", "-std=c99",
+                   "-Wall", "-Wextra", "-Werror", "-pedantic")
+
+# Soft-float / libm symbols whose presence means floating point leaked in.
+_FLOAT_SYMBOL = re.compile(
+    r"^(?:__aeabi_(?:[fd]\w+|u?[il]2[fd]|u?l2[fd]|c[fd]\w+)"  # AEABI float/double helpers
+    r"|__\w*(?:sf|df|tf)\d?"                                  # libgcc: __addsf3, __floatsidf, ...
+    r"|(?:sin|cos|tan|asin|acos|atan|atan2|sqrt|exp|log|pow|fabs|floor|ceil|fmod|hypot)[fl]?)$")
+
+
+@dataclass(frozen=True)
+class CrossBuild:
+    text: int
+    data: int
+    bss: int
+    undefined_symbols: tuple[str, ...]
+    per_object: dict[str, tuple[int, int, int]]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"text": self.text, "data": self.data, "bss": self.bss,
+                "undefined_symbols": list(self.undefined_symbols)}
+
+
+def _arm_tool(name: str) -> str:
+    path = shutil.which(name)
+    if path is None:
+        raise BuildError(f"{name} not found: install the cross toolchain with "
+                         "'apt-get install gcc-arm-none-eabi'")
+    return path
+
+
+def cross_compile_cortex_m4(sources: Sources, include_dirs: Sequence[str | os.PathLike] = (),
+                            extra_cflags: Sequence[str] = ()) -> CrossBuild:
+    """Compile each .c with arm-none-eabi-gcc for Cortex-M4 (soft float ABI), -c only.
+
+    Returns summed text/data/bss (arm-none-eabi-size) and the sorted union of
+    undefined symbols (arm-none-eabi-nm -u), which are what a link would need.
+    """
+    gcc, size, nm = (_arm_tool("arm-none-eabi-" + t) for t in ("gcc", "size", "nm"))
+    files = _read_sources(sources)
+    with tempfile.TemporaryDirectory(prefix="ivc_m4_") as tmp:
+        tmpd = Path(tmp)
+        for fname, text in files.items():
+            (tmpd / fname).write_text(text)
+        per_object: dict[str, tuple[int, int, int]] = {}
+        undefined: set[str] = set()
+        defined: set[str] = set()
+        for fname in files:
+            if not fname.endswith(".c"):
+                continue
+            obj = tmpd / (fname[:-2] + ".o")
+            cmd = [gcc, *CORTEX_M4_FLAGS, *extra_cflags,
+                   *[f"-I{d}" for d in [str(tmpd), *map(str, include_dirs)]], "-c", str(tmpd / fname), "-o", str(obj)]
+            res = subprocess.run(cmd, capture_output=True, text=True)
+            if res.returncode != 0:
+                raise BuildError(f"arm-none-eabi-gcc failed on {fname}:\n{res.stderr}")
+            out = subprocess.run([size, str(obj)], capture_output=True, text=True, check=True).stdout
+            t, d, b = (int(v) for v in out.splitlines()[1].split()[:3])
+            per_object[fname] = (t, d, b)
+            syms = subprocess.run([nm, str(obj)], capture_output=True, text=True, check=True).stdout
+            for line in syms.splitlines():
+                parts = line.split()
+                if len(parts) == 2 and parts[0] == "U":
+                    undefined.add(parts[1])
+                elif len(parts) == 3:
+                    defined.add(parts[2])
+        return CrossBuild(
+            text=sum(v[0] for v in per_object.values()),
+            data=sum(v[1] for v in per_object.values()),
+            bss=sum(v[2] for v in per_object.values()),
+            undefined_symbols=tuple(sorted(undefined - defined)),
+            per_object=per_object,
+        )
+
+
+def float_symbols(symbols: Sequence[str]) -> list[str]:
+    return [s for s in symbols if _FLOAT_SYMBOL.match(s)]
+
+
+def check_no_float(build: CrossBuild) -> None:
+    """Raise if the cross build references any floating-point helper or libm function."""
+    bad = float_symbols(build.undefined_symbols)
+    if bad:
+        raise BuildError(f"floating-point symbols referenced: {', '.join(bad)}")
