@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import fx_harness
+from tests import fx_harness
 from codegen.cbuild import run_sanitized
 from codegen.fixedpoint import fxmodel as fm
 
@@ -157,12 +157,12 @@ def test_ubsan_asan_clean_over_edge_grid():
     fx_harness.compile_harness(sanitize=True)
     script = """
 import itertools, sys
-sys.path.insert(0, 'tests')
+
 import numpy as np
-import fx_harness
+from tests import fx_harness
 from codegen.cbuild import load_module
 ffi, lib = load_module(fx_harness.compile_harness(sanitize=True))
-from test_fx_primitives import EDGE, FORMATS, RESULT_FORMATS
+from tests.test_fx_primitives import EDGE, FORMATS, RESULT_FORMATS
 a, b = zip(*itertools.product(EDGE, EDGE))
 a = np.array(a); b = np.array(b)
 n = 0
