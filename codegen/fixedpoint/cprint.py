@@ -1,0 +1,144 @@
+"""C printers for a Program: fixed point (ivc_* primitives) and float32.
+
+Both return a PrintedProgram: the body lines of a C function (declarations
+of const locals, one per live value, in program order), op counts by kind,
+and per-value format notes the generator can put into C comments.  The
+function signature is the template's business; the printers only need to
+know how to read input i and write output j (``input_expr`` /
+``output_stmt``).
+"""
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .ir import Program
+from .ranges import Formats
+
+
+@dataclass
+class PrintedProgram:
+    lines: list[str]
+    op_counts: Counter
+    inputs: list[tuple[str, str]] = field(default_factory=list)   # (name, format description)
+    outputs: list[tuple[str, str]] = field(default_factory=list)
+    format_notes: list[str] = field(default_factory=list)
+
+    def op_count_summary(self) -> str:
+        return ", ".join(f"{k}={v}" for k, v in sorted(self.op_counts.items()))
+
+
+def _var(prog: Program, vid: int) -> str:
+    return f"a{vid}" if prog.ops[vid].kind == "angle" else f"t{vid}"
+
+
+def _default_in(name: str, index: int) -> str:
+    return f"in[{index}]"
+
+
+def _default_out(name: str, index: int, value: str) -> str:
+    return f"out[{index}] = {value};"
+
+
+def print_fixed(prog: Program, fmt: Formats, *, flags: str = "flags",
+                input_expr: Callable[[str, int], str] = _default_in,
+                output_stmt: Callable[[str, int, str], str] = _default_out,
+                comments: bool = True) -> PrintedProgram:
+    """Fixed-point body; ``flags`` is the C expression of the ``uint32_t *`` flag accumulator."""
+    live = prog.live()
+    in_index = {vid: j for j, vid in enumerate(prog.inputs.values())}
+    lines: list[str] = []
+    counts: Counter = Counter()
+    notes: list[str] = []
+    for i, op in enumerate(prog.ops):
+        if not live[i]:
+            continue
+        info = fmt.info[i]
+        v = _var(prog, i)
+        args = [_var(prog, a) for a in op.args]
+        qa = [fmt.info[a].q for a in op.args]
+        k = op.kind
+        counts[k] += 1
+        if k == "input":
+            rhs = input_expr(op.param, in_index[i])
+        elif k == "const":
+            rhs = f"{info.const_int}"
+        elif k in ("add", "sub", "mul", "div"):
+            rhs = f"ivc_{k}_q({args[0]}, {qa[0]}, {args[1]}, {qa[1]}, {info.q}, {flags})"
+        elif k == "neg":
+            rhs = f"ivc_neg_q({args[0]}, {qa[0]}, {info.q}, {flags})"
+        elif k == "mulp2":  # x * 2^k is x reinterpreted in Q(qa - k), then rescaled
+            rhs = f"ivc_rescale_q({args[0]}, {qa[0] - op.param}, {info.q}, {flags})"
+        elif k == "rescale":
+            rhs = f"ivc_rescale_q({args[0]}, {qa[0]}, {info.q}, {flags})"
+        elif k == "angle":
+            rhs = f"ivc_rad_to_ba({args[0]}, {qa[0]})"
+        elif k in ("sin", "cos"):
+            rhs = f"ivc_{k}_ba({args[0]})"
+        else:
+            raise ValueError(k)
+        ctype = "uint32_t" if k == "angle" else "int32_t"
+        note = info.describe() if k != "const" else f"{float(op.param):.10g} in Q{info.q}"
+        line = f"const {ctype} {v} = {rhs};"
+        lines.append(f"{line} /* {note} */" if comments else line)
+        notes.append(f"{v}: {k} {note}")
+    for j, (name, vid) in enumerate(prog.outputs.items()):
+        lines.append(output_stmt(name, j, _var(prog, vid)))
+    return PrintedProgram(
+        lines=lines, op_counts=counts, format_notes=notes,
+        inputs=[(n, fmt.info[vid].describe()) for n, vid in prog.inputs.items()],
+        outputs=[(n, fmt.info[vid].describe()) for n, vid in prog.outputs.items()],
+    )
+
+
+def float_literal(x: float) -> str:
+    """Shortest text that reads back as the same float32, with an f suffix."""
+    f = np.float32(x)
+    for digits in range(6, 10):
+        text = f"{float(f):.{digits}g}"
+        if np.float32(float(text)) == f:
+            break
+    if "e" not in text and "." not in text and "inf" not in text:
+        text += ".0"
+    return text + "f"
+
+
+def print_float(prog: Program, *, input_expr: Callable[[str, int], str] = _default_in,
+                output_stmt: Callable[[str, int, str], str] = _default_out) -> PrintedProgram:
+    """float32 body of the same program (needs <math.h> for sinf/cosf)."""
+    live = prog.live()
+    in_index = {vid: j for j, vid in enumerate(prog.inputs.values())}
+    lines: list[str] = []
+    counts: Counter = Counter()
+    sym = {"add": "+", "sub": "-", "mul": "*", "div": "/"}
+    for i, op in enumerate(prog.ops):
+        if not live[i]:
+            continue
+        k = op.kind
+        counts[k] += 1
+        a = [f"t{x}" for x in op.args]
+        if k == "input":
+            rhs = input_expr(op.param, in_index[i])
+        elif k == "const":
+            rhs = float_literal(float(op.param))
+        elif k in sym:
+            rhs = f"{a[0]} {sym[k]} {a[1]}"
+        elif k == "neg":
+            rhs = f"-{a[0]}"
+        elif k == "mulp2":
+            rhs = f"{a[0]} * {float_literal(2.0 ** op.param)}"
+        elif k in ("angle", "rescale"):
+            rhs = a[0]
+        elif k in ("sin", "cos"):
+            rhs = f"{k}f({a[0]})"
+        else:
+            raise ValueError(k)
+        lines.append(f"const float t{i} = {rhs};")
+    for j, (name, vid) in enumerate(prog.outputs.items()):
+        lines.append(output_stmt(name, j, f"t{vid}"))
+    return PrintedProgram(lines=lines, op_counts=counts,
+                          inputs=[(n, "float") for n in prog.inputs],
+                          outputs=[(n, "float") for n in prog.outputs])
