@@ -1,9 +1,15 @@
-import math
+import os
+import sys
+from pathlib import Path
 
-import numpy as np
-import pytest
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+# Keep test builds inside the work tree unless the caller chose a cache.
+os.environ.setdefault("INVCTL_CACHE_DIR", str(ROOT / ".invctl_cache"))
 
-from codegen.config import load_preset
+import pytest  # noqa: E402
+
+from codegen.config import load_preset  # noqa: E402
 
 
 @pytest.fixture(scope="session")
