@@ -1,0 +1,55 @@
+"""Wall time of each stage of `invctl design` on a preset (default neusser2022).
+
+    python benchmarks/bench_design.py [--preset NAME] [--cold]
+
+--cold uses an empty cache directory, so the sympy derivation and the C kernel
+build are included (what a first run on a fresh machine costs).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--preset", default="neusser2022")
+    ap.add_argument("--cold", action="store_true")
+    args = ap.parse_args()
+    if args.cold:
+        os.environ["INVCTL_CACHE_DIR"] = tempfile.mkdtemp(prefix="invctl-bench-")
+    from codegen.config import load_preset
+    from codegen.design import design
+    from codegen.model import ArmModel
+    from codegen.report import write_design
+
+    cfg = load_preset(args.preset)
+    t0 = time.perf_counter()
+    ArmModel.get(*cfg.arm_params().n_modes)
+    t_model = time.perf_counter() - t0
+    t = time.perf_counter()
+    res = design(cfg)
+    t_design = time.perf_counter() - t
+    t = time.perf_counter()
+    with tempfile.TemporaryDirectory() as d:
+        write_design(res, Path(d) / "out")
+    t_report = time.perf_counter() - t
+    total = time.perf_counter() - t0
+    print(f"preset {args.preset} ({'cold cache' if args.cold else 'warm cache'}), {os.cpu_count()} cores")
+    print(f"  model derivation + C kernel load : {t_model:7.2f} s")
+    for k, v in res.timings.items():
+        print(f"  {k:33s}: {v:7.2f} s")
+    print(f"  figures and report               : {t_report:7.2f} s")
+    print(f"  total                            : {total:7.2f} s")
+    print(f"  optimizer: {res.summary['optimizer']['simulations']} simulations; attenuation "
+          f"{res.summary['attenuation_db']:.1f} dB")
+
+
+if __name__ == "__main__":
+    main()
