@@ -1,0 +1,171 @@
+/* Controller node executable for Linux/SocketCAN.
+ *
+ * usage: ivc_node [--iface NAME] [--fd|--classic] [--period-us N] [--watchdog-ticks N]
+ *                 [--status-every N] [--max-delta N] [--timeout-s S]
+ * exit codes: 0 clean shutdown (SIGINT/SIGTERM or --timeout-s elapsed), 2 usage error,
+ *             3 CAN interface error, 4 I/O error while running. */
+#include <errno.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "ivc_can_hal.h"
+#include "ivc_node.h"
+
+#define EXIT_USAGE 2
+#define EXIT_IFACE 3
+#define EXIT_IO 4
+
+static volatile sig_atomic_t g_stop = 0;
+
+static void on_signal(int sig)
+{
+    (void)sig;
+    g_stop = 1;
+}
+
+static uint64_t now_us(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
+}
+
+static int send_cb(void *ctx, uint32_t id, const uint8_t *data, uint8_t len)
+{
+    ivc_can_frame_t f;
+    f.id = id;
+    f.len = len;
+    memcpy(f.data, data, len);
+    return ivc_can_send((ivc_can_hal_t *)ctx, &f);
+}
+
+static int parse_u32(const char *s, unsigned long max, uint32_t *out)
+{
+    char *end = NULL;
+    unsigned long v;
+    errno = 0;
+    v = strtoul(s, &end, 10);
+    if (errno != 0 || end == s || *end != '\0' || v > max) {
+        return -1;
+    }
+    *out = (uint32_t)v;
+    return 0;
+}
+
+static void usage(const char *argv0)
+{
+    fprintf(stderr, "usage: %s [--iface NAME] [--fd|--classic] [--period-us N] [--watchdog-ticks N]\n"
+                    "          [--status-every N] [--max-delta N] [--timeout-s S]\n", argv0);
+}
+
+int main(int argc, char **argv)
+{
+    const char *iface = "vcan0";
+    int fd_mode = IVC_BUS_FD;
+    uint32_t timeout_s = 0, max_delta = 2;
+    ivc_node_config_t cfg;
+    ivc_can_hal_t hal;
+    ivc_node_t node;
+    struct sigaction sa;
+    char err[256];
+    uint64_t t_end = 0;
+    int i, rc = 0;
+
+    cfg.period_us = 1000u;
+    cfg.watchdog_ticks = 20u;
+    cfg.status_every = 10u;
+    for (i = 1; i < argc; ++i) {
+        const char *a = argv[i];
+        const char *v = i + 1 < argc ? argv[i + 1] : NULL;
+        int bad = 0;
+        if (strcmp(a, "--fd") == 0) {
+            fd_mode = 1;
+            continue;
+        } else if (strcmp(a, "--classic") == 0) {
+            fd_mode = 0;
+            continue;
+        } else if (strcmp(a, "--help") == 0) {
+            usage(argv[0]);
+            return 0;
+        }
+        if (v == NULL) {
+            fprintf(stderr, "ivc_node: %s needs a value\n", a);
+            usage(argv[0]);
+            return EXIT_USAGE;
+        }
+        if (strcmp(a, "--iface") == 0) {
+            iface = v;
+        } else if (strcmp(a, "--period-us") == 0) {
+            bad = parse_u32(v, 10000000ul, &cfg.period_us) || cfg.period_us == 0u;
+        } else if (strcmp(a, "--watchdog-ticks") == 0) {
+            bad = parse_u32(v, 1000000ul, &cfg.watchdog_ticks);
+        } else if (strcmp(a, "--status-every") == 0) {
+            bad = parse_u32(v, 1000000ul, &cfg.status_every) || cfg.status_every == 0u;
+        } else if (strcmp(a, "--max-delta") == 0) {
+            bad = parse_u32(v, IVC_E2E_COUNTER_MOD - 1u, &max_delta) || max_delta == 0u;
+        } else if (strcmp(a, "--timeout-s") == 0) {
+            bad = parse_u32(v, 86400ul, &timeout_s);
+        } else {
+            fprintf(stderr, "ivc_node: unknown option %s\n", a);
+            usage(argv[0]);
+            return EXIT_USAGE;
+        }
+        if (bad) {
+            fprintf(stderr, "ivc_node: bad value '%s' for %s\n", v, a);
+            return EXIT_USAGE;
+        }
+        ++i;
+    }
+    if (fd_mode != IVC_BUS_FD) {
+        fprintf(stderr, "ivc_node: built for %s frames (layout 0x%08X) but %s requested; rebuild with the "
+                        "matching protocol\n", IVC_BUS_FD ? "CAN FD" : "classic CAN", (unsigned)IVC_BUS_LAYOUT_HASH,
+                fd_mode ? "--fd" : "--classic");
+        return EXIT_USAGE;
+    }
+    cfg.max_delta = (uint8_t)max_delta;
+
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal;
+    sigemptyset(&sa.sa_mask);
+    sa.sa_flags = 0; /* no SA_RESTART: a signal interrupts select so the loop sees g_stop at once */
+    sigaction(SIGINT, &sa, NULL);
+    sigaction(SIGTERM, &sa, NULL);
+
+    if (ivc_can_open(&hal, iface, fd_mode, err, sizeof err) != 0) {
+        fprintf(stderr, "ivc_node: %s\n", err);
+        return EXIT_IFACE;
+    }
+    ivc_node_init(&node, &cfg, send_cb, &hal);
+    fprintf(stderr, "ivc_node: running on %s (%s, layout 0x%08X), period %u us, watchdog %u ticks\n", iface,
+            fd_mode ? "CAN FD" : "classic CAN", (unsigned)IVC_BUS_LAYOUT_HASH, (unsigned)cfg.period_us,
+            (unsigned)cfg.watchdog_ticks);
+    if (timeout_s > 0u) {
+        t_end = now_us() + (uint64_t)timeout_s * 1000000u;
+    }
+    while (!g_stop) {
+        ivc_can_frame_t f;
+        uint64_t t = now_us();
+        int r;
+        if (t_end != 0u && t >= t_end) {
+            break;
+        }
+        r = ivc_can_recv(&hal, &f, ivc_node_next_timeout_us(&node, t));
+        t = now_us();
+        if (r < 0) {
+            fprintf(stderr, "ivc_node: receive on %s failed: %s\n", iface, strerror(errno));
+            rc = EXIT_IO;
+            break;
+        }
+        if (r > 0) {
+            (void)ivc_node_on_frame(&node, f.id, f.data, f.len, t);
+        }
+        ivc_node_on_time(&node, t);
+    }
+    ivc_can_close(&hal);
+    fprintf(stderr, "ivc_node: stopped (%s), state %u\n", g_stop ? "signal" : (rc ? "error" : "timeout"),
+            (unsigned)node.ctrl.state);
+    return rc;
+}
