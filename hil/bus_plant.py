@@ -111,6 +111,11 @@ class NodeLink:
         for cid, data in self.pack("control", {"cmd": CONTROL_COMMANDS[command], "arg": arg}):
             self.send_raw(cid, data)
 
+    def request_status(self) -> None:
+        """Control frame with cmd NONE: the node answers every control frame with a status group."""
+        for cid, data in self.pack("control", {"cmd": 0, "arg": 0}):
+            self.send_raw(cid, data)
+
     def recv(self, timeout: float) -> tuple[str, dict] | None:
         """One complete, E2E-valid group from the node: ("command"|"status", values), or None."""
         deadline = time.monotonic() + timeout
@@ -187,18 +192,22 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     last_state = None
     missing_replies = stale_replies = 0
     t_start = time.monotonic()
+    t_last_sensor: float | None = None   # wall time of the last sensor group sent
+    fault_wall: dict = {}
 
     def absorb(k: int, grp: str, vals: dict) -> dict | None:
         nonlocal last_state, u, stale_replies
         st = STATES.get(int(vals.get("state", -1)), "?")
         if st != last_state:
             state_changes.append((k, st))
+            if st == "FAULT" and "after_last_sensor_s" not in fault_wall and t_last_sensor is not None:
+                fault_wall.update(tick=k, after_last_sensor_s=vals["rx_time"] - t_last_sensor)
             last_state = st
         if grp == "status":
             statuses.append({"tick": k, **{kk: vv for kk, vv in vals.items() if kk != "rx_time"}})
             return None
         u = [vals["u0"], vals["u1"]]  # zero-order hold of the latest command
-        if int(vals["tick"]) != k:
+        if int(vals["tick"]) != k and k < cfg.n_ticks:  # the final drain is not a tick
             stale_replies += 1
         return vals
 
@@ -224,6 +233,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
                                    else [OutFrame(i, d, k, True) for i, d in frames])
             for f in out:
                 link.send_raw(f.can_id, f.data)
+            t_last_sensor = time.monotonic()
             n_parts = len(proto.group("sensor").parts)
             want = {tick for tick in {f.tick for f in out}
                     if sum(1 for f in out if f.tick == tick and f.intact) == n_parts}
@@ -243,7 +253,8 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
         row.update(u0=u[0], u1=u[1], state=last_state)
         trace.append(row)
         plant.step(u, cfg.dt)
-    # drain the node's last frames (shorter than the node's watchdog span, which would trip)
+    # final counters: ask for a status, drain (shorter than the node's watchdog span)
+    link.request_status()
     end = time.monotonic() + 0.02
     while (left := end - time.monotonic()) > 0:
         got = link.recv(left)
@@ -252,7 +263,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     wall = time.monotonic() - t_start
     res = _result_base(link, faults, cfg, load)
     res.update(mode="lockstep", wall_s=wall, ticks_per_s=cfg.n_ticks / wall, missing_replies=missing_replies,
-               stale_replies=stale_replies, state_changes=state_changes, last_status=statuses[-1] if statuses else None,
+               stale_replies=stale_replies, state_changes=state_changes, first_fault=fault_wall or None, last_status=statuses[-1] if statuses else None,
                final_q=plant.sensors()[0][:2], trace=trace,
                fault_events=faults.events if faults else [])
     return res

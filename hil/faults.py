@@ -18,6 +18,8 @@ import random
 from collections import deque
 from dataclasses import dataclass, field
 
+from .protocol import FD_LENGTHS
+
 MALFORMED_KINDS = ("dlc", "unknown_id")
 UNKNOWN_ID = 0x7E5  # outside the protocol's id ranges
 
@@ -95,6 +97,11 @@ class OutFrame:
     kind: str = "ok"   # ok, corrupt, repeat, malformed_dlc, malformed_unknown_id, delayed
 
 
+def wrong_length(n: int) -> int:
+    """A valid frame length below n (CAN FD drivers round other lengths up to the DLC table)."""
+    return max(L for L in FD_LENGTHS if L < n)
+
+
 class FaultInjector:
     """Applies a FaultSpec to the sensor frames of each tick."""
 
@@ -146,7 +153,7 @@ class FaultInjector:
             if "dlc" in s.malformed and rng.random() < s.malformed["dlc"]:
                 self.counts["malformed_dlc"] += 1
                 self.events.append((tick, "malformed_dlc"))
-                out.append(OutFrame(ref_id, ref[:-1] if len(ref) > 2 else ref + b"\0", tick, False, "malformed_dlc"))
+                out.append(OutFrame(ref_id, ref[:wrong_length(len(ref))], tick, False, "malformed_dlc"))
             if "unknown_id" in s.malformed and rng.random() < s.malformed["unknown_id"]:
                 self.counts["malformed_unknown_id"] += 1
                 self.events.append((tick, "malformed_unknown_id"))

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from .bus_plant import BusOpenError, DoubleIntegratorPlant, LoopConfig, open_bus, run_lockstep, run_realtime
-from .faults import UNKNOWN_ID, FaultInjector
+from .faults import UNKNOWN_ID, FaultInjector, wrong_length
 from .logs import FrameLog, check_log
 from .protocol import build_protocol
 
@@ -76,7 +76,7 @@ def run_lockstep_scenario(name: str, node: str, dbc: str, workdir: Path, fd: boo
         log.close()
         res_node = _stop_node(p)
     sensor = proto.group("sensor").parts[0]
-    allow = {(UNKNOWN_ID, min(8, sensor.length)), (sensor.can_id, sensor.length - 1)}
+    allow = {(UNKNOWN_ID, min(8, sensor.length)), (sensor.can_id, wrong_length(sensor.length))}
     res["log_check"] = check_log(log.paths[0], dbc, allow=allow)
     res["log_check_asc_frames"] = sum(1 for _ in __import__("can").LogReader(str(log.paths[1])))
     res["node"] = res_node
@@ -142,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
                                                            workdir, fd=False)
     if want("realtime"):
         results["realtime"] = run_realtime_scenario(a.node)
+    if want("realtime_250"):
+        results["realtime_250"] = run_realtime_scenario(a.node, n=500, rate_hz=250.0)
     if want("sigterm"):
         results["sigterm"] = run_sigterm_scenario(a.node)
     if want("missing_iface"):
