@@ -116,6 +116,19 @@ class NodeLink:
         for cid, data in self.pack("control", {"cmd": 0, "arg": 0}):
             self.send_raw(cid, data)
 
+    def wait_ready(self, timeout: float = 5.0) -> dict:
+        """Ask for status until the node answers: its socket is bound and it is listening.
+
+        A fixed sleep after starting the node is a race (a lost first tick skews every count).
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.request_status()
+            got = self.recv(min(0.05, max(0.0, deadline - time.monotonic())))
+            if got and got[0] == "status":
+                return got[1]
+        raise TimeoutError(f"the controller node did not answer a status request within {timeout:g} s")
+
     def recv(self, timeout: float) -> tuple[str, dict] | None:
         """One complete, E2E-valid group from the node: ("command"|"status", values), or None."""
         deadline = time.monotonic() + timeout
@@ -165,7 +178,7 @@ class LoopConfig:
     dt: float = 0.005                 # simulated control period
     n_ticks: int = 400
     node_period_s: float = 0.005      # the node's --period-us (watchdog tick)
-    reply_timeout: float = 0.05
+    reply_timeout: float = 0.5        # lock-step: generous, UML can stall the guest for tens of ms
     controls: Mapping[int, Sequence[str]] = field(default_factory=lambda: {5: ["start"]})
     nominal_bitrate: float = 1e6
     data_bitrate: float = 5e6
@@ -184,6 +197,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     """Deterministic lock-step run; returns the results dict (see module docstring)."""
     load = check_bus_load(proto, 1.0 / cfg.dt, cfg.nominal_bitrate, cfg.data_bitrate, cfg.status_every)
     link = NodeLink(bus, proto, cfg.max_delta, log)
+    link.wait_ready()
     plant.reset()
     u = [0.0, 0.0]
     trace: list[dict] = []
@@ -274,6 +288,7 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     """Wall-clock paced run at 1/cfg.dt; latency and deadline statistics are measured."""
     load = check_bus_load(proto, 1.0 / cfg.dt, cfg.nominal_bitrate, cfg.data_bitrate, cfg.status_every)
     link = NodeLink(bus, proto, cfg.max_delta, log)
+    link.wait_ready()
     plant.reset()
     u = [0.0, 0.0]
     lat: list[float] = []
