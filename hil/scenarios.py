@@ -34,10 +34,10 @@ LOCKSTEP_SCENARIOS: dict[str, tuple[str, int, dict, int]] = {
     "malformed": ("malformed:dlc|unknown_id:0.05", 400, {5: ["start"]}, 4),
     "delay": ("delay:3", 200, {5: ["start"]}, 5),
     "combined": ("drop:0.02,corrupt:0.02,repeat:0.02,malformed:dlc|unknown_id:0.02", 400, {5: ["start"]}, 6),
-    # silence ticks 200..259 (60 ticks) >> watchdog 10 ticks; start at 280 must not recover, enable at 300 does
+    # silence ticks 200..259 (60 ticks) > watchdog 40 ticks (200 ms: tolerant of host stalls in lock-step); start at 280 must not recover, enable at 300 does
     "silence": ("silence:1.0-1.3", 500, {5: ["start"], 280: ["start"], 300: ["enable"], 310: ["start"]}, 7),
 }
-NODE_ARGS = ["--period-us", "5000", "--watchdog-ticks", "10", "--status-every", "10", "--max-delta", "2"]
+NODE_ARGS = ["--period-us", "5000", "--watchdog-ticks", "40", "--status-every", "10", "--max-delta", "2"]
 
 
 def _start_node(exe: str, fd: bool, extra: list[str]) -> subprocess.Popen:

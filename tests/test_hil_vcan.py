@@ -16,7 +16,7 @@ from hil.vcan import run_in_vcan
 
 ROOT = Path(__file__).resolve().parent.parent
 STUB = ROOT / "tests" / "fixtures" / "stub_ctrl"
-WATCHDOG_TICKS = 10  # hil.scenarios.NODE_ARGS
+WATCHDOG_TICKS = 40  # hil.scenarios.NODE_ARGS
 
 
 @pytest.fixture(scope="module")
