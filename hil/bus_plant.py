@@ -295,6 +295,7 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     send_err: list[float] = []
     missed = 0
     states: dict[str, int] = {}
+    sent_at: dict[int, float] = {}
     t0 = time.monotonic() + 0.01
     for k in range(cfg.n_ticks):
         sched = t0 + k * cfg.dt
@@ -308,6 +309,7 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
         send_err.append(t_send - sched)
         for cid, data in link.pack("sensor", sensor_values(q, qd, k)):
             link.send_raw(cid, data)
+        sent_at[k] = t_send
         next_sched = sched + cfg.dt
         got_reply = False
         while (left := next_sched - time.monotonic()) > 0 and not got_reply:
@@ -317,10 +319,14 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
             grp, vals = got
             st = STATES.get(int(vals.get("state", -1)), "?")
             states[st] = states.get(st, 0) + 1
-            if grp == "command" and int(vals["tick"]) == k:
-                lat.append(vals["rx_time"] - t_send)
-                u = [vals["u0"], vals["u1"]]
-                got_reply = True
+            if grp != "command":
+                continue
+            j = int(vals["tick"])
+            # a late reply still has a latency: match it to its own tick's send time
+            if j in sent_at:
+                lat.append(vals["rx_time"] - sent_at.pop(j))
+            u = [vals["u0"], vals["u1"]]
+            got_reply = j == k
         if not got_reply:
             missed += 1
         plant.step(u, cfg.dt)
