@@ -59,3 +59,31 @@ def test_cli_design_writes_all_outputs(tmp_path):
 def test_cli_help():
     proc = subprocess.run([sys.executable, "-m", "codegen.cli", "design", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "--preset" in proc.stdout
+
+
+def _quick(cfg, **sections):
+    from dataclasses import replace
+    cfg = replace(cfg, evaluation=replace(cfg.evaluation, stiffness_scales=(), shapers=()))
+    for name, kw in sections.items():
+        cfg = replace(cfg, **{name: replace(getattr(cfg, name), **kw)})
+    return cfg
+
+
+def test_static_sag_precompensation_puts_true_endpoint_on_arc(preset):
+    from codegen.design import prepare
+    pr, _ = prepare(_quick(preset, path={"compensate_static_sag": True}))
+    for q, s in ((pr.nominal.q_start, 0.0), (pr.nominal.q_end, pr.arc.length)):
+        tip = pr.model.points(q, pr.params)["tip"]
+        assert np.linalg.norm(tip - pr.arc.nominal_point(s)) < 1e-9
+    plain, _ = prepare(_quick(preset))
+    tip = plain.model.points(plain.nominal.q_start, plain.params)["tip"]
+    assert np.linalg.norm(tip - plain.arc.nominal_point(0.0)) > 1e-4   # the sag it removes is real
+
+
+def test_paper_l1_objective(preset):
+    from codegen.design import design
+    r = design(_quick(preset, optimizer={"objective": "l1"}))
+    s = r.summary
+    assert s["optimizer"]["objective"] == "l1"
+    assert s["optimizer"]["final_residual"] < 1e-3 * s["optimizer"]["initial_residual"]
+    assert s["attenuation_db"] >= 40
