@@ -22,14 +22,17 @@ def desired_output_accel(model: ArmModel, q, qd, pc, path: ArcPath, ref, gains) 
     return dP * pdd + ddP * pd**2 + gains[1] * (dP * pd - J @ qd) + gains[0] * (P - y)
 
 
+def _terms(model: ArmModel, q, qd, pc, path: ArcPath, ref, gains):
+    """``M, F, J, Jdot qd`` at the measured state and the desired output acceleration."""
+    q, qd = np.asarray(q, float), np.asarray(qd, float)
+    _, J = model.output(q, pc)
+    return (model.mass(q, pc), model.forces(q, qd, pc), J, model.output_dJ(q, qd, pc),
+            desired_output_accel(model, q, qd, pc, path, ref, gains))
+
+
 def law_eq28(model: ArmModel, q, qd, pc, path: ArcPath, ref, gains=(0.0, 0.0)) -> np.ndarray:
     """``u = (J M^-1 B)^-1 (ydd_des - J M^-1 F - Jdot qd)``."""
-    q, qd = np.asarray(q, float), np.asarray(qd, float)
-    M = model.mass(q, pc)
-    F = model.forces(q, qd, pc)
-    _, J = model.output(q, pc)
-    dJ = model.output_dJ(q, qd, pc)
-    a = desired_output_accel(model, q, qd, pc, path, ref, gains)
+    M, F, J, dJ, a = _terms(model, q, qd, pc, path, ref, gains)
     MiB = np.linalg.solve(M, model.B)
     MiF = np.linalg.solve(M, F)
     return np.linalg.solve(J @ MiB, a - J @ MiF - dJ)
@@ -42,12 +45,7 @@ def law_eq12(model: ArmModel, q, qd, pc, path: ArcPath, ref, gains=(0.0, 0.0)) -
     ``J_z = -f_a^-1 f_z``, ``S = -f_a^-1 (Jdot qd)``; the path acceleration
     ``J_p p'' + T`` is replaced by the desired output acceleration (equal on the path).
     """
-    q, qd = np.asarray(q, float), np.asarray(qd, float)
-    M = model.mass(q, pc)
-    F = model.forces(q, qd, pc)
-    _, J = model.output(q, pc)
-    dJ = model.output_dJ(q, qd, pc)
-    ydd = desired_output_accel(model, q, qd, pc, path, ref, gains)
+    M, F, J, dJ, ydd = _terms(model, q, qd, pc, path, ref, gains)
     a = slice(0, 2)
     z = slice(2, model.n)
     B = model.B
