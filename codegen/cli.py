@@ -43,6 +43,28 @@ def cmd_design(args) -> int:
     return 0
 
 
+def cmd_generate(args) -> int:
+    from .ctrlgen.commands import generate, print_ops
+    from .ctrlgen.generate import Options
+    opts = Options(args.numeric, args.rate_hz, args.target, args.safe_torque, args.kd_scale)
+    out, ops = generate(args.design_dir, args.out, opts, _progress(args.quiet))
+    print_ops(ops)
+    print(f"controller ({args.numeric}, {args.rate_hz:g} Hz, {args.target}) written to {out}")
+    return 0
+
+
+def cmd_verify(args) -> int:
+    from .ctrlgen.commands import verify
+    res = verify(args.design_dir, args.c_dir, _progress(args.quiet), sanitize=not args.no_sanitize)
+    cl = res["closed_loop"]
+    print(f"bit-exact mismatches {res['bit_exact_mismatches']}; torque error {res['max_abs_error_nm']:.3g} N m "
+          f"({res['max_rel_error']:.3g} of range); closed loop path error {cl['max_path_error_m']:.3g} m, "
+          f"peak deflection {cl['peak_beam_deflection_m']:.3g} m (float law {cl['float_law_zoh']['peak_beam_deflection_m']:.3g} m)")
+    for k, ok in res["checks"].items():
+        print(f"  {'ok  ' if ok else 'FAIL'} {k}")
+    return 0 if res["ok"] else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="invctl",
@@ -60,6 +82,23 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", required=True, help="output directory")
     d.add_argument("--quiet", action="store_true", help="no progress messages")
     d.set_defaults(func=cmd_design)
+    g = sub.add_parser("generate", help="emit the controller C sources from DESIGN_DIR/design.json")
+    g.add_argument("design_dir")
+    g.add_argument("--numeric", default="q31", choices=["q31", "float32"])
+    g.add_argument("--rate-hz", type=float, default=1000.0)
+    g.add_argument("--target", default="host", choices=["host", "cortex-m4"])
+    g.add_argument("--safe-torque", default="hold", choices=["zero", "hold"])
+    g.add_argument("--kd-scale", type=float, default=4.0,
+                   help="output-PD damping gain over the design's (the ZOH loop needs more damping)")
+    g.add_argument("--out", help="output directory (default DESIGN_DIR/c)")
+    g.add_argument("--quiet", action="store_true")
+    g.set_defaults(func=cmd_generate)
+    v = sub.add_parser("verify", help="build and verify the generated controller; writes DESIGN_DIR/verify.json")
+    v.add_argument("design_dir")
+    v.add_argument("--c-dir", help="generated sources (default DESIGN_DIR/c)")
+    v.add_argument("--no-sanitize", action="store_true")
+    v.add_argument("--quiet", action="store_true")
+    v.set_defaults(func=cmd_verify)
     return ap
 
 
@@ -67,11 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     from .config import ConfigError
     from .design import DesignError
     from .zero_dynamics import UnstableZeroDynamics
+    from .ctrlgen.spec import GenerateError
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, DesignError, UnstableZeroDynamics) as e:
+    except (ConfigError, DesignError, UnstableZeroDynamics, GenerateError) as e:
         print(f"invctl: error: {e}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,166 @@
+"""Integer reference generator: p, pdot, pddot at tick k, bit-exact between C and this model.
+
+Quintic w_A: s = min(1, k / N_T) in Q30 from a 48.16 increment; p_A = span s^3 (6 s^2 - 15 s + 10) (poly in Q29 held in int64),
+pd_A = (30 span / T) (s (1 - s))^2, pdd_A = (60 span / T^2) s (1 - s)(1 - 2 s).  At s = 1 every
+product is exact, so p_A(end) == span_int in integers.
+
+Harmonics w_I: a phase accumulator per harmonic, Phi(k) = k * inc with inc = round(k_h f_N / rate
+* 2^48) (2^48 = one turn): the period index is Phi >> 48, the binary angle (Phi >> 16) mod 2^32.
+Each period j has three pre-scaled amplitude tables (closed forms of the 'paper' basis with
+phase +-pi/2, or the 'smooth' basis), so per tick
+    pdd += TA[j] cos(m theta),  pd += TV[j] sin(m theta),  p += TP[j] (1 - cos(m theta)),
+values that are zero exactly at theta = 0, so every pulse leaves p and pd unchanged at its
+period's end and p at tick IVC_MOVE_TICKS equals the quintic's end exactly.
+
+Harmonic periods need not be an integer number of ticks: the phase is evaluated at each tick
+(no re-timing, the design's frequencies and optimized amplitudes are kept); the phase error is
+below 2^-49 turn per tick (< 2^-34 turn over 2^15 ticks, below one binary-angle LSB).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from codegen.fixedpoint import fxmodel as fm
+from codegen.fixedpoint.ranges import const_format, qformat_for
+from codegen.trajectory import PAPER, Reference
+
+from .spec import GenerateError
+
+PHASE_BITS = 48          # 2^48 = one turn in the accumulator
+S_FRAC = 16              # extra fraction bits of the quintic's s increment
+MAX_TICKS = 1 << 15      # keeps k * inc < 2^63
+
+
+@dataclass(frozen=True)
+class Term:
+    """One cosine/sine component of one harmonic: multiple m of the base phase and its tables."""
+
+    harmonic: int
+    n_periods: int
+    inc: int                  # phase increment per tick, 2^48 = one turn
+    mult: int                 # 1 or 2 (smooth basis has theta and 2 theta)
+    qa: int
+    qv: int
+    qp: int
+    ta: tuple[int, ...]       # pddot amplitude per period, Q qa
+    tv: tuple[int, ...]       # pdot amplitude per period, Q qv
+    tp: tuple[int, ...]       # p amplitude per period, Q qp
+
+
+@dataclass(frozen=True)
+class RefTables:
+    rate_hz: float
+    move_ticks: int
+    s_inc: int                # Q(30 + S_FRAC) increment of s per tick
+    q_p: int
+    q_pd: int
+    q_pdd: int
+    span: int                 # Q q_p
+    c_pd: int
+    q_cpd: int                # 30 span / T
+    c_pdd: int
+    q_cpdd: int               # 60 span / T^2
+    terms: tuple[Term, ...]
+
+    def describe(self) -> list[str]:
+        out = [f"p: Q{31 - self.q_p}.{self.q_p} rad, pd: Q{31 - self.q_pd}.{self.q_pd} rad/s, "
+               f"pdd: Q{31 - self.q_pdd}.{self.q_pdd} rad/s^2",
+               f"span = {self.span} (Q{self.q_p}); 30 span/T = {self.c_pd} (Q{self.q_cpd}); "
+               f"60 span/T^2 = {self.c_pdd} (Q{self.q_cpdd}); s increment {self.s_inc} (Q{30 + S_FRAC})"]
+        for t in self.terms:
+            out.append(f"harmonic {t.harmonic} x{t.mult}: {t.n_periods} periods, phase inc {t.inc}/2^48 turn, "
+                       f"tables Q{t.qa} (pdd) Q{t.qv} (pd) Q{t.qp} (p)")
+        return out
+
+
+def _table(values: np.ndarray) -> tuple[int, tuple[int, ...]]:
+    m = float(np.max(np.abs(values))) if len(values) else 0.0
+    q = const_format(m)[0] if m > 0 else 30
+    ints = tuple(int(math.floor(v * 2.0 ** q + 0.5)) for v in values)
+    assert all(fm.INT32_MIN < v <= fm.INT32_MAX for v in ints)
+    return q, ints
+
+
+def build_tables(ref: Reference, rate_hz: float, headroom: float = 2.0) -> RefTables:
+    T = ref.quintic.duration
+    span = ref.quintic.span
+    n_t = T * rate_hz
+    move_ticks = int(math.ceil(n_t - 1e-9))
+    if move_ticks >= MAX_TICKS:
+        raise GenerateError(f"move of {move_ticks} ticks exceeds {MAX_TICKS} (lower --rate-hz)")
+    terms = []
+    for hi, h in enumerate(ref.harmonics):
+        w = h.omega
+        a = np.asarray(h.amplitudes, float)
+        if h.basis == PAPER:
+            s = math.sin(h.phase)
+            if abs(math.cos(h.phase)) > 1e-12:
+                raise GenerateError(f"harmonic {hi}: paper basis with phase {h.phase} rad is not invariant "
+                                    "(only +-pi/2 returns p to the quintic at each period's end)")
+            comps = [(1, s * a, s * a / w, s * a / w**2)]
+        else:
+            comps = [(1, a, a / w, a / w**2), (2, -a, -a / (2 * w), -a / (4 * w**2))]
+        inc = int(round(h.k * h.f_n / rate_hz * 2.0**PHASE_BITS))
+        if not 0 < inc < 2**PHASE_BITS // 2:
+            raise GenerateError(f"harmonic {hi} ({h.k * h.f_n:.4g} Hz) is not below half the rate {rate_hz} Hz")
+        # the last period must be over by the first HOLD tick
+        if (move_ticks * inc) >> PHASE_BITS < len(a):
+            raise GenerateError(f"harmonic {hi}: its last period does not end by tick {move_ticks}")
+        for m, A, V, P in comps:
+            qa, ta = _table(A)
+            qv, tv = _table(V)
+            qp, tp = _table(P)
+            terms.append(Term(hi, len(a), inc, m, qa, qv, qp, ta, tv, tp))
+    # output formats from the float reference over the move, with headroom
+    t = np.arange(move_ticks + 1) / rate_hz
+    p, pd, pdd = ref.eval(t)
+    q_p = qformat_for(max(float(np.max(np.abs(p))), span), headroom)
+    q_pd = qformat_for(float(np.max(np.abs(pd))), headroom)
+    q_pdd = qformat_for(float(np.max(np.abs(pdd))), headroom)
+    q_cpd, c_pd = const_format(30 * span / T)
+    q_cpdd, c_pdd = const_format(60 * span / T**2)
+    s_inc = int(round(2.0 ** (30 + S_FRAC) / n_t))
+    return RefTables(rate_hz, move_ticks, s_inc, q_p, q_pd, q_pdd, int(math.floor(span * 2.0**q_p + 0.5)),
+                     c_pd, q_cpd, c_pdd, q_cpdd, tuple(terms))
+
+
+def eval_ref(tab: RefTables, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(p, pd, pdd, flags) at ticks k (int arrays, k <= move_ticks), bit-exact model of ivc_ref_eval."""
+    k = np.asarray(k, dtype=np.int64)
+    n = len(k)
+    flags = np.zeros(n, dtype=np.uint32)
+    one = np.int64(1 << 30)
+    s = np.minimum((k.astype(np.uint64) * np.uint64(tab.s_inc) + np.uint64(1 << (S_FRAC - 1))) >> np.uint64(S_FRAC),
+                   np.uint64(one)).astype(np.int64)
+    s2 = fm.np_mul_q(s, 30, s, 30, 30, flags)
+    s3 = fm.np_mul_q(s2, 30, s, 30, 30, flags)
+    poly = fm.np_rshr64(6 * s2 - 15 * s + 10 * one, 1)          # Q29 in int64, in [1, 10]
+    h = fm.np_narrow64(s3 * poly, 29, flags)                      # s3 * poly < 2^63
+    g = fm.np_mul_q(s, 30, one - s, 30, 30, flags)              # s (1 - s)
+    g2 = fm.np_mul_q(g, 30, g, 30, 30, flags)
+    gg = fm.np_mul_q(g, 30, one - 2 * s, 30, 30, flags)
+    p = fm.np_mul_q(np.full(n, tab.span, np.int64), tab.q_p, h, 30, tab.q_p, flags)
+    pd = fm.np_mul_q(np.full(n, tab.c_pd, np.int64), tab.q_cpd, g2, 30, tab.q_pd, flags)
+    pdd = fm.np_mul_q(np.full(n, tab.c_pdd, np.int64), tab.q_cpdd, gg, 30, tab.q_pdd, flags)
+    for t in tab.terms:
+        phi = k.astype(np.uint64) * np.uint64(t.inc)
+        j = (phi >> np.uint64(PHASE_BITS)).astype(np.int64)
+        ang = ((phi >> np.uint64(PHASE_BITS - 32)) & np.uint64(0xFFFFFFFF)).astype(np.int64)
+        ang = (ang * t.mult) & np.int64(0xFFFFFFFF)
+        on = j < t.n_periods
+        jj = np.where(on, j, 0)
+        ta = np.where(on, np.asarray(t.ta, np.int64)[jj], 0)
+        tv = np.where(on, np.asarray(t.tv, np.int64)[jj], 0)
+        tp = np.where(on, np.asarray(t.tp, np.int64)[jj], 0)
+        c = fm.np_cos_ba(ang)
+        sn = fm.np_sin_ba(ang)
+        pdd = pdd + fm.np_mul_q(ta, t.qa, c, 30, tab.q_pdd, flags)
+        pd = pd + fm.np_mul_q(tv, t.qv, sn, 30, tab.q_pd, flags)
+        p = p + fm.np_narrow64(tp * (one - c), t.qp + 30 - tab.q_p, flags)  # 1 - cos <= 2
+    p = fm.np_sat32(p, flags)
+    pd = fm.np_sat32(pd, flags)
+    pdd = fm.np_sat32(pdd, flags)
+    return p, pd, pdd, flags

@@ -1,0 +1,134 @@
+"""design.json -> DesignSpec: the numbers the controller needs, validated (no re-design).
+
+Everything is reconstructed from stored numbers (f_N, duration, amplitudes, path
+coefficients, parameter vector, gains, rest states), so generation does not rerun
+the natural-motion simulation or the optimizer.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from codegen.path import ArcPath
+from codegen.trajectory import BASES, Harmonic, Quintic, Reference
+
+
+class GenerateError(ValueError):
+    """Missing or invalid design directory / design.json, or a design the generator refuses."""
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    design: dict
+    design_hash: str            # sha256 of the canonical design.json text
+    params: np.ndarray
+    path: ArcPath
+    gains: tuple[float, float]
+    f_n: float
+    duration: float
+    harmonics: tuple[Harmonic, ...]
+    q_start: np.ndarray
+    q_end: np.ndarray
+    u_end: np.ndarray
+    hold_s: float
+    design_peak_beam_deflection_m: float
+    n_modes: tuple[int, int]
+
+    @property
+    def reference(self) -> Reference:
+        return Reference(Quintic(self.path.length, self.duration), self.harmonics)
+
+
+def _get(d: dict, *keys: str):
+    cur = d
+    for i, k in enumerate(keys):
+        if not isinstance(cur, dict) or k not in cur:
+            raise GenerateError(f"design.json: missing field {'.'.join(keys[: i + 1])}")
+        cur = cur[k]
+    return cur
+
+
+def _floats(v, name: str, n: int | None = None) -> np.ndarray:
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise GenerateError(f"design.json: {name} must be a list of numbers") from None
+    if a.ndim != 1 or (n is not None and len(a) != n) or not np.all(np.isfinite(a)):
+        raise GenerateError(f"design.json: {name} must be {n if n else 'a list of'} finite numbers")
+    return a
+
+
+def _num(v, name: str, positive: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise GenerateError(f"design.json: {name} must be a finite number, got {v!r}")
+    if positive and v <= 0:
+        raise GenerateError(f"design.json: {name} must be positive, got {v!r}")
+    return float(v)
+
+
+def load_spec(design_dir: str | Path) -> DesignSpec:
+    """Read DESIGN_DIR/design.json; every problem is a GenerateError naming the field."""
+    path = Path(design_dir) / "design.json"
+    if not Path(design_dir).is_dir():
+        raise GenerateError(f"design directory {design_dir} does not exist (run 'invctl design --out DIR' first)")
+    if not path.is_file():
+        raise GenerateError(f"{path} not found (run 'invctl design --out {design_dir}' first)")
+    text = path.read_text()
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise GenerateError(f"{path} is not valid JSON: {e}") from None
+    if not isinstance(d, dict):
+        raise GenerateError(f"{path}: top level must be an object")
+    canonical = json.dumps(d, sort_keys=True, separators=(",", ":"))
+    digest = hashlib.sha256(canonical.encode()).hexdigest()
+
+    model = _get(d, "model")
+    cfg_model = _get(d, "config", "model")
+    n1 = len(_get(cfg_model, "link1", "damping_ratio"))
+    n2 = len(_get(cfg_model, "link2", "damping_ratio"))
+    from codegen.derive import param_names
+    params = _floats(_get(model, "param_vector"), "model.param_vector", len(param_names(n1, n2)))
+    n = 2 + n1 + n2
+    q_start = _floats(_get(model, "q_start"), "model.q_start", n)
+    q_end = _floats(_get(model, "q_end"), "model.q_end", n)
+    u_end = _floats(_get(model, "u_end_nm"), "model.u_end_nm", 2)
+    mv = _get(d, "move")
+    r0, r1, th0, th1 = _floats(_get(mv, "path_coefficients"), "move.path_coefficients", 4)
+    span = _num(_get(mv, "arc_rad"), "move.arc_rad")
+    if span == 0:
+        raise GenerateError("design.json: move.arc_rad must be nonzero")
+    L = abs(span)
+    # ArcPath stores the corrections; invert coefficients() exactly as written there
+    radius = _num(_get(mv, "radius_m"), "move.radius_m", positive=True)
+    start = _num(_get(mv, "start_angle_rad"), "move.start_angle_rad")
+    direction = 1.0 if span >= 0 else -1.0
+    rho0 = r0 - radius
+    alpha0 = th0 - start
+    arc = ArcPath(radius, start, span, (rho0, rho0 + r1 * L), (alpha0, alpha0 + (th1 - direction) * L))
+    if not np.allclose(arc.coefficients(), [r0, r1, th0, th1], rtol=0, atol=1e-12):
+        raise GenerateError("design.json: move.path_coefficients inconsistent with radius/start/span")
+    ctl = _get(d, "control")
+    gains = (_num(_get(ctl, "tracking_kp"), "control.tracking_kp"), _num(_get(ctl, "tracking_kd"), "control.tracking_kd"))
+    f_n = _num(_get(d, "natural_frequency_hz", "psd"), "natural_frequency_hz.psd", positive=True)
+    duration = _num(_get(mv, "duration_s"), "move.duration_s", positive=True)
+    hs = []
+    harm = _get(d, "harmonics")
+    if not isinstance(harm, list):
+        raise GenerateError("design.json: harmonics must be a list")
+    for i, h in enumerate(harm):
+        k = _num(_get(h, "k"), f"harmonics[{i}].k", positive=True)
+        basis = _get(h, "basis")
+        if basis not in BASES:
+            raise GenerateError(f"design.json: harmonics[{i}].basis must be one of {', '.join(BASES)}")
+        amps = _floats(_get(h, "amplitudes"), f"harmonics[{i}].amplitudes")
+        phase = _num(_get(h, "phase_rad"), f"harmonics[{i}].phase_rad")
+        hs.append(Harmonic(k, f_n, tuple(float(a) for a in amps), phase, basis))
+    hold = _num(_get(d, "config", "move", "hold_s"), "config.move.hold_s", positive=True)
+    peak = _num(_get(d, "residual", "invariant", "peak_beam_deflection_m"), "residual.invariant.peak_beam_deflection_m")
+    return DesignSpec(d, digest, params, arc, gains, f_n, duration, tuple(hs), q_start, q_end, u_end, hold, peak, (n1, n2))

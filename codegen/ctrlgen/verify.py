@@ -1,0 +1,245 @@
+"""``invctl verify``: build the generated C (strict, and sanitized), compare with the Python
+integer model and the float64 law, run the closed loop on the plant; write verify.json."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from codegen import cbuild
+from codegen.control_law import law_eq28
+from codegen.fixedpoint import evaluate
+from codegen.model import ArmModel
+
+from . import envelope
+from .emit import HOST_SOURCES, cdef_text
+from .generate import Controller
+from .plant import ZohPlant
+from .reference import eval_ref
+
+N_RANDOM = 10_000
+PREAMBLE = '#include "ivc_ctrl.h"\n#include "ivc_hooks.h"'
+STATE_NAMES = ("IDLE", "MOVE", "HOLD", "FAULT")
+
+
+def host_sources(files: dict[str, str]) -> dict[str, str]:
+    return {k: v for k, v in files.items() if k.endswith(".h") or k in HOST_SOURCES}
+
+
+def build(files: dict[str, str], sanitize: bool = False):
+    built = cbuild.compile_module(host_sources(files), cdef_text(files), sanitize=sanitize, preamble=PREAMBLE)
+    return built if sanitize else cbuild.load_module(built)
+
+
+class CController:
+    """The generated C through cffi."""
+
+    def __init__(self, ffi, lib):
+        self.ffi, self.lib = ffi, lib
+        self.c = ffi.new("ivc_ctrl_t *")
+        self.s = ffi.new("ivc_sensors_t *")
+        self.o = ffi.new("ivc_command_t *")
+        lib.ivc_ctrl_init(self.c)
+        self.tick = 0
+
+    def step(self, q_raw, qd_raw, tick: int | None = None):
+        self.s.q = [int(v) for v in q_raw]
+        self.s.qd = [int(v) for v in qd_raw]
+        self.s.tick = self.tick if tick is None else tick
+        self.tick += 1
+        self.lib.ivc_ctrl_step(self.c, self.s, self.o)
+        return (int(self.o.u[0]), int(self.o.u[1])), int(self.o.state), int(self.o.fault_reason), int(self.o.flags)
+
+    def law_batch(self, x: np.ndarray):
+        x = np.ascontiguousarray(x, dtype=np.int32)
+        n = len(x)
+        u = np.zeros((n, 2), np.int32)
+        fl = np.zeros(n, np.uint32)
+        ffi = self.ffi
+        self.lib.ivc_hook_law_batch(ffi.cast("int32_t *", ffi.from_buffer(x)), ffi.cast("int32_t *", ffi.from_buffer(u)),
+                                    ffi.cast("uint32_t *", ffi.from_buffer(fl)), n)
+        return u.astype(np.int64), fl
+
+    def ref_batch(self, k: np.ndarray):
+        k = np.ascontiguousarray(k, dtype=np.uint32)
+        out = np.zeros((len(k), 3), np.int32)
+        fl = np.zeros(len(k), np.uint32)
+        ffi = self.ffi
+        self.lib.ivc_hook_ref_batch(ffi.cast("uint32_t *", ffi.from_buffer(k)), ffi.cast("int32_t *", ffi.from_buffer(out)),
+                                    ffi.cast("uint32_t *", ffi.from_buffer(fl)), len(k))
+        return out.astype(np.int64), fl
+
+
+def int_inputs(c: Controller, smp: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return evaluate.quantize_inputs(c.program, c.formats, smp)
+
+
+def stack_inputs(c: Controller, qi: dict[str, np.ndarray]) -> np.ndarray:
+    return np.stack([qi[k] for k in c.program.inputs], axis=1)
+
+
+def python_law(c: Controller, qi: dict[str, np.ndarray]):
+    out, fl = evaluate.eval_int(c.program, c.formats, qi)
+    return np.stack([out["u0"], out["u1"]], axis=1), fl
+
+
+def float_law(c: Controller, smp: dict[str, np.ndarray]) -> np.ndarray:
+    model = ArmModel.get(*c.spec.n_modes)
+    names = list(c.program.inputs)
+    n = c.spec.q_start.size
+    X = np.stack([smp[k] for k in names], axis=1)
+    return np.array([law_eq28(model, x[:n], x[n:2 * n], c.spec.params, c.spec.path, x[2 * n:], c.gains) for x in X])
+
+
+def closed_loop(c: Controller, cc: CController | None, hold_s: float) -> dict:
+    """ZOH loop over move + hold: the C controller (cc) or, with cc None, the float64 law."""
+    spec, rate = c.spec, c.opts.rate_hz
+    model = ArmModel.get(*spec.n_modes)
+    n = model.n
+    plant = ZohPlant(model, spec.params, rate)
+    ticks = c.tables.move_ticks + int(math.ceil(hold_s * rate))
+    t = np.arange(ticks) / rate
+    ref = np.array(spec.reference.eval(t)).T
+    ref[c.tables.move_ticks:] = [spec.path.length, 0.0, 0.0]
+    x = np.concatenate([spec.q_start, np.zeros(n)])
+    xs = np.empty((ticks + 1, 2 * n))
+    xs[0] = x
+    sq = np.array(c.sensor_q)
+    raw_in = np.zeros((ticks, 2 * n), np.int64)
+    u_c = np.zeros((ticks, 2), np.int64)
+    states = np.zeros(ticks, np.int64)
+    if cc is not None:
+        assert cc.lib.ivc_ctrl_start(cc.c) == 0
+    for k in range(ticks):
+        if cc is None:
+            u = law_eq28(model, x[:n], x[n:], spec.params, spec.path, ref[k], c.gains)
+        else:
+            raw = evaluate.quantize(x, 0) if False else np.clip(np.floor(x * 2.0 ** sq + 0.5), -2**31, 2**31 - 1)
+            raw_in[k] = raw
+            ui, st, _, _ = cc.step(raw[:n], raw[n:])
+            u_c[k], states[k] = ui, st
+            u = np.array(ui, float) * 2.0 ** -c.q_torque
+        x = plant.step(x, u)
+        xs[k + 1] = x
+    return {"t": np.arange(ticks + 1) / rate, "x": xs, "raw": raw_in, "u": u_c, "states": states,
+            "ref": ref}
+
+
+def loop_metrics(c: Controller, run: dict) -> dict:
+    spec = c.spec
+    model = ArmModel.get(*spec.n_modes)
+    n = model.n
+    t, x = run["t"], run["x"]
+    T = c.tables.move_ticks / c.opts.rate_hz
+    p = np.array(spec.reference.eval(np.minimum(t, spec.duration))[0])
+    P = spec.path.eval(p)[0]
+    y = np.array([model.output(q, spec.params)[0] for q in x[:, :n]])
+    tip = np.array([model.points(q, spec.params)["tip"] for q in x[:, :n]])
+    L = np.array([spec.params[0], spec.params[1]])
+    d = model.tip_deflections(x[:, :n]) * L
+    d_static = model.tip_deflections(spec.q_end) * L
+    after = t >= T
+    return {"max_path_error_m": float(np.max(np.linalg.norm(y - P, axis=1))),
+            "true_endpoint_max_deviation_m": float(np.max(spec.path.distance_from_arc(tip))),
+            "peak_beam_deflection_m": float(np.max(np.abs(d[after] - d_static)))}
+
+
+def sanitizer_run(files: dict[str, str], x_in: np.ndarray, ticks: np.ndarray) -> str:
+    """Sanitized build over the same vectors + extremes + a state-machine run, in a child process."""
+    cbuild.compile_module(host_sources(files), cdef_text(files), sanitize=True, preamble=PREAMBLE)
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "src.json"
+        src.write_text(json.dumps(host_sources(files)))
+        cdef = Path(tmp) / "cdef.txt"
+        cdef.write_text(cdef_text(files))
+        vec = Path(tmp) / "vec.npz"
+        np.savez(vec, x=x_in, k=ticks)
+        script = f"""
+import json, numpy as np
+from codegen.cbuild import build_module
+from codegen.ctrlgen.verify import CController, PREAMBLE
+ffi, lib = build_module(json.load(open({str(src)!r})), open({str(cdef)!r}).read(), sanitize=True, preamble=PREAMBLE)
+d = np.load({str(vec)!r})
+cc = CController(ffi, lib)
+x = d["x"]
+x = np.concatenate([x, np.full_like(x[:50], 2**31 - 1), np.full_like(x[:50], -2**31)])
+u, fl = cc.law_batch(x)
+r, rf = cc.ref_batch(np.concatenate([d["k"], [0xFFFFFFFF, 2**20]]).astype(np.uint32))
+cc.lib.ivc_ctrl_start(cc.c)
+for i in range(200):
+    cc.step(x[i, :8], x[i, 8:16])
+cc.step(np.full(8, 2**31 - 1), np.zeros(8))
+print("sanitized ok", len(x), int((fl != 0).sum()))
+"""
+        res = cbuild.run_sanitized(script, cwd=str(Path(__file__).resolve().parents[2]))
+        return res.stdout.strip()
+
+
+def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: bool = True) -> dict:
+    spec = c.spec
+    ffi, lib = build(files)
+    cc = CController(ffi, lib)
+    say("bit-exact: reference at every tick of the move")
+    k = np.arange(c.tables.move_ticks + 1)
+    r_c, rf_c = cc.ref_batch(k)
+    r_py = eval_ref(c.tables, k)
+    ref_mis = int(np.sum(np.any(r_c != np.stack(r_py[:3], axis=1), axis=1) | (rf_c != r_py[3])))
+    say(f"bit-exact: law on {N_RANDOM} random envelope states")
+    smp = envelope.samples(spec, c.tables, c.nominal_x, N_RANDOM, seed=2)
+    qi = int_inputs(c, smp)
+    X = stack_inputs(c, qi)
+    u_c, f_c = cc.law_batch(X)
+    u_py, f_py = python_law(c, qi)
+    rnd_mis = int(np.sum(np.any(u_c != u_py, axis=1) | (f_c != f_py)))
+    say("accuracy: against the float64 law (law_eq28)")
+    u_ref = float_law(c, smp)
+    err = np.abs(u_c * 2.0 ** -c.q_torque - u_ref)
+    u_range = float(np.max(np.abs(u_ref)))
+    say("closed loop: C controller and float64 law on the ZOH plant (move + hold)")
+    run_c = closed_loop(c, cc, spec.hold_s)
+    run_f = closed_loop(c, None, spec.hold_s)
+    # every tick of the closed loop: C command == Python integer model of the same step
+    ticks = len(run_c["u"])
+    kk = np.minimum(np.arange(ticks), c.tables.move_ticks)
+    pr = eval_ref(c.tables, kk)
+    names = list(c.program.inputs)
+    n = spec.q_start.size
+    qi_loop = {nm: run_c["raw"][:, i] for i, nm in enumerate(names[: 2 * n])}
+    qi_loop.update({"p": pr[0], "pd": pr[1], "pdd": pr[2]})
+    u_loop, _ = python_law(c, qi_loop)
+    loop_mis = int(np.sum(np.any(u_loop != run_c["u"], axis=1)))
+    m_c, m_f = loop_metrics(c, run_c), loop_metrics(c, run_f)
+    db = 20 * math.log10(max(m_c["peak_beam_deflection_m"], 1e-300) / max(m_f["peak_beam_deflection_m"], 1e-300))
+    states = {STATE_NAMES[s]: int(np.sum(run_c["states"] == s)) for s in range(4)}
+    result = {
+        "numeric": c.opts.numeric, "rate_hz": c.opts.rate_hz, "design_sha256": spec.design_hash,
+        "random_states": N_RANDOM, "move_ticks": c.tables.move_ticks,
+        "bit_exact_mismatches": (rnd_mis + ref_mis + loop_mis) if c.opts.numeric == "q31" else None,
+        "bit_exact_detail": {"random_law": rnd_mis, "reference_ticks": ref_mis, "closed_loop_ticks": loop_mis},
+        "saturated_random_states": int(np.sum(f_c != 0)),
+        "max_abs_error_nm": float(np.max(err)), "max_rel_error": float(np.max(err) / u_range),
+        "torque_range_nm": u_range,
+        "closed_loop": {**m_c, "design_peak_beam_deflection_m": spec.design_peak_beam_deflection_m,
+                        "float_law_zoh": m_f, "cancellation_vs_float_db": db, "states": states,
+                        "hold_s": spec.hold_s, "tracking_gains": list(c.gains)},
+    }
+    if sanitize:
+        say("sanitizer build (-fsanitize=undefined,address) over the same vectors")
+        result["sanitizer"] = sanitizer_run(files, X[:2000].astype(np.int64), k)
+    checks = {
+        "compiled_strict": True,
+        "closed_loop_path_error_below_0.1mm": m_c["max_path_error_m"] < 1e-4,
+        "closed_loop_within_3db_of_float": db <= 3.0,
+        "in_envelope_no_saturation": result["saturated_random_states"] == 0,
+        "state_machine_reached_hold": states["HOLD"] > 0 and states["FAULT"] == 0,
+    }
+    if c.opts.numeric == "q31":
+        checks["bit_exact"] = result["bit_exact_mismatches"] == 0
+        checks["torque_error_below_1e-4_of_range"] = result["max_rel_error"] < 1e-4
+    result["checks"] = checks
+    result["ok"] = all(checks.values())
+    return result
