@@ -1,0 +1,74 @@
+"""Instructions per ivc_ctrl_step (valgrind callgrind, host build; total(2N) - total(N) over N steps)
+for q31 and float32, and the Python reference law's time per step.
+
+    python benchmarks/bench_ctrl_step.py DESIGN_DIR
+"""
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+DRIVER = r"""
+#include <stdlib.h>
+#include "ivc_ctrl.h"
+int main(int argc, char **argv)
+{
+    int n = atoi(argv[1]), i, j;
+    ivc_ctrl_t c; ivc_sensors_t s; ivc_command_t o;
+    ivc_ctrl_init(&c);
+    static const int32_t q0[IVC_NX] = { Q0 };
+    for (j = 0; j < IVC_NX; ++j) { s.q[j] = q0[j]; s.qd[j] = 0; }
+    for (i = 0; i < n; ++i) { s.tick = (uint32_t)i; ivc_ctrl_step(&c, &s, &o); }
+    return (int)(o.u[0] & 1);
+}
+"""
+
+
+def instructions(src: Path, n: int, q0: list[int]) -> int:
+    with tempfile.TemporaryDirectory() as tmp:
+        exe = Path(tmp) / "drv"
+        (Path(tmp) / "drv.c").write_text(DRIVER.replace("Q0", ", ".join(map(str, q0))))
+        cs = [str(src / f) for f in ("ivc_ctrl.c", "ivc_law.c", "ivc_ref.c", "ivc_tables.c", "ivc_trig.c", "ivc_trig_table.c")]
+        subprocess.run(["gcc", "-O2", "-std=c99", f"-I{src}", str(Path(tmp) / "drv.c"), *cs, "-lm", "-o", str(exe)], check=True)
+        out = Path(tmp) / "cg.out"
+        r = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", str(exe), str(n)],
+                           capture_output=True, text=True)
+        return int(re.search(r"Collected : (\d+)", r.stderr).group(1))
+
+
+def main() -> None:
+    from codegen.cli import main as cli
+    design = Path(sys.argv[1])
+    n = 200
+    res = {}
+    from codegen.ctrlgen.spec import load_spec
+    spec = load_spec(design)
+    for numeric in ("q31", "float32"):
+        out = Path(tempfile.mkdtemp()) / numeric
+        cli(["generate", str(design), "--numeric", numeric, "--out", str(out), "--quiet"])
+        hdr = (out / "ivc_ctrl.h").read_text()
+        shifts = [int(v) for v in re.search(r"IVC_SENSOR_Q_SHIFT_Q\[IVC_NX\] = \{ ([^}]*) \}", hdr).group(1).split(",")]
+        q0 = [int(round(v * 2.0 ** k)) for v, k in zip(spec.q_start, shifts)]  # IDLE at the start's rest state
+        res[numeric] = (instructions(out, 2 * n, q0) - instructions(out, n, q0)) / n
+    from codegen.ctrlgen.spec import load_spec
+    from codegen.control_law import law_eq28
+    from codegen.model import ArmModel
+    s = load_spec(design)
+    m = ArmModel.get(*s.n_modes)
+    t = time.perf_counter()
+    for _ in range(2000):
+        law_eq28(m, s.q_start, s.q_start * 0, s.params, s.path, [0.0, 0.0, 0.0], s.gains)
+    py = (time.perf_counter() - t) / 2000
+    for k, v in res.items():
+        print(f"{k}: {v:.0f} instructions per ivc_ctrl_step")
+    print(f"python law_eq28: {py * 1e6:.1f} us per step; q31/float32 instruction ratio {res['q31'] / res['float32']:.2f}")
+
+
+if __name__ == "__main__":
+    main()
