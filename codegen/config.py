@@ -30,8 +30,8 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class LinkConfig:
     length_m: float = 0.5
-    mass_kg: float = 0.5
-    EI_Nm2: float = 300.0
+    mass_kg: float = 0.58
+    EI_Nm2: float = 285.54107
     damping_ratio: tuple[float, ...] = (0.01, 0.01, 0.01)
 
 
@@ -41,7 +41,8 @@ class ModelConfig:
     link2: LinkConfig = field(default_factory=LinkConfig)
     elbow_mass_kg: float = 1.0
     elbow_inertia_kgm2: float = 1e-3
-    base_rotor_inertia_kgm2: float = 1e-3
+    base_rotor_inertia_kgm2: float = 0.05     # reflected through the gear
+    elbow_rotor_inertia_kgm2: float = 0.05
     payload_mass_kg: float = 1.0
     payload_inertia_kgm2: float = 1e-4
     gravity_mps2: float = 9.81
@@ -65,7 +66,8 @@ class MoveConfig:
     natural_motion_duration_s: float = 1.0    # w_A-only move of sec. 3.3.1
     natural_motion_hold_s: float = 12.0       # residual vibration recorded for the PSD
     dt_s: float = 2.5e-4                      # integration step (aligned to period boundaries)
-    tracking_bandwidth_hz: float = 0.5        # output-space PD, well below the first mode
+    tracking_bandwidth_hz: float = 1.0        # output-space PD, well below the first mode
+    control_rate_hz: float = 2000.0           # sampled law (ZOH) at this rate; 0 = continuous-time law
 
 
 @dataclass(frozen=True)
@@ -108,7 +110,7 @@ class DesignConfig:
 
         return ArmParams(
             link(m.link1), link(m.link2), m.elbow_mass_kg, m.elbow_inertia_kgm2,
-            m.base_rotor_inertia_kgm2, m.payload_mass_kg, m.payload_inertia_kgm2,
+            m.base_rotor_inertia_kgm2, m.elbow_rotor_inertia_kgm2, m.payload_mass_kg, m.payload_inertia_kgm2,
             m.gravity_mps2, m.output_lambda,
         )
 
@@ -129,7 +131,7 @@ _POSITIVE = {
     "length_m", "mass_kg", "EI_Nm2", "elbow_mass_kg", "payload_mass_kg", "dt_s", "hold_s",
     "natural_motion_duration_s", "natural_motion_hold_s", "tracking_bandwidth_hz", "step", "tolerance",
 }
-_NONNEGATIVE = {"elbow_inertia_kgm2", "base_rotor_inertia_kgm2", "payload_inertia_kgm2", "gravity_mps2", "radius_m"}
+_NONNEGATIVE = {"control_rate_hz", "elbow_inertia_kgm2", "base_rotor_inertia_kgm2", "elbow_rotor_inertia_kgm2", "payload_inertia_kgm2", "gravity_mps2", "radius_m"}
 
 
 def _check_range(path: str, key: str, v: Any) -> None:
@@ -155,6 +157,8 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be +1 or -1")
     if key == "periods" and not 1 <= v <= 1000:
         bad("must be an integer in [1, 1000]")
+    if key == "control_rate_hz" and v != 0 and not 50.0 <= v <= 100e3:
+        bad("must be 0 (continuous) or in [50, 100000] Hz")
     if key == "dt_s" and not v <= 2e-3:
         bad("must be <= 2e-3 s (RK4 stability of the highest assumed mode)")
     if key == "k":

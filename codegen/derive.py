@@ -27,7 +27,7 @@ import sympy as sp
 from .beam_modes import modal_integrals
 
 #: Bump when the derivation changes: it is part of the cache key.
-DERIVATION_VERSION = 3
+DERIVATION_VERSION = 4
 
 #: Physical parameters entering the symbolic model, in the order of the parameter vector.
 SCALAR_PARAMS = (
@@ -35,7 +35,8 @@ SCALAR_PARAMS = (
     "m1", "m2",          # link masses [kg] (uniform beams)
     "EI1", "EI2",        # bending stiffness [N m^2]
     "m_a", "J_a",        # elbow actuator mass [kg] and inertia about the elbow [kg m^2]
-    "J_b",               # base actuator rotor inertia [kg m^2]
+    "J_b",               # base actuator rotor inertia, reflected through its gear [kg m^2]
+    "J_r",               # elbow actuator rotor inertia reflected through its gear [kg m^2] (turns with phi2 - phi1)
     "m_p", "J_p",        # payload mass [kg] and inertia [kg m^2]
     "g",                 # gravity [m/s^2]
     "lam",               # output parameter lambda in [0, 1]
@@ -124,7 +125,7 @@ def derive(n1: int = 3, n2: int = 3) -> SymbolicArm:
     params = list(sp.symbols(" ".join(pnames), real=True))
     P = dict(zip(pnames, params))
     L1, L2, m1, m2 = P["L1"], P["L2"], P["m1"], P["m2"]
-    EI1, EI2, m_a, J_a, J_b = P["EI1"], P["EI2"], P["m_a"], P["J_a"], P["J_b"]
+    EI1, EI2, m_a, J_a, J_b, J_r = P["EI1"], P["EI2"], P["m_a"], P["J_a"], P["J_b"], P["J_r"]
     m_p, J_p, g, lam = P["m_p"], P["J_p"], P["g"], P["lam"]
 
     phi1, phi2 = q[0], q[1]
@@ -153,11 +154,13 @@ def derive(n1: int = 3, n2: int = 3) -> SymbolicArm:
     je = elbow.jacobian(qm).subs(frame0)
     jt = tip.jacobian(qm).subs(frame0)
     M += m_a * je.T * je + m_p * jt.T * jt
-    # rotational inertias: base rotor (phi1), elbow actuator (link 2 frame), payload (tip frame)
+    # rotational inertias: base rotor (phi1), elbow actuator body (link 2 frame), elbow rotor
+    # (geared: turns with the joint's relative angle phi2 - phi1), payload (tip frame)
     w_b = sp.Matrix([phi1]).jacobian(qm)
+    w_r = sp.Matrix([phi2 - phi1]).jacobian(qm)
     w_a = sp.Matrix([a2]).jacobian(qm)
     w_p = sp.Matrix([a2 + theta2]).jacobian(qm)
-    M += J_b * w_b.T * w_b + J_a * w_a.T * w_a + J_p * w_p.T * w_p
+    M += J_b * w_b.T * w_b + J_r * w_r.T * w_r + J_a * w_a.T * w_a + J_p * w_p.T * w_p
     M = M.applyfunc(lambda e: sp.expand(e.subs(phi2, phi2 - phi1, simultaneous=True)))
 
     V = _beam_gravity(m1, g, None, L1 * _e(a1), [L1 * d1[i] * _n(a1) for i in range(n1)], i1)

@@ -61,6 +61,10 @@ class Problem:
     dt: float
     n_move: int
     nominal: Plant
+    ctrl_substeps: int = 0        # > 0: the law is sampled every ctrl_substeps steps (digital controller)
+
+    def simulate(self, runs: list[Run], n_steps: int, decimate: int) -> SimResult:
+        return simulate(self.model, runs, self.dt, n_steps, decimate, self.ctrl_substeps)
 
     def plant(self, stiffness: float = 1.0, payload: float = 1.0) -> Plant:
         """A perturbed plant, at rest with the controlled point on the path at both ends."""
@@ -261,11 +265,19 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
     # natural motion: w_A only over natural_motion_duration_s, then hold
     say("natural motion: w_A-only move and residual vibration")
     Tn = cfg.move.natural_motion_duration_s
-    dtn = min(cfg.move.dt_s * 2, 5e-4)
+    rate = cfg.move.control_rate_hz
+    if rate > 0:
+        cs = 2 * int(math.ceil(1.0 / (rate * cfg.move.dt_s * 2)))
+        dt_grid = 1.0 / (rate * cs)
+    else:
+        cs, dt_grid = 0, cfg.move.dt_s
+    dtn = dt_grid if rate > 0 else min(cfg.move.dt_s * 2, 5e-4)
     nn = int(round((Tn + cfg.move.natural_motion_hold_s) / dtn))
+    if cs:
+        nn = int(math.ceil(nn / cs)) * cs
     x0 = np.concatenate([q_start, np.zeros(model.n)])
     dec = max(1, int(round(1e-3 / dtn)))
-    nat = simulate(model, [Run(p, p, path, Reference(Quintic(path.length, Tn)), x0, gains)], dtn, nn, dec)
+    nat = simulate(model, [Run(p, p, path, Reference(Quintic(path.length, Tn)), x0, gains)], dtn, nn, dec, cs)
     after = nat.t >= Tn + 0.5
     sig = nat.x[0, after, 2 : model.n]
     spec = peak_frequency(sig, fs=1.0 / (dtn * dec))
@@ -281,11 +293,17 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
     lcm = 1
     for c in counts:
         lcm = lcm * c // math.gcd(lcm, c)
-    n_move = int(math.ceil(duration / cfg.move.dt_s / lcm)) * lcm
-    dt = duration / n_move
+    if cs:
+        # digital controller: the grid is the control tick split in cs steps; the law samples
+        # the reference at mid-tick, so period boundaries need not fall on the grid
+        dt = dt_grid
+        n_move = int(math.ceil(duration / dt / cs)) * cs
+    else:
+        n_move = int(math.ceil(duration / cfg.move.dt_s / lcm)) * lcm
+        dt = duration / n_move
     u_end = static_equilibrium(model, p, path.eval(path.length)[0], q_end)[1]
     nominal = Plant("nominal", 1.0, 1.0, p, q_start, q_end, u_end)
-    problem = Problem(cfg, arm, model, p, arc, path, gains, f_n, zeta, duration, dt, n_move, nominal)
+    problem = Problem(cfg, arm, model, p, arc, path, gains, f_n, zeta, duration, dt, n_move, nominal, cs)
     diag = {
         "f_psd": f_n, "f_eigen": f_eig, "zeta": zeta, "spectrum": spec, "natural": nat,
         "natural_move_s": Tn, "zero_dynamics_path": [(s, z.max_real) for s, z, _ in zd_path],
@@ -328,13 +346,20 @@ def invariant_reference(problem: Problem, amplitudes: np.ndarray | None = None) 
 
 
 def residual_weights(problem: Problem, plant: Plant | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Energy-norm weights: ``||r||^2 / 2`` is the linearized residual vibration energy."""
+    """Energy-norm weights of the modal coordinates: ``||r||^2 / 2`` is the linearized
+    residual vibration energy of the beams at the end of the move.
+
+    The joints are left out on purpose: with exact tracking they are on the path anyway, and
+    with a sampled controller their small tracking error is the output loop's to remove
+    (slowly, far below the first mode), not the harmonics'.
+    """
     from .statics import force_jacobians
     plant = plant or problem.nominal
     m = problem.model
-    M = m.mass(plant.q_end, plant.params)
+    z = slice(2, m.n)
+    M = m.mass(plant.q_end, plant.params)[z, z]
     K, _ = force_jacobians(m, plant.q_end, np.zeros(m.n), plant.params)
-    K = -0.5 * (K + K.T)
+    K = -0.5 * (K + K.T)[z, z]
     w, V = np.linalg.eigh(K)
     floor = 1e-6 * np.max(np.abs(w))
     Kw = (V * np.sqrt(np.maximum(np.abs(w), floor))) @ V.T
@@ -349,7 +374,7 @@ def end_residual(problem: Problem, x_end: np.ndarray, plant: Plant, objective: s
     dv = x_end[..., n:]
     if objective == "lsq":
         Kw, Mw = weights
-        return np.concatenate([dq @ Kw.T, dv @ Mw.T], axis=-1)
+        return np.concatenate([dq[..., 2:] @ Kw.T, dv[..., 2:] @ Mw.T], axis=-1)
     a = problem.config.optimizer.l1_weights
     wn = 2 * math.pi * problem.f_n
     a3 = a[2] or 1.0 / wn
@@ -366,7 +391,7 @@ def optimize_harmonics(problem: Problem, progress: Progress | None = None) -> tu
 
     def evaluate(amps: list[np.ndarray]) -> np.ndarray:
         runs = [problem.run(base.with_amplitudes(a), plant) for a in amps]
-        res = simulate(problem.model, runs, problem.dt, problem.n_move, decimate=problem.n_move)
+        res = problem.simulate(runs, problem.n_move, decimate=problem.n_move)
         return end_residual(problem, res.x_final, plant, cfg.objective, weights)
 
     opt = optimize(evaluate, n_amp, cfg.objective, cfg.step, cfg.max_iterations, cfg.tolerance, progress=progress)
@@ -384,9 +409,10 @@ def run_methods(problem: Problem, refs: dict[str, Reference], plants: list[Plant
     longest = max(r.duration for r in refs.values()) + hold_s
     n_steps = int(math.ceil(longest / problem.dt))
     dec = max(1, int(round(1e-3 / problem.dt)))
-    n_steps = int(math.ceil(n_steps / dec)) * dec
+    step = dec * max(1, problem.ctrl_substeps) // math.gcd(dec, max(1, problem.ctrl_substeps))
+    n_steps = int(math.ceil(n_steps / step)) * step
     combos = [(name, ref, pl) for pl in plants for name, ref in refs.items()]
-    res = simulate(problem.model, [problem.run(ref, pl) for _, ref, pl in combos], problem.dt, n_steps, dec)
+    res = problem.simulate([problem.run(ref, pl) for _, ref, pl in combos], n_steps, dec)
     return [MethodRun(name, pl, ref, res.t, res.x[i], res.u[i]) for i, (name, ref, pl) in enumerate(combos)]
 
 
@@ -474,7 +500,10 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
                  "start_angle_rad": problem.arc.start_rad, "dt_s": problem.dt, "steps": problem.n_move,
                  "path_coefficients": [float(v) for v in problem.path.coefficients()],
                  "static_sag_compensated": cfg.path.compensate_static_sag},
-        "control": {"tracking_kp": problem.gains[0], "tracking_kd": problem.gains[1]},
+        "control": {"tracking_kp": problem.gains[0], "tracking_kd": problem.gains[1],
+                    "rate_hz": cfg.move.control_rate_hz, "substeps": problem.ctrl_substeps,
+                    "sampling": ("zero-order hold; law at the state predicted to mid-tick (q + T/2 qd, "
+                                 "qd + (qd - qd_prev)/2) and the reference at mid-tick") if problem.ctrl_substeps else "continuous"},
         "model": {"params": problem.arm.to_dict(), "param_vector": [float(v) for v in problem.params],
                   "q_start": [float(v) for v in problem.nominal.q_start],
                   "q_end": [float(v) for v in problem.nominal.q_end],

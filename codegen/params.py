@@ -49,6 +49,7 @@ class ArmParams:
     elbow_mass_kg: float = 1.0
     elbow_inertia_kgm2: float = 1e-3
     base_rotor_inertia_kgm2: float = 1e-3
+    elbow_rotor_inertia_kgm2: float = 0.0
     payload_mass_kg: float = 1.0
     payload_inertia_kgm2: float = 1e-4
     gravity_mps2: float = 9.81
@@ -68,7 +69,7 @@ class ArmParams:
         scal = dict(
             L1=l1.length_m, L2=l2.length_m, m1=l1.mass_kg, m2=l2.mass_kg,
             EI1=l1.EI_Nm2, EI2=l2.EI_Nm2, m_a=self.elbow_mass_kg, J_a=self.elbow_inertia_kgm2,
-            J_b=self.base_rotor_inertia_kgm2, m_p=self.payload_mass_kg, J_p=self.payload_inertia_kgm2,
+            J_b=self.base_rotor_inertia_kgm2, J_r=self.elbow_rotor_inertia_kgm2, m_p=self.payload_mass_kg, J_p=self.payload_inertia_kgm2,
             g=self.gravity_mps2, lam=self.output_lambda,
         )
         v = [scal[k] for k in SCALAR_PARAMS]

@@ -61,8 +61,15 @@ def reference_samples(refs: list[Reference], dt: float, n_steps: int) -> np.ndar
     return out.reshape(len(refs), n_steps, 3, 3)
 
 
-def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate: int = 1) -> SimResult:
-    """Integrate all ``runs`` over ``n_steps`` steps of ``dt``; record every ``decimate`` steps."""
+def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate: int = 1,
+             ctrl_substeps: int = 0) -> SimResult:
+    """Integrate all ``runs`` over ``n_steps`` steps of ``dt``; record every ``decimate`` steps.
+
+    ``ctrl_substeps > 0`` samples the law like a digital controller: evaluated once every
+    ``ctrl_substeps`` steps (at the state predicted to the middle of that tick) and held.
+    """
+    if ctrl_substeps < 0 or ctrl_substeps % 2:
+        raise ValueError(f"ctrl_substeps must be 0 or a positive even number, got {ctrl_substeps}")
     if not runs:
         raise ValueError("no runs to simulate")
     modes = {r.mode for r in runs}
@@ -85,6 +92,7 @@ def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate
     keep = [ref, x0, pp, pc, path, gains, out, xf]
     s = ffi.new("ivm_sim_t *")
     s.batch, s.n_steps, s.dt, s.mode, s.decimate, s.n_rec = b, n_steps, dt, runs[0].mode, decimate, n_rec
+    s.ctrl_substeps = ctrl_substeps
     s.x0, s.plant_params, s.ctrl_params = (ffi.cast("double *", ffi.from_buffer(a)) for a in (x0, pp, pc))
     s.path, s.gains, s.ref = (ffi.cast("double *", ffi.from_buffer(a)) for a in (path, gains, ref))
     s.u_fixed = ffi.NULL

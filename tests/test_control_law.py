@@ -35,15 +35,22 @@ def test_eq12_on_nonzero_lambda(problem):
         assert np.max(np.abs(u28 - u12)) <= 1e-9 * np.max(np.abs(u28))
 
 
-def test_closed_loop_stays_on_path(design_result):
-    pr = design_result.problem
+def test_closed_loop_stays_on_path(design_result, preset):
+    # the preset's digital (sampled, ZOH) controller: within 0.1 mm
     err = design_result.summary["path_error"]["invariant"]["controlled_point_max_error_m"]
-    assert err < 1e-9
-    # and without the PD: the law alone keeps the controlled point on the path
-    run = pr.run(design_result.reference)
+    assert err < 1e-4
+    # the continuous-time law (eq. 28), without the PD, keeps the controlled point on the path
+    # exactly, harmonics included (grid aligned with their period boundaries)
+    from dataclasses import replace
+    from codegen.design import invariant_reference, prepare
+    pr, _ = prepare(replace(preset, move=replace(preset.move, control_rate_hz=0.0)))
+    assert pr.ctrl_substeps == 0
+    base = invariant_reference(pr)
+    amps = np.random.default_rng(0).normal(0, 0.02, len(base.amplitude_vector()))
+    run = pr.run(base.with_amplitudes(amps))
     run.gains = (0.0, 0.0)
     res = simulate(pr.model, [run], pr.dt, pr.n_move, decimate=40)
-    p_t = design_result.reference.eval(res.t)[0]
+    p_t = run.reference.eval(res.t)[0]
     P = pr.path.eval(p_t)[0]
     y = np.array([pr.model.output(x[:8], pr.params)[0] for x in res.x[0]])
     assert np.max(np.linalg.norm(y - P, axis=1)) < 1e-9

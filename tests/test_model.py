@@ -55,13 +55,13 @@ def _rigid_double_pendulum(q, qd, a: ArmParams):
     l1, l2 = a.link1.length_m, a.link2.length_m
     m1, m2 = a.link1.mass_kg, a.link2.mass_kg
     ma, mp, g = a.elbow_mass_kg, a.payload_mass_kg, a.gravity_mps2
-    Jb, Ja, Jp = a.base_rotor_inertia_kgm2, a.elbow_inertia_kgm2, a.payload_inertia_kgm2
+    Jb, Ja, Jp, Jr = a.base_rotor_inertia_kgm2, a.elbow_inertia_kgm2, a.payload_inertia_kgm2, a.elbow_rotor_inertia_kgm2
     p1, p2 = q
     c = math.cos(p2 - p1)
     s = math.sin(p2 - p1)
-    M11 = m1 * l1**2 / 3 + (m2 + ma + mp) * l1**2 + Jb
-    M22 = m2 * l2**2 / 3 + mp * l2**2 + Ja + Jp
-    M12 = (m2 * l2 / 2 + mp * l2) * l1 * c
+    M11 = m1 * l1**2 / 3 + (m2 + ma + mp) * l1**2 + Jb + Jr
+    M22 = m2 * l2**2 / 3 + mp * l2**2 + Ja + Jp + Jr
+    M12 = (m2 * l2 / 2 + mp * l2) * l1 * c - Jr   # the geared elbow rotor turns with phi2 - phi1
     M = np.array([[M11, M12], [M12, M22]])
     h = (m2 * l2 / 2 + mp * l2) * l1 * s
     cor = np.array([h * qd[1] ** 2, -h * qd[0] ** 2])

@@ -143,9 +143,29 @@ static int rhs(const double *x, const double *pp, const double *pc, const double
     return 1;
 }
 
+/* Sampled controller: the law evaluated once per control tick of `cs` steps and held (ZOH).
+ * The torque held over [t_k, t_k + T) is the law at the state predicted to the middle of the
+ * tick, q + T/2 qd and qd + T/2 qdd with qdd the backward difference of the measured
+ * velocities, and the reference there: to first order the tick's average, so the half-tick
+ * lag of a plain sample-and-hold does not become a tracking error. */
+static int sampled_law(const ivm_sim_t *s, const double *x, const double *qd_prev, const double *pc,
+                       const double *path, const double *ref, int k, const double *gains, double *u)
+{
+    const int cs = s->ctrl_substeps;
+    const double T = cs * s->dt, half = 0.5 * T;
+    double qm[NS];
+    for (int i = 0; i < N; ++i) {
+        qm[i] = x[i] + half * x[N + i];
+        qm[N + i] = x[N + i] + 0.5 * (x[N + i] - qd_prev[i]);   /* + T/2 * (qd - qd_prev) / T */
+    }
+    const int km = k + cs / 2;
+    const double *rm = (km < s->n_steps) ? ref + (size_t)km * 9 : ref + (size_t)(s->n_steps - 1) * 9 + 6;
+    return ivm_law(qm, qm + N, pc, path, rm, gains, u);
+}
+
 static int simulate_one(const ivm_sim_t *s, int b)
 {
-    double x[NS], k1[NS], k2[NS], k3[NS], k4[NS], xt[NS], u[2];
+    double x[NS], k1[NS], k2[NS], k3[NS], k4[NS], xt[NS], u[2], u_hold[2] = {0.0, 0.0}, qd_prev[N];
     const double *pp = s->plant_params + (size_t)b * IVM_NP;
     const double *pc = s->ctrl_params + (size_t)b * IVM_NP;
     const double *path = s->path + (size_t)b * 4;
@@ -154,14 +174,22 @@ static int simulate_one(const ivm_sim_t *s, int b)
     const double *uf = s->u_fixed ? s->u_fixed + (size_t)b * 2 : 0;
     double *out = s->out + (size_t)b * (size_t)s->n_rec * (NS + 2);
     const double h = s->dt;
+    const int sampled = (s->mode == IVM_MODE_LAW && s->ctrl_substeps > 0);
+    const int mode = sampled ? IVM_MODE_FIXED_U : s->mode;
+    if (sampled) uf = u_hold;
     memcpy(x, s->x0 + (size_t)b * NS, sizeof x);
+    memcpy(qd_prev, x + N, sizeof qd_prev);
     int rec = 0;
     for (int k = 0; k <= s->n_steps; ++k) {
         /* per step: reference at its start (right limit), middle and end (left limit) */
         const double *r0 = (k < s->n_steps) ? ref + (size_t)k * 9 : ref + (size_t)(k - 1) * 9 + 6;
+        if (sampled && k % s->ctrl_substeps == 0) {
+            if (!sampled_law(s, x, qd_prev, pc, path, ref, k, gains, u_hold)) return -(k + 1);
+            memcpy(qd_prev, x + N, sizeof qd_prev);
+        }
         if (k % s->decimate == 0 && rec < s->n_rec) {
             /* torque at the recorded instant (law evaluated at this state) */
-            if (!rhs(x, pp, pc, path, r0, gains, s->mode, uf, k1, u)) return -(k + 1);
+            if (!rhs(x, pp, pc, path, r0, gains, mode, uf, k1, u)) return -(k + 1);
             double *o = out + (size_t)rec * (NS + 2);
             memcpy(o, x, sizeof x);
             o[NS] = u[0]; o[NS + 1] = u[1];
@@ -169,13 +197,13 @@ static int simulate_one(const ivm_sim_t *s, int b)
         }
         if (k == s->n_steps) break;
         const double *rm = r0 + 3, *r1 = r0 + 6;  /* k < n_steps here */
-        if (!rhs(x, pp, pc, path, r0, gains, s->mode, uf, k1, 0)) return -(k + 1);
+        if (!rhs(x, pp, pc, path, r0, gains, mode, uf, k1, 0)) return -(k + 1);
         for (int i = 0; i < NS; ++i) xt[i] = x[i] + 0.5 * h * k1[i];
-        if (!rhs(xt, pp, pc, path, rm, gains, s->mode, uf, k2, 0)) return -(k + 1);
+        if (!rhs(xt, pp, pc, path, rm, gains, mode, uf, k2, 0)) return -(k + 1);
         for (int i = 0; i < NS; ++i) xt[i] = x[i] + 0.5 * h * k2[i];
-        if (!rhs(xt, pp, pc, path, rm, gains, s->mode, uf, k3, 0)) return -(k + 1);
+        if (!rhs(xt, pp, pc, path, rm, gains, mode, uf, k3, 0)) return -(k + 1);
         for (int i = 0; i < NS; ++i) xt[i] = x[i] + h * k3[i];
-        if (!rhs(xt, pp, pc, path, r1, gains, s->mode, uf, k4, 0)) return -(k + 1);
+        if (!rhs(xt, pp, pc, path, r1, gains, mode, uf, k4, 0)) return -(k + 1);
         for (int i = 0; i < NS; ++i) x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
         for (int i = 0; i < NS; ++i) if (!isfinite(x[i])) return -(k + 1);
     }

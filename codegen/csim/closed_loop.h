@@ -8,6 +8,7 @@ typedef struct {
     int n_steps;                 /* RK4 steps */
     double dt;                   /* step [s] */
     int mode;                    /* IVM_MODE_* */
+    int ctrl_substeps;           /* IVM_MODE_LAW: 0 = continuous law; > 0 (even) = sampled, held over this many steps */
     int decimate;                /* record every `decimate` steps */
     int n_rec;                   /* records per trajectory */
     const double *x0;            /* batch x 2N initial state */

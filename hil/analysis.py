@@ -1,0 +1,50 @@
+"""Figures of merit of a HIL run, from the plant's recorded trajectory (host side)."""
+from __future__ import annotations
+
+import numpy as np
+
+from codegen.model import ArmModel
+from codegen.path import ArcPath
+from codegen.trajectory import Reference
+
+
+def move_start_tick(state_changes: list) -> int | None:
+    """First tick at which the node reported MOVE."""
+    for k, s in state_changes:
+        if s == "MOVE":
+            return int(k)
+    return None
+
+
+def tip_deflection_m(model: ArmModel, lengths: tuple[float, float], q: np.ndarray) -> np.ndarray:
+    return model.tip_deflections(q) * np.asarray(lengths)
+
+
+def run_metrics(model: ArmModel, params: np.ndarray, lengths: tuple[float, float], path: ArcPath,
+                reference: Reference, q_end: np.ndarray, x: np.ndarray, dt: float, k0: int,
+                hold_s: float) -> dict:
+    """Path error of the controlled point, true-endpoint deviation and residual deflection.
+
+    ``x[k]`` is the plant state at tick ``k``; the controller's reference time there is
+    ``(k - k0) dt`` (clamped to the move: before it the start point, after it the end).
+    """
+    n = model.n
+    k = np.arange(len(x))
+    t_ref = np.clip((k - k0) * dt, 0.0, None)
+    p = reference.eval(t_ref)[0]
+    P = path.eval(p)[0]
+    y = np.array([model.output(xx[:n], params)[0] for xx in x])
+    tip = np.array([model.points(xx[:n], params)["tip"] for xx in x])
+    T = reference.duration
+    move_end = k0 + int(round(T / dt))
+    after = (k >= move_end) & (k <= move_end + int(round(hold_s / dt)))
+    d = tip_deflection_m(model, lengths, x[:, :n]) - tip_deflection_m(model, lengths, q_end)
+    active = k >= k0
+    err = np.linalg.norm(y - P, axis=1)
+    return {
+        "max_path_error_m": float(np.max(err[active])),
+        "true_endpoint_max_deviation_m": float(np.max(path.distance_from_arc(tip)[active])),
+        "peak_beam_deflection_m": float(np.max(np.abs(d[after]))) if after.any() else float("nan"),
+        "ticks_after_move": int(after.sum()),
+        "_series": {"t": (k - k0) * dt, "path_error": err, "deflection": np.max(np.abs(d), axis=1)},
+    }
