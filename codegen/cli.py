@@ -31,6 +31,9 @@ def cmd_design(args) -> int:
     from .design import design
     from .report import write_design
     cfg = _load_cfg(args)
+    if getattr(args, "robust", False):
+        from dataclasses import replace
+        cfg = replace(cfg, robust=replace(cfg.robust, enabled=True))
     say = _progress(args.quiet)
     res = design(cfg, say)
     say(f"writing {args.out}")
@@ -40,6 +43,22 @@ def cmd_design(args) -> int:
     print(f"f_N = {s['natural_frequency_hz']['psd']:.4f} Hz (eigen {s['natural_frequency_hz']['eigen']:.4f} Hz); "
           f"attenuation {s['attenuation_db']:.1f} dB; torque change {100 * s['torque_change_ratio']:.2f} %; "
           f"design written to {args.out}")
+    return 0
+
+
+def cmd_frontier(args) -> int:
+    from .atomic import atomic_directory
+    from .frontier import run_frontier
+    from .frontier_report import write_frontier
+    cfg = _load_cfg(args)
+    say = _progress(args.quiet)
+    data = run_frontier(cfg, args.workers, say)
+    say(f"writing {args.out}")
+    with atomic_directory(Path(args.out)) as tmp:
+        write_frontier(data, tmp)
+    for m, v in data["shortest_arrival_s"].items():
+        print(m, " ".join(f"<= {b}: band {v[b]['band_s']}" for b in v))
+    print(f"frontier written to {args.out} ({data['wall_s']:.1f} s)")
     return 0
 
 
@@ -59,7 +78,18 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--config", help="TOML configuration file")
     d.add_argument("--out", required=True, help="output directory")
     d.add_argument("--quiet", action="store_true", help="no progress messages")
+    d.add_argument("--robust", action="store_true",
+                   help="also design the amplitudes against the [robust] plant set (method 'robust')")
     d.set_defaults(func=cmd_design)
+    f = sub.add_parser("frontier", help="residual ratio against arrival time for every method (move-time sweep)",
+                       description="Sweeps the move time (config [frontier]) and writes DIR/frontier.json, "
+                                   "DIR/frontier.png and DIR/frontier.md. DIR is replaced as a whole or not at all.")
+    f.add_argument("--preset", help="built-in preset (default: neusser2022)")
+    f.add_argument("--config", help="TOML configuration file")
+    f.add_argument("--out", required=True, help="output directory")
+    f.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    f.add_argument("--quiet", action="store_true", help="no progress messages")
+    f.set_defaults(func=cmd_frontier)
     return ap
 
 

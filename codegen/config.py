@@ -91,6 +91,40 @@ class EvaluationConfig:
 
 
 @dataclass(frozen=True)
+class RobustConfig:
+    """``[robust]``: amplitudes designed against a set of plant models (codegen.robust)."""
+    enabled: bool = False                     # also: invctl design --robust
+    stiffness_scales: tuple[float, ...] = (0.9, 1.0, 1.1)
+    payload_scales: tuple[float, ...] = (0.8, 1.0, 1.2)
+    criterion: str = "minimax"                # "minimax" (LP, worst case) or "weighted_sum" (least squares)
+    extra_k: tuple[float, ...] = ()           # harmonics added to harmonics.k for the robust design
+    sensitivity_dt_s: float = 5.0e-4          # step of the sensitivity simulations (0: move.dt_s)
+    max_torque_change: float = 0.10           # bound on the torque change (predicted linearly, 80 % used)
+    l1_penalty: float = 1.0e-4                # minimax: penalty on sum |A| (picks small amplitudes)
+    regularization: float = 1.0e-8            # weighted_sum: Tikhonov weight relative to sigma_max^2
+    exchange_rounds: int = 12                 # plants the exchange step may add to the model set
+    target_margin_db: float = 26.0            # stop when every screened plant is this far below computed torque
+    screen_stiffness_step: float = 0.025      # screening grid over the model set's box
+    screen_payload_step: float = 0.05
+    nominal_attenuation_db: float = 46.0      # minimax: hard bound on the nominal plant's end residual below computed torque
+    weight_floor: float = 0.05                # weights 1/max(||r_CT||, floor * median): no chasing exact notches
+    sweep_stiffness_scales: tuple[float, ...] = (0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2)
+    sweep_payload_scales: tuple[float, ...] = (0.7, 0.8, 1.0, 1.2, 1.3)
+
+
+@dataclass(frozen=True)
+class FrontierConfig:
+    """``[frontier]``: the move-time sweep of ``invctl frontier`` (codegen.frontier)."""
+    periods: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8, 10, 12, 16)   # move times n / f_N
+    k_candidates: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5)    # kept where k * n is integral
+    band_stiffness_scales: tuple[float, ...] = (0.9, 0.95, 1.05, 1.1)
+    robust_stiffness_scales: tuple[float, ...] = (0.9, 1.0, 1.1)    # robust models (payload nominal)
+    robust_exchange_rounds: int = 4
+    bounds: tuple[float, ...] = (0.05, 0.01)                        # residual ratio bounds
+    dt_s: float = 5.0e-4                                            # integration step of the sweep (replaces move.dt_s)
+
+
+@dataclass(frozen=True)
 class DesignConfig:
     name: str = "custom"
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -99,6 +133,8 @@ class DesignConfig:
     harmonics: HarmonicsConfig = field(default_factory=HarmonicsConfig)
     optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    robust: RobustConfig = field(default_factory=RobustConfig)
+    frontier: FrontierConfig = field(default_factory=FrontierConfig)
 
     def arm_params(self) -> ArmParams:
         m = self.model
@@ -153,7 +189,7 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be nonzero and at most 2 pi in magnitude")
     if key == "elbow_sign" and v not in (-1.0, 1.0):
         bad("must be +1 or -1")
-    if key == "periods" and not 1 <= v <= 1000:
+    if key == "periods" and not isinstance(v, tuple) and not 1 <= v <= 1000:
         bad("must be an integer in [1, 1000]")
     if key == "dt_s" and not v <= 2e-3:
         bad("must be <= 2e-3 s (RK4 stability of the highest assumed mode)")
@@ -174,6 +210,42 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be in [1, 100]")
     if key == "stiffness_scales" and any(not 0.1 <= s <= 10 for s in v):
         bad("each scale must be in [0.1, 10]")
+    if key in ("payload_scales", "sweep_stiffness_scales", "sweep_payload_scales"):
+        if not v or any(not 0.1 <= s <= 10 for s in v):
+            bad("needs at least one scale, each in [0.1, 10]")
+    if key == "stiffness_scales" and path.startswith("robust") and not v:
+        bad("needs at least one scale")
+    if key == "criterion" and v not in ("minimax", "weighted_sum"):
+        bad("must be 'minimax' or 'weighted_sum'")
+    if key == "extra_k" and any(not 0 < x <= 20 for x in v):
+        bad("every multiplication factor must be in (0, 20]")
+    if key == "sensitivity_dt_s" and not 0 <= v <= 2e-3:
+        bad("must be in [0, 2e-3] s (0: move.dt_s)")
+    if key == "max_torque_change" and not 0 < v <= 1:
+        bad("must be in (0, 1]")
+    if key in ("l1_penalty", "regularization") and not 0 <= v <= 1:
+        bad("must be in [0, 1]")
+    if key == "exchange_rounds" and not 0 <= v <= 100:
+        bad("must be an integer in [0, 100]")
+    if key == "target_margin_db" and not 0 <= v <= 200:
+        bad("must be in [0, 200] dB")
+    if key in ("screen_stiffness_step", "screen_payload_step") and not 0 < v <= 1:
+        bad("must be in (0, 1]")
+    if key == "nominal_attenuation_db" and not 0 <= v <= 200:
+        bad("must be in [0, 200] dB")
+    if key == "weight_floor" and not 0 <= v < 1:
+        bad("must be in [0, 1)")
+    if key == "periods" and isinstance(v, tuple):
+        if not v or any(x != int(x) or not 1 <= x <= 200 for x in v) or len(set(v)) != len(v):
+            bad("needs distinct integers in [1, 200] (move times in first-mode periods)")
+    if key == "k_candidates" and (not v or any(not 0 < x <= 20 for x in v)):
+        bad("needs at least one factor, each in (0, 20]")
+    if key in ("band_stiffness_scales", "robust_stiffness_scales") and (not v or any(not 0.1 <= x <= 10 for x in v)):
+        bad("needs at least one scale, each in [0.1, 10]")
+    if key == "robust_exchange_rounds" and not 0 <= v <= 100:
+        bad("must be an integer in [0, 100]")
+    if key == "bounds" and (not v or any(not 0 < x < 1 for x in v)):
+        bad("needs at least one residual ratio bound, each in (0, 1)")
     if key == "shapers" and any(s not in ("zv", "zvd", "ei") for s in v):
         bad("allowed shapers: zv, zvd, ei")
 
@@ -222,6 +294,10 @@ def _build(cls, data: dict, where: str):
                     raise ConfigError(f"{path}: must be a list of numbers (got {v!r})")
                 v = [float(x) for x in v]
             v = tuple(v)
+        if path == "frontier.periods":
+            if any(x != int(x) for x in v):
+                raise ConfigError(f"{path}: must be a list of integers (got {list(v)!r})")
+            v = tuple(int(x) for x in v)
         _check_range(path, name, v)
         kwargs[name] = v
     return cls(**kwargs)

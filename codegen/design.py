@@ -279,7 +279,7 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
         except ValueError as e:
             raise DesignError(f"harmonics.k: {e} (move.periods = {cfg.move.periods})") from None
     lcm = 1
-    for c in counts:
+    for c in counts + _robust_extra_counts(cfg, f_n, duration):
         lcm = lcm * c // math.gcd(lcm, c)
     n_move = int(math.ceil(duration / cfg.move.dt_s / lcm)) * lcm
     dt = duration / n_move
@@ -292,6 +292,21 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
         "zero_dynamics_end": zd_end, "period_counts": counts,
     }
     return problem, diag
+
+
+def _robust_extra_counts(cfg: DesignConfig, f_n: float, duration: float) -> list[int]:
+    """Period counts of the robust design's extra harmonics: their period boundaries must fall
+    on step boundaries too (``pddot`` of the paper's basis jumps there). Empty unless robust
+    design is enabled, so the nominal design's step is unchanged."""
+    if not cfg.robust.enabled:
+        return []
+    out = []
+    for k in cfg.robust.extra_k:
+        try:
+            out.append(periods_in_move(k, f_n, duration))
+        except ValueError as e:
+            raise DesignError(f"robust.extra_k: {e} (move.periods = {cfg.move.periods})") from None
+    return out
 
 
 def mismatch_closed_loop_eigenvalues(problem: Problem, stiffness: float) -> np.ndarray:
@@ -426,12 +441,30 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
     ref_inv, opt = optimize_harmonics(problem, say)
     timings["optimizer_s"] = time.perf_counter() - t
 
+    rob = None
+    if cfg.robust.enabled:
+        from .robust import robust_design
+        t = time.perf_counter()
+        rob = robust_design(problem, cfg.robust, say)
+        timings["robust_s"] = time.perf_counter() - t
+
     t = time.perf_counter()
     say("evaluating computed torque, invariant and input-shaping baselines, and the robustness sweep")
     refs = {"computed_torque": Reference(problem.quintic()), "invariant": ref_inv}
-    for s in cfg.evaluation.shapers:
+    shapers = list(cfg.evaluation.shapers)
+    if rob is not None:
+        refs["robust"] = rob.reference
+        shapers += [s for s in ("zvd", "ei") if s not in shapers]   # the robust baselines to beat
+    for s in shapers:
         refs[s] = shaped_reference(problem, s)
     plants = [problem.nominal] + [problem.plant(k) for k in cfg.evaluation.stiffness_scales]
+    if rob is not None:
+        seen = {(p.stiffness_scale, p.payload_scale) for p in plants}
+        for k in cfg.robust.sweep_stiffness_scales:
+            for m in cfg.robust.sweep_payload_scales:
+                if (k, m) not in seen:
+                    seen.add((k, m))
+                    plants.append(problem.plant(k, m))
     runs = run_methods(problem, refs, plants, cfg.move.hold_s)
     timings["evaluation_s"] = time.perf_counter() - t
 
@@ -492,5 +525,11 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
                       "iterations": opt.iterations, "initial_residual": opt.initial_residual_norm,
                       "final_residual": opt.residual_norm, "history": opt.history},
     }
+    if rob is not None:
+        from .robust import robust_summary
+        t = time.perf_counter()
+        say("robust: verifying on the screening grid at the design step")
+        summary["robust"] = robust_summary(problem, rob, runs)
+        timings["robust_verification_s"] = time.perf_counter() - t
     diag["path_errors"] = errs
     return DesignResult(problem, ref_inv, opt, diag, runs, summary, timings)

@@ -124,6 +124,90 @@ def _fig_path(res: DesignResult, path: Path) -> None:
     plt.close(fig)
 
 
+def _fig_robust(res: DesignResult, path: Path) -> None:
+    """Left: dB below computed torque over the design box; right: every method over the sweep."""
+    rb = res.summary["robust"]
+    rows = rb["verification"]
+    ks = sorted({r["stiffness_scale"] for r in rows})
+    ms = sorted({r["payload_scale"] for r in rows})
+    Z = np.full((len(ms), len(ks)), np.nan)
+    for r in rows:
+        Z[ms.index(r["payload_scale"]), ks.index(r["stiffness_scale"])] = r["below_computed_torque_db"]
+    fig, ax = plt.subplots(1, 2, figsize=(13, 4.8))
+    im = ax[0].pcolormesh(ks, ms, Z, shading="nearest", cmap="viridis", vmin=min(0.0, np.nanmin(Z)))
+    fig.colorbar(im, ax=ax[0], label="robust residual below computed torque [dB]")
+    for mdl in rb["models"]:
+        ax[0].plot(mdl["stiffness_scale"], mdl["payload_scale"], "wx" if mdl["added_by_exchange"] else "w^", ms=7)
+    ax[0].set(xlabel="link stiffness / nominal", ylabel="payload / nominal",
+              title=f"Robust design (worst {rb['worst_case_below_computed_torque_db']:.1f} dB; ^ models, x added)")
+    rob = res.summary["robustness"]
+    for j, m in enumerate(dict.fromkeys(r["method"] for r in rob)):
+        for pay, ls in ((1.0, "-"), (min(r["payload_scale"] for r in rob), ":"), (max(r["payload_scale"] for r in rob), "--")):
+            pts = sorted((r["stiffness_scale"], r["peak_beam_deflection_m"]) for r in rob if r["method"] == m and r["payload_scale"] == pay)
+            if len(pts) > 1:
+                ax[1].semilogy([a for a, _ in pts], [b for _, b in pts], ls, color=f"C{j}",
+                               label=METHOD_LABEL.get(m, m) if pay == 1.0 else None)
+    ax[1].set(xlabel="link stiffness / nominal", ylabel="peak residual deflection [m]",
+              title="All methods: payload x1 (solid), min (dotted), max (dashed)")
+    ax[1].legend(fontsize=8)
+    ax[1].grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def robust_markdown(res: DesignResult) -> str:
+    s = res.summary
+    rb = s["robust"]
+    rows = s["robustness"]
+    ks = sorted({r["stiffness_scale"] for r in rows})
+    pays = sorted({r["payload_scale"] for r in rows})
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    tabs = []
+    for pay in pays:
+        t = []
+        for m in methods:
+            row = [METHOD_LABEL.get(m, m)]
+            for k in ks:
+                v = [r["peak_beam_deflection_m"] for r in rows if r["method"] == m and r["stiffness_scale"] == k and r["payload_scale"] == pay]
+                row.append(f"{v[0]:.2e}" if v else "")
+            t.append(row)
+        tabs.append(f"Payload x {pay:g}:\n\n" + _table(t, ["method"] + [f"k x {k:g}" for k in ks]))
+    models = ", ".join(f"({m['stiffness_scale']:g}, {m['payload_scale']:g}){'*' if m['added_by_exchange'] else ''}" for m in rb["models"])
+    harm = _table([[h["k"], f"{h['frequency_hz']:.4f}", h["periods"], f"{h['max_abs_amplitude']:.3e}", f"{h['rms_amplitude']:.3e}"]
+                   for h in rb["harmonics"]], ["k", "f [Hz]", "periods", "max |A| [rad/s²]", "rms A [rad/s²]"])
+    tg = rb["targets"]
+    hist = "; ".join(f"{h['models']} models: worst {h['worst_screen_db']:.1f} dB" for h in rb["optimizer"]["history"])
+    return f"""
+## Robust invariant design (`[robust]`, `invctl design --robust`)
+The amplitudes are designed against a set of plant models (stiffness scale, payload scale):
+{models} (* added by the exchange step). Criterion: **{rb['criterion']}** of the end-of-move energy-norm residual
+of every model relative to computed torque on that model (an LP; the nominal model held at least {s['config']['robust']['nominal_attenuation_db']:g} dB below computed torque),
+with the torque change bounded linearly. After each solve a grid of plants over the box is screened and the worst
+one joins the model set (exchange step): {hist}. {rb['optimizer']['simulations']} simulations, {rb['optimizer']['wall_s']:.1f} s.
+
+What the optimizer chose (per harmonic; all amplitudes are per full period, so invariance is exact and the move
+time is unchanged: |p(T) - p_A(T)| = {rb['invariance_error']['p_end']:.1e} rad, |pdot(T) - pdot_A(T)| = {rb['invariance_error']['pdot_end']:.1e} rad/s):
+
+{harm}
+
+Verification at the design step with the {s['config']['move']['hold_s']:g} s hold, on the stiffness x payload grid
+{rb['box']['stiffness']} x {rb['box']['payload']} in steps {rb['box']['stiffness_step']:g} x {rb['box']['payload_step']:g}:
+
+| figure | value | target | met |
+|---|---|---|---|
+| worst residual below computed torque | {rb['worst_case_below_computed_torque_db']:.1f} dB at {tuple(rb['worst_case_relative_plant'])} | >= {tg['below_computed_torque_db']:g} dB | {rb['worst_case_below_computed_torque_db'] >= tg['below_computed_torque_db']} |
+| nominal attenuation | {rb['nominal_attenuation_db']:.1f} dB | >= {tg['nominal_attenuation_db']:g} dB | {rb['nominal_attenuation_db'] >= tg['nominal_attenuation_db']} |
+| torque change | {100 * rb['torque_change_ratio']:.2f} % (LP prediction {100 * rb['predicted_torque_change_ratio']:.2f} %) | <= {100 * tg['torque_change_ratio']:g} % | {rb['torque_change_ratio'] <= tg['torque_change_ratio']} |
+| worst peak residual deflection | {rb['worst_case_peak_beam_deflection_m']:.2e} m at {tuple(rb['worst_case_plant'])} | | |
+
+![robust](robust.png)
+
+Peak residual deflection [m] of every method over the robustness sweep:
+
+""" + "\n\n".join(tabs) + "\n"
+
+
 FIGURES = {
     "natural_motion.png": _fig_natural,
     "parameter.png": _fig_parameter,
@@ -154,7 +238,8 @@ def report_markdown(res: DesignResult) -> str:
     for m in methods:
         row = [METHOD_LABEL.get(m, m)]
         for k in scales:
-            v = [r["peak_beam_deflection_m"] for r in s["robustness"] if r["method"] == m and r["stiffness_scale"] == k]
+            v = [r["peak_beam_deflection_m"] for r in s["robustness"]
+                 if r["method"] == m and r["stiffness_scale"] == k and r["payload_scale"] == 1.0]
             row.append(f"{v[0]:.2e}" if v else "")
         rob.append(row)
     pe = s["path_error"]
@@ -237,4 +322,8 @@ def write_design(res: DesignResult, out: Path) -> None:
     (out / "design.json").write_text(json.dumps(res.to_json(), indent=2, allow_nan=False) + "\n")
     for name, fn in FIGURES.items():
         fn(res, out / name)
-    (out / "report.md").write_text(report_markdown(res))
+    text = report_markdown(res)
+    if "robust" in res.summary:
+        _fig_robust(res, out / "robust.png")
+        text += robust_markdown(res)
+    (out / "report.md").write_text(text)

@@ -1,0 +1,290 @@
+"""Robust invariant harmonics: amplitudes designed against a set of plant models.
+
+For every plant model the end-of-move state is almost affine in the amplitudes,
+``r_m(A) = r_m + G_m A`` (energy-norm weighted, as in the nominal design). One batched
+simulation gives all ``G_m``; the robust amplitudes then solve a stacked problem:
+
+* ``minimax``: an LP minimizing the worst component of ``w_m (r_m + G_m A)`` over all
+  models, with ``w_m = 1 / ||r_m||`` (relative to computed torque on that plant, which is
+  exactly what the target "x dB below computed torque on every plant" asks), and the
+  predicted torque change bounded linearly (the torque is affine in A as well);
+* ``weighted_sum``: the Tikhonov-regularized least squares of the same stacked residuals.
+
+The residual of a fixed design oscillates quickly with the plant's frequency (the free
+vibration's phase at the end of the move turns by 2 pi * periods * df / f_N), so a few
+models leave bumps in between. An exchange step (as in Remez' algorithm) screens a grid
+of plants, adds the worst one to the model set and solves again, until every grid plant
+meets the target margin or the round budget is spent.
+
+Invariance is untouched: the amplitudes are per full period of each harmonic, so
+``p(T)`` and ``pdot(T)`` are those of the quintic whatever the optimizer picks, and the
+move time is the nominal one.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import linprog
+
+from .sim import simulate
+from .trajectory import Harmonic, Reference, periods_in_move
+
+Progress = Callable[[str], None]
+
+
+@dataclass
+class RobustResult:
+    reference: Reference
+    models: list[tuple[float, float]]          # (stiffness, payload) the amplitudes were designed against
+    added_models: list[tuple[float, float]]    # of which added by the exchange step
+    screening: list[dict]                      # last screening grid: plant, relative residual [dB]
+    harmonics_k: list[float]
+    predicted_torque_change: float
+    simulations: int
+    wall_s: float
+    history: list[dict] = field(default_factory=list)
+
+
+def robust_harmonic_ks(problem, rc) -> list[float]:
+    """The nominal harmonics plus the configured extra ones (all must fit the move)."""
+    ks = list(problem.config.harmonics.k)
+    for k in rc.extra_k:
+        if k not in ks:
+            ks.append(k)
+    return ks
+
+
+def robust_base(problem, ks: list[float]) -> Reference:
+    cfg = problem.config.harmonics
+    hs = []
+    for k in ks:
+        n = periods_in_move(k, problem.f_n, problem.duration)
+        hs.append(Harmonic(k, problem.f_n, (0.0,) * n, cfg.phase_rad, cfg.basis))
+    return Reference(problem.quintic(), tuple(hs))
+
+
+def _aligned_steps(problem, base: Reference, dt_target: float) -> tuple[float, int]:
+    """A step close to ``dt_target`` that puts every period boundary on a step boundary."""
+    lcm = 1
+    for h in base.harmonics:
+        c = len(h.amplitudes)
+        lcm = lcm * c // math.gcd(lcm, c)
+    n = int(math.ceil(problem.duration / dt_target / lcm)) * lcm
+    return problem.duration / n, n
+
+
+def grid(lo_hi: tuple[float, float], step: float) -> list[float]:
+    lo, hi = lo_hi
+    n = max(1, int(round((hi - lo) / step)))
+    return [round(lo + (hi - lo) * i / n, 6) for i in range(n + 1)]
+
+
+class _Models:
+    """Per-model offsets, sensitivities and weights, extended model by model."""
+
+    def __init__(self, problem, base: Reference, dt: float, n_steps: int, step: float):
+        from .design import end_residual, residual_weights
+        self.problem, self.base, self.dt, self.n, self.step = problem, base, dt, n_steps, step
+        self._end_residual, self._weights = end_residual, residual_weights
+        self.n_amp = len(base.amplitude_vector())
+        self.keys: list[tuple[float, float]] = []
+        self.r0: list[np.ndarray] = []
+        self.G: list[np.ndarray] = []
+        self.simulations = 0
+
+    def residuals(self, plants, amps: list[np.ndarray]) -> np.ndarray:
+        """``(len(plants), len(amps), n_res)`` end residuals, one batched simulation."""
+        pr = self.problem
+        runs = [pr.run(self.base.with_amplitudes(a), pl) for pl in plants for a in amps]
+        res = simulate(pr.model, runs, self.dt, self.n, decimate=self.n)
+        self.simulations += len(runs)
+        xf = res.x_final.reshape(len(plants), len(amps), -1)
+        return np.stack([self._end_residual(pr, xf[i], pl, "lsq", self._weights(pr, pl))
+                         for i, pl in enumerate(plants)])
+
+    def add(self, keys: list[tuple[float, float]]) -> None:
+        keys = [k for k in keys if k not in self.keys]
+        if not keys:
+            return
+        plants = [self.problem.plant(*k) for k in keys]
+        amps = [np.zeros(self.n_amp)] + [self.step * e for e in np.eye(self.n_amp)]
+        R = self.residuals(plants, amps)
+        for k, Rm in zip(keys, R):
+            self.keys.append(k)
+            self.r0.append(Rm[0])
+            self.G.append((Rm[1:] - Rm[0]).T / self.step)
+
+
+def torque_sensitivity(problem, base: Reference, dt: float, n_steps: int, step: float) -> tuple[np.ndarray, float, int]:
+    """``D`` with ``u(A) - u(0) ~ D A`` over the move on the nominal plant, and max |u(0)|."""
+    n_amp = len(base.amplitude_vector())
+    amps = [np.zeros(n_amp)] + [step * e for e in np.eye(n_amp)]
+    runs = [problem.run(base.with_amplitudes(a)) for a in amps]
+    res = simulate(problem.model, runs, dt, n_steps, decimate=1)
+    U = res.u.reshape(len(amps), -1)
+    return (U[1:] - U[0]).T / step, float(np.max(np.abs(U[0]))), len(runs)
+
+
+def solve_minimax(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray, D: np.ndarray, u_max: float,
+                  torque_limit: float, l1_penalty: float, hard: np.ndarray | None = None) -> np.ndarray:
+    """min_A max_{m,i} |w_m (r_m + G_m A)_i| + eps sum|A|  s.t.  |D A| <= limit * u_max (LP).
+
+    ``hard[m]`` (> 0) replaces model m's share of the worst case by the fixed bound
+    ``|w_m (r_m + G_m A)_i| <= hard[m]``: the nominal plant must keep its attenuation, and a
+    weight on it in the minimax would trade robustness for it instead.
+    """
+    n = G[0].shape[1]
+    hard = np.zeros(len(G)) if hard is None else np.asarray(hard, float)
+    soft = [i for i in range(len(G)) if not hard[i] > 0]
+    fixed = [i for i in range(len(G)) if hard[i] > 0]
+    Gs = np.vstack([w[i] * G[i] for i in soft])
+    rs = np.concatenate([w[i] * r0[i] for i in soft])
+    Gh = np.vstack([w[i] * G[i] for i in fixed] or [np.zeros((0, n))])
+    rh = np.concatenate([w[i] * r0[i] for i in fixed] or [np.zeros(0)])
+    bh = np.concatenate([np.full(len(r0[i]), hard[i]) for i in fixed] or [np.zeros(0)])
+    m, k, h = Gs.shape[0], D.shape[0], Gh.shape[0]
+    # x = [A (n), t, s (n)]
+    one_m = np.ones((m, 1))
+    Zm, Zk, Zh, I = np.zeros((m, n)), np.zeros((k, n)), np.zeros((h, n)), np.eye(n)
+    A_ub = np.block([
+        [Gs, -one_m, Zm], [-Gs, -one_m, Zm],
+        [Gh, np.zeros((h, 1)), Zh], [-Gh, np.zeros((h, 1)), Zh],
+        [D, np.zeros((k, 1)), Zk], [-D, np.zeros((k, 1)), Zk],
+        [I, np.zeros((n, 1)), -I], [-I, np.zeros((n, 1)), -I],
+    ])
+    b_ub = np.concatenate([-rs, rs, bh - rh, bh + rh, np.full(2 * k, torque_limit * u_max), np.zeros(2 * n)])
+    c = np.concatenate([np.zeros(n), [1.0], np.full(n, l1_penalty)])
+    bounds = [(None, None)] * n + [(0, None)] * (n + 1)
+    sol = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
+    if not sol.success:
+        raise RuntimeError(f"robust minimax LP failed: {sol.message}")
+    return sol.x[:n]
+
+
+def solve_weighted_sum(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray, regularization: float) -> np.ndarray:
+    Gs = np.vstack([wi * g for wi, g in zip(w, G)])
+    rs = np.concatenate([wi * r for wi, r in zip(w, r0)])
+    s1 = np.linalg.norm(Gs, 2)
+    return -np.linalg.solve(Gs.T @ Gs + regularization * s1 * s1 * np.eye(Gs.shape[1]), Gs.T @ rs)
+
+
+def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult:
+    """Amplitudes against the plant set of ``rc`` (a :class:`codegen.config.RobustConfig`)."""
+    say = progress or (lambda s: None)
+    t0 = time.perf_counter()
+    ks = robust_harmonic_ks(problem, rc)
+    base = robust_base(problem, ks)
+    dt_s = rc.sensitivity_dt_s or problem.config.move.dt_s
+    dt, n_steps = _aligned_steps(problem, base, dt_s)
+    step = problem.config.optimizer.step
+    M = _Models(problem, base, dt, n_steps, step)
+    initial = [(float(k), float(m)) for k in rc.stiffness_scales for m in rc.payload_scales]
+    say(f"robust: sensitivities of {M.n_amp} amplitudes (k = {', '.join(f'{k:g}' for k in ks)}) on "
+        f"{len(initial)} plant models, {(M.n_amp + 1) * len(initial)} simulations at dt {dt:.3g} s")
+    M.add(initial)
+    D, u_max, n_sim = torque_sensitivity(problem, base, dt, n_steps, step)
+    M.simulations += n_sim
+    # The screening grid spans the model set's box; computed torque's residual there is
+    # computed once (it is also the weight of a grid plant once it becomes a model).
+    ks_grid = grid((min(rc.stiffness_scales), max(rc.stiffness_scales)), rc.screen_stiffness_step)
+    ms_grid = grid((min(rc.payload_scales), max(rc.payload_scales)), rc.screen_payload_step)
+    cand = list(itertools.product(ks_grid, ms_grid))
+    cand_plants = [problem.plant(*c) for c in cand]
+    ct_norm = np.linalg.norm(M.residuals(cand_plants, [np.zeros(M.n_amp)])[:, 0], axis=-1)
+    floor = rc.weight_floor * float(np.median(ct_norm))
+    added: list[tuple[float, float]] = []
+    hist: list[dict] = []
+    A = np.zeros(M.n_amp)
+    screening: list[dict] = []
+    hard_bound = 10 ** (-rc.nominal_attenuation_db / 20)     # per component of the energy-norm residual
+    for rnd in range(rc.exchange_rounds + 1):
+        w = 1.0 / np.maximum([np.linalg.norm(r) for r in M.r0], floor)
+        hard = np.array([hard_bound if k == (1.0, 1.0) else 0.0 for k in M.keys])
+        if rc.criterion == "minimax":
+            A = solve_minimax(M.r0, M.G, w, D, u_max, 0.8 * rc.max_torque_change, rc.l1_penalty, hard)
+        else:
+            A = solve_weighted_sum(M.r0, M.G, w, rc.regularization)
+        # one chord step on the true residuals of the models (the response is affine to ~1e-3)
+        Rm = M.residuals([problem.plant(*k) for k in M.keys], [A])[:, 0]
+        if rc.criterion == "minimax":
+            r_off = [r - g @ A for r, g in zip(Rm, M.G)]
+            A = solve_minimax(r_off, M.G, w, D, u_max, 0.8 * rc.max_torque_change, rc.l1_penalty, hard)
+        rob = np.linalg.norm(M.residuals(cand_plants, [A])[:, 0], axis=-1)
+        db = 20 * np.log10(np.maximum(ct_norm, floor) / np.maximum(rob, 1e-300))
+        screening = [{"stiffness_scale": c[0], "payload_scale": c[1], "relative_residual_db": float(v)}
+                     for c, v in zip(cand, db)]
+        j = int(np.argmin(db))
+        hist.append({"round": rnd, "models": len(M.keys), "worst_screen_db": float(db[j]), "worst_plant": list(cand[j])})
+        say(f"robust round {rnd}: {len(M.keys)} models, worst screened plant {cand[j]} at {db[j]:.1f} dB below computed torque")
+        if db[j] >= rc.target_margin_db or rnd == rc.exchange_rounds or cand[j] in M.keys:
+            break
+        added.append(cand[j])
+        M.add([cand[j]])
+    tc = float(np.max(np.abs(D @ A)) / u_max)
+    return RobustResult(base.with_amplitudes(A), list(M.keys), added, screening, ks, tc, M.simulations,
+                        time.perf_counter() - t0, hist)
+
+
+def robust_summary(problem, rob: RobustResult, runs: list) -> dict:
+    """design.json ``robust``: the model set, what the optimizer chose, and its verification
+    at the design step with the full hold on the screening grid (computed torque vs robust)."""
+    from .design import Reference as _Ref, metrics, run_methods
+    cfg = problem.config
+    rc, hold = cfg.robust, cfg.move.hold_s
+    nominal = {r.name: r for r in runs if r.plant is problem.nominal}
+    ct, rb = nominal["computed_torque"], nominal["robust"]
+    move = ct.t <= problem.duration + 1e-12
+    torque_change = float(np.max(np.abs(rb.u[move] - ct.u[move])) / np.max(np.abs(ct.u[move])))
+    res_ct = metrics(problem, ct, hold)["peak_beam_deflection_m"]
+    res_rb = metrics(problem, rb, hold)["peak_beam_deflection_m"]
+    pT = rob.reference.eval(np.array([problem.duration]))
+    pA = _Ref(problem.quintic()).eval(np.array([problem.duration]))
+
+    # verification box: every screened plant, at the design dt, peak deflection over the hold
+    box = [problem.plant(r["stiffness_scale"], r["payload_scale"]) for r in rob.screening]
+    vr = run_methods(problem, {"computed_torque": _Ref(problem.quintic()), "robust": rob.reference}, box, hold)
+    by = {}
+    for r in vr:
+        by.setdefault((r.plant.stiffness_scale, r.plant.payload_scale), {})[r.name] = \
+            metrics(problem, r, hold)["peak_beam_deflection_m"]
+    rows = []
+    for (k, m), v in by.items():
+        rows.append({"stiffness_scale": k, "payload_scale": m, "computed_torque_m": v["computed_torque"],
+                     "robust_m": v["robust"],
+                     "below_computed_torque_db": 20 * math.log10(v["computed_torque"] / max(v["robust"], 1e-300))})
+    worst = min(rows, key=lambda r: r["below_computed_torque_db"])
+    worst_abs = max(rows, key=lambda r: r["robust_m"])
+    att = 20 * math.log10(res_ct / max(res_rb, 1e-300))
+    harm = []
+    for h in rob.reference.harmonics:
+        a = np.asarray(h.amplitudes)
+        harm.append({"k": h.k, "frequency_hz": h.k * h.f_n, "periods": len(a), "basis": h.basis, "phase_rad": h.phase,
+                     "max_abs_amplitude": float(np.max(np.abs(a))), "rms_amplitude": float(np.sqrt(np.mean(a * a))),
+                     "amplitudes": [float(x) for x in a]})
+    return {
+        "criterion": rc.criterion,
+        "models": [{"stiffness_scale": k, "payload_scale": m, "added_by_exchange": (k, m) in rob.added_models}
+                   for k, m in rob.models],
+        "harmonics": harm,
+        "box": {"stiffness": [min(rc.stiffness_scales), max(rc.stiffness_scales)],
+                "payload": [min(rc.payload_scales), max(rc.payload_scales)],
+                "stiffness_step": rc.screen_stiffness_step, "payload_step": rc.screen_payload_step},
+        "worst_case_peak_beam_deflection_m": worst_abs["robust_m"],
+        "worst_case_plant": [worst_abs["stiffness_scale"], worst_abs["payload_scale"]],
+        "worst_case_below_computed_torque_db": worst["below_computed_torque_db"],
+        "worst_case_relative_plant": [worst["stiffness_scale"], worst["payload_scale"]],
+        "nominal_attenuation_db": att,
+        "nominal_peak_beam_deflection_m": res_rb,
+        "torque_change_ratio": torque_change,
+        "predicted_torque_change_ratio": rob.predicted_torque_change,
+        "invariance_error": {"p_end": float(abs(pT[0][0] - pA[0][0])), "pdot_end": float(abs(pT[1][0] - pA[1][0]))},
+        "targets": {"below_computed_torque_db": 20.0, "nominal_attenuation_db": 40.0, "torque_change_ratio": 0.10,
+                    "met": bool(worst["below_computed_torque_db"] >= 20 and att >= 40 and torque_change <= 0.10)},
+        "verification": rows,
+        "optimizer": {"simulations": rob.simulations, "wall_s": rob.wall_s, "history": rob.history},
+    }
