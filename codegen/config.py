@@ -106,7 +106,8 @@ class RobustConfig:
     target_margin_db: float = 26.0            # stop when every screened plant is this far below computed torque
     screen_stiffness_step: float = 0.025      # screening grid over the model set's box
     screen_payload_step: float = 0.05
-    nominal_attenuation_db: float = 46.0      # minimax: hard bound on the nominal plant's end residual below computed torque
+    nominal_attenuation_db: float = 46.0      # minimax: nominal end residual (per component) below computed torque ...
+    robust_slack_db: float = 3.0              # ... reached in a second LP that may give up this much of the worst case
     weight_floor: float = 0.05                # weights 1/max(||r_CT||, floor * median): no chasing exact notches
     sweep_stiffness_scales: tuple[float, ...] = (0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2)
     sweep_payload_scales: tuple[float, ...] = (0.7, 0.8, 1.0, 1.2, 1.3)
@@ -115,11 +116,11 @@ class RobustConfig:
 @dataclass(frozen=True)
 class FrontierConfig:
     """``[frontier]``: the move-time sweep of ``invctl frontier`` (codegen.frontier)."""
-    periods: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8, 10, 12, 16)   # move times n / f_N
+    periods: tuple[int, ...] = (2, 3, 4, 5, 6, 8, 12, 16)          # move times n / f_N
     k_candidates: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5)    # kept where k * n is integral
     band_stiffness_scales: tuple[float, ...] = (0.9, 0.95, 1.05, 1.1)
     robust_stiffness_scales: tuple[float, ...] = (0.9, 1.0, 1.1)    # robust models (payload nominal)
-    robust_exchange_rounds: int = 4
+    robust_exchange_rounds: int = 3
     bounds: tuple[float, ...] = (0.05, 0.01)                        # residual ratio bounds
     dt_s: float = 5.0e-4                                            # integration step of the sweep (replaces move.dt_s)
 
@@ -231,6 +232,8 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be in [0, 200] dB")
     if key in ("screen_stiffness_step", "screen_payload_step") and not 0 < v <= 1:
         bad("must be in (0, 1]")
+    if key == "robust_slack_db" and not 0 <= v <= 40:
+        bad("must be in [0, 40] dB")
     if key == "nominal_attenuation_db" and not 0 <= v <= 200:
         bad("must be in [0, 200] dB")
     if key == "weight_floor" and not 0 <= v < 1:

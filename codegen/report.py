@@ -182,7 +182,8 @@ def robust_markdown(res: DesignResult) -> str:
 ## Robust invariant design (`[robust]`, `invctl design --robust`)
 The amplitudes are designed against a set of plant models (stiffness scale, payload scale):
 {models} (* added by the exchange step). Criterion: **{rb['criterion']}** of the end-of-move energy-norm residual
-of every model relative to computed torque on that model (an LP; the nominal model held at least {s['config']['robust']['nominal_attenuation_db']:g} dB below computed torque),
+of every model relative to computed torque on that model (an LP; if the nominal model's residual is then above {s['config']['robust']['nominal_attenuation_db']:g} dB below computed torque, a second LP
+minimizes it while giving up at most {s['config']['robust']['robust_slack_db']:g} dB of the worst case),
 with the torque change bounded linearly. After each solve a grid of plants over the box is screened and the worst
 one joins the model set (exchange step): {hist}. {rb['optimizer']['simulations']} simulations, {rb['optimizer']['wall_s']:.1f} s.
 

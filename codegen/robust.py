@@ -125,7 +125,8 @@ def torque_sensitivity(problem, base: Reference, dt: float, n_steps: int, step: 
     n_amp = len(base.amplitude_vector())
     amps = [np.zeros(n_amp)] + [step * e for e in np.eye(n_amp)]
     runs = [problem.run(base.with_amplitudes(a)) for a in amps]
-    res = simulate(problem.model, runs, dt, n_steps, decimate=1)
+    dec = max(1, int(round(1e-3 / dt)))      # 1 ms samples: the torque of 100+ runs must fit in memory
+    res = simulate(problem.model, runs, dt, n_steps, decimate=dec)
     U = res.u.reshape(len(amps), -1)
     return (U[1:] - U[0]).T / step, float(np.max(np.abs(U[0]))), len(runs)
 
@@ -173,6 +174,26 @@ def solve_weighted_sum(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray,
     return -np.linalg.solve(Gs.T @ Gs + regularization * s1 * s1 * np.eye(Gs.shape[1]), Gs.T @ rs)
 
 
+def _lexicographic(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.ndarray:
+    """Worst case first; then, if the nominal plant misses its bound, the best nominal
+    residual that gives up at most ``rc.robust_slack_db`` of that worst case.
+
+    A single minimax equalizes all models, the nominal one included, at the worst-case
+    level; weighting the nominal model instead costs far more robustness than this.
+    """
+    lim = 0.8 * rc.max_torque_change
+    A = solve_minimax(r0, G, w, D, u_max, lim, rc.l1_penalty)
+    level = [np.max(np.abs(wi * (r + g @ A))) for wi, r, g in zip(w, r0, G)]
+    if (1.0, 1.0) not in keys:
+        return A
+    i = keys.index((1.0, 1.0))
+    if level[i] <= nominal_bound or len(keys) == 1:
+        return A
+    t1 = max(level) * 10 ** (rc.robust_slack_db / 20)
+    hard = np.array([0.0 if k == (1.0, 1.0) else t1 for k in keys])
+    return solve_minimax(r0, G, w, D, u_max, lim, rc.l1_penalty, hard)
+
+
 def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult:
     """Amplitudes against the plant set of ``rc`` (a :class:`codegen.config.RobustConfig`)."""
     say = progress or (lambda s: None)
@@ -201,30 +222,31 @@ def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult
     hist: list[dict] = []
     A = np.zeros(M.n_amp)
     screening: list[dict] = []
-    hard_bound = 10 ** (-rc.nominal_attenuation_db / 20)     # per component of the energy-norm residual
+    best: tuple | None = None
+    nominal_bound = 10 ** (-rc.nominal_attenuation_db / 20)   # per component of the energy-norm residual
     for rnd in range(rc.exchange_rounds + 1):
         w = 1.0 / np.maximum([np.linalg.norm(r) for r in M.r0], floor)
-        hard = np.array([hard_bound if k == (1.0, 1.0) else 0.0 for k in M.keys])
         if rc.criterion == "minimax":
-            A = solve_minimax(M.r0, M.G, w, D, u_max, 0.8 * rc.max_torque_change, rc.l1_penalty, hard)
+            A = _lexicographic(M.keys, M.r0, M.G, w, D, u_max, rc, nominal_bound)
+            # one chord step on the true residuals of the models (the response is affine to ~1e-3)
+            Rm = M.residuals([problem.plant(*k) for k in M.keys], [A])[:, 0]
+            A = _lexicographic(M.keys, [r - g @ A for r, g in zip(Rm, M.G)], M.G, w, D, u_max, rc, nominal_bound)
         else:
             A = solve_weighted_sum(M.r0, M.G, w, rc.regularization)
-        # one chord step on the true residuals of the models (the response is affine to ~1e-3)
-        Rm = M.residuals([problem.plant(*k) for k in M.keys], [A])[:, 0]
-        if rc.criterion == "minimax":
-            r_off = [r - g @ A for r, g in zip(Rm, M.G)]
-            A = solve_minimax(r_off, M.G, w, D, u_max, 0.8 * rc.max_torque_change, rc.l1_penalty, hard)
         rob = np.linalg.norm(M.residuals(cand_plants, [A])[:, 0], axis=-1)
         db = 20 * np.log10(np.maximum(ct_norm, floor) / np.maximum(rob, 1e-300))
         screening = [{"stiffness_scale": c[0], "payload_scale": c[1], "relative_residual_db": float(v)}
                      for c, v in zip(cand, db)]
         j = int(np.argmin(db))
+        if best is None or db[j] > best[0]:
+            best = (float(db[j]), A.copy(), screening)      # a later round may screen worse: keep the best
         hist.append({"round": rnd, "models": len(M.keys), "worst_screen_db": float(db[j]), "worst_plant": list(cand[j])})
         say(f"robust round {rnd}: {len(M.keys)} models, worst screened plant {cand[j]} at {db[j]:.1f} dB below computed torque")
         if db[j] >= rc.target_margin_db or rnd == rc.exchange_rounds or cand[j] in M.keys:
             break
         added.append(cand[j])
         M.add([cand[j]])
+    _, A, screening = best
     tc = float(np.max(np.abs(D @ A)) / u_max)
     return RobustResult(base.with_amplitudes(A), list(M.keys), added, screening, ks, tc, M.simulations,
                         time.perf_counter() - t0, hist)
