@@ -40,6 +40,26 @@ def _fmt(t: float | None, f: float) -> str:
     return "not reached" if t is None else f"{t:.3f} s ({t * f:.2f}/f_N)"
 
 
+def verdict(data: dict, bound: float = 0.05) -> str:
+    """Does the robust invariant method reach ``bound`` over the band earlier than ZVD and EI?"""
+    f = data["f_n_hz"]
+    sh = data["shortest_arrival_s"]
+    key = f"{bound:g}"
+    if key not in sh.get("robust", {}):
+        return ""
+    rb = sh["robust"][key]["band_s"]
+    rivals = {m: sh[m][key]["band_s"] for m in ("zvd", "ei") if m in sh}
+    known = {m: t for m, t in rivals.items() if t is not None}
+    if rb is None:
+        return (f"The robust invariant method does **not** reach the {bound:g} bound over the band at any sampled move time "
+                f"(ZVD: {_fmt(rivals.get('zvd'), f)}, EI: {_fmt(rivals.get('ei'), f)}).")
+    if not known or all(rb < t for t in known.values()):
+        lead = ", ".join(f"{(t - rb) * 1e3:.0f} ms ({(t - rb) * f:.2f}/f_N) before {m.upper()}" for m, t in known.items())
+        return f"The robust invariant method reaches the {bound:g} bound over the band at {_fmt(rb, f)}: {lead or 'ZVD and EI never do'}."
+    lag = ", ".join(f"{(rb - t) * 1e3:.0f} ms ({(rb - t) * f:.2f}/f_N) after {m.upper()}" for m, t in known.items() if t <= rb)
+    return f"The robust invariant method reaches the {bound:g} bound over the band only at {_fmt(rb, f)}, {lag}."
+
+
 def frontier_markdown(data: dict) -> str:
     f = data["f_n_hz"]
     bounds = data["bounds"]
@@ -69,6 +89,8 @@ Integration step {data['dt_s']:.2e} s. {len(data['points'])} move times, {data['
 (earliest sampled arrival time from which every longer move stays below the bound; band = worst over stiffness x [{lo:g}, {hi:g}])
 
 {chr(10).join(lines)}
+
+{verdict(data, data['bounds'][0])}
 
 ![frontier](frontier.png)
 

@@ -177,13 +177,16 @@ def robust_markdown(res: DesignResult) -> str:
     harm = _table([[h["k"], f"{h['frequency_hz']:.4f}", h["periods"], f"{h['max_abs_amplitude']:.3e}", f"{h['rms_amplitude']:.3e}"]
                    for h in rb["harmonics"]], ["k", "f [Hz]", "periods", "max |A| [rad/s²]", "rms A [rad/s²]"])
     tg = rb["targets"]
-    hist = "; ".join(f"{h['models']} models: worst {h['worst_screen_db']:.1f} dB" for h in rb["optimizer"]["history"])
+    hist = "; ".join(
+        f"{h['models']} models: worst {h['worst_screen_db']:.1f} dB" if isinstance(h["round"], int) else
+        (f"nominal polish: {'infeasible' if h.get('infeasible') else 'worst %.1f dB' % h['worst_screen_db']}, "
+         f"{'accepted' if h['accepted'] else 'rejected'}") for h in rb["optimizer"]["history"])
     return f"""
 ## Robust invariant design (`[robust]`, `invctl design --robust`)
 The amplitudes are designed against a set of plant models (stiffness scale, payload scale):
 {models} (* added by the exchange step). Criterion: **{rb['criterion']}** of the end-of-move energy-norm residual
-of every model relative to computed torque on that model (an LP; if the nominal model's residual is then above {s['config']['robust']['nominal_attenuation_db']:g} dB below computed torque, a second LP
-minimizes it while giving up at most {s['config']['robust']['robust_slack_db']:g} dB of the worst case),
+of every model relative to computed torque on that model (an LP; if the nominal model's residual is then above {s['config']['robust']['nominal_attenuation_db']:g} dB below computed torque, a final LP
+holds it there and is kept only if the screened worst case loses at most {s['config']['robust']['robust_slack_db']:g} dB),
 with the torque change bounded linearly. After each solve a grid of plants over the box is screened and the worst
 one joins the model set (exchange step): {hist}. {rb['optimizer']['simulations']} simulations, {rb['optimizer']['wall_s']:.1f} s.
 

@@ -174,24 +174,10 @@ def solve_weighted_sum(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray,
     return -np.linalg.solve(Gs.T @ Gs + regularization * s1 * s1 * np.eye(Gs.shape[1]), Gs.T @ rs)
 
 
-def _lexicographic(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.ndarray:
-    """Worst case first; then, if the nominal plant misses its bound, the best nominal
-    residual that gives up at most ``rc.robust_slack_db`` of that worst case.
-
-    A single minimax equalizes all models, the nominal one included, at the worst-case
-    level; weighting the nominal model instead costs far more robustness than this.
-    """
-    lim = 0.8 * rc.max_torque_change
-    A = solve_minimax(r0, G, w, D, u_max, lim, rc.l1_penalty)
-    level = [np.max(np.abs(wi * (r + g @ A))) for wi, r, g in zip(w, r0, G)]
-    if (1.0, 1.0) not in keys:
-        return A
-    i = keys.index((1.0, 1.0))
-    if level[i] <= nominal_bound or len(keys) == 1:
-        return A
-    t1 = max(level) * 10 ** (rc.robust_slack_db / 20)
-    hard = np.array([0.0 if k == (1.0, 1.0) else t1 for k in keys])
-    return solve_minimax(r0, G, w, D, u_max, lim, rc.l1_penalty, hard)
+def _nominal_bounded(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.ndarray:
+    """The worst case over the other models with the nominal plant held at its bound (LP)."""
+    hard = np.array([nominal_bound if k == (1.0, 1.0) else 0.0 for k in keys])
+    return solve_minimax(r0, G, w, D, u_max, 0.8 * rc.max_torque_change, rc.l1_penalty, hard)
 
 
 def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult:
@@ -223,20 +209,25 @@ def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult
     A = np.zeros(M.n_amp)
     screening: list[dict] = []
     best: tuple | None = None
+    lim = 0.8 * rc.max_torque_change
+
+    def screen(A: np.ndarray) -> tuple[np.ndarray, list[dict]]:
+        rob = np.linalg.norm(M.residuals(cand_plants, [A])[:, 0], axis=-1)
+        db = 20 * np.log10(np.maximum(ct_norm, floor) / np.maximum(rob, 1e-300))
+        return db, [{"stiffness_scale": c[0], "payload_scale": c[1], "relative_residual_db": float(v)}
+                    for c, v in zip(cand, db)]
+
     nominal_bound = 10 ** (-rc.nominal_attenuation_db / 20)   # per component of the energy-norm residual
     for rnd in range(rc.exchange_rounds + 1):
         w = 1.0 / np.maximum([np.linalg.norm(r) for r in M.r0], floor)
         if rc.criterion == "minimax":
-            A = _lexicographic(M.keys, M.r0, M.G, w, D, u_max, rc, nominal_bound)
+            A = solve_minimax(M.r0, M.G, w, D, u_max, lim, rc.l1_penalty)
             # one chord step on the true residuals of the models (the response is affine to ~1e-3)
             Rm = M.residuals([problem.plant(*k) for k in M.keys], [A])[:, 0]
-            A = _lexicographic(M.keys, [r - g @ A for r, g in zip(Rm, M.G)], M.G, w, D, u_max, rc, nominal_bound)
+            A = solve_minimax([r - g @ A for r, g in zip(Rm, M.G)], M.G, w, D, u_max, lim, rc.l1_penalty)
         else:
             A = solve_weighted_sum(M.r0, M.G, w, rc.regularization)
-        rob = np.linalg.norm(M.residuals(cand_plants, [A])[:, 0], axis=-1)
-        db = 20 * np.log10(np.maximum(ct_norm, floor) / np.maximum(rob, 1e-300))
-        screening = [{"stiffness_scale": c[0], "payload_scale": c[1], "relative_residual_db": float(v)}
-                     for c, v in zip(cand, db)]
+        db, screening = screen(A)
         j = int(np.argmin(db))
         if best is None or db[j] > best[0]:
             best = (float(db[j]), A.copy(), screening)      # a later round may screen worse: keep the best
@@ -246,7 +237,31 @@ def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult
             break
         added.append(cand[j])
         M.add([cand[j]])
-    _, A, screening = best
+    best_db, A, screening = best
+    # Final polish, only once the model set covers the box: if the nominal plant misses its
+    # bound, solve again with the nominal residual held at the bound, and keep that only if
+    # the screened worst case loses at most the slack. Bounding it from the first round
+    # (or weighting it) spent freedom that then showed up as bumps between the models.
+    if rc.criterion == "minimax" and (1.0, 1.0) in M.keys:
+        w = 1.0 / np.maximum([np.linalg.norm(r) for r in M.r0], floor)
+        Rm = M.residuals([problem.plant(*k) for k in M.keys], [A])[:, 0]
+        r_off = [r - g @ A for r, g in zip(Rm, M.G)]
+        i = M.keys.index((1.0, 1.0))
+        if np.max(np.abs(w[i] * Rm[i])) > nominal_bound:
+            try:
+                A2 = _nominal_bounded(M.keys, r_off, M.G, w, D, u_max, rc, nominal_bound)
+            except RuntimeError:         # infeasible within the torque bound: keep the minimax design
+                A2 = None
+                hist.append({"round": "nominal polish", "models": len(M.keys), "infeasible": True, "accepted": False})
+                say("robust nominal polish: infeasible within the torque bound (rejected)")
+            if A2 is not None:
+                db2, scr2 = screen(A2)
+                ok = float(np.min(db2)) >= best_db - rc.robust_slack_db
+                hist.append({"round": "nominal polish", "models": len(M.keys), "worst_screen_db": float(np.min(db2)),
+                             "accepted": bool(ok)})
+                say(f"robust nominal polish: worst screened {np.min(db2):.1f} dB ({'accepted' if ok else 'rejected'})")
+                if ok:
+                    A, screening = A2, scr2
     tc = float(np.max(np.abs(D @ A)) / u_max)
     return RobustResult(base.with_amplitudes(A), list(M.keys), added, screening, ks, tc, M.simulations,
                         time.perf_counter() - t0, hist)
