@@ -106,7 +106,7 @@ class RobustConfig:
     target_margin_db: float = 26.0            # stop when every screened plant is this far below computed torque
     screen_stiffness_step: float = 0.025      # screening grid over the model set's box
     screen_payload_step: float = 0.05
-    nominal_attenuation_db: float = 46.0      # minimax: nominal end residual (per component) below computed torque ...
+    nominal_attenuation_db: float = 46.0      # minimax: nominal end residual (energy norm) below computed torque ...
     robust_slack_db: float = 3.0              # ... enforced in a final LP if the screened worst case loses at most this
     weight_floor: float = 0.05                # weights 1/max(||r_CT||, floor * median): no chasing exact notches
     sweep_stiffness_scales: tuple[float, ...] = (0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2)

@@ -217,7 +217,8 @@ def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult
         return db, [{"stiffness_scale": c[0], "payload_scale": c[1], "relative_residual_db": float(v)}
                     for c, v in zip(cand, db)]
 
-    nominal_bound = 10 ** (-rc.nominal_attenuation_db / 20)   # per component of the energy-norm residual
+    # per component, so that the whole energy-norm residual meets the bound
+    nominal_bound = 10 ** (-rc.nominal_attenuation_db / 20) / math.sqrt(len(M.r0[0]))
     for rnd in range(rc.exchange_rounds + 1):
         w = 1.0 / np.maximum([np.linalg.norm(r) for r in M.r0], floor)
         if rc.criterion == "minimax":
