@@ -31,6 +31,9 @@ def cmd_design(args) -> int:
     from .design import design
     from .report import write_design
     cfg = _load_cfg(args)
+    if getattr(args, "robust", False):
+        from dataclasses import replace
+        cfg = replace(cfg, robust=replace(cfg.robust, enabled=True))
     say = _progress(args.quiet)
     res = design(cfg, say)
     say(f"writing {args.out}")
@@ -65,6 +68,22 @@ def cmd_verify(args) -> int:
     return 0 if res["ok"] else 1
 
 
+def cmd_frontier(args) -> int:
+    from .atomic import atomic_directory
+    from .frontier import run_frontier
+    from .frontier_report import write_frontier
+    cfg = _load_cfg(args)
+    say = _progress(args.quiet)
+    data = run_frontier(cfg, args.workers, say)
+    say(f"writing {args.out}")
+    with atomic_directory(Path(args.out)) as tmp:
+        write_frontier(data, tmp)
+    for m, v in data["shortest_arrival_s"].items():
+        print(m, " ".join(f"<= {b}: band {v[b]['band_s']}" for b in v))
+    print(f"frontier written to {args.out} ({data['wall_s']:.1f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="invctl",
@@ -81,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--config", help="TOML configuration file")
     d.add_argument("--out", required=True, help="output directory")
     d.add_argument("--quiet", action="store_true", help="no progress messages")
+    d.add_argument("--robust", action="store_true",
+                   help="also design the amplitudes against the [robust] plant set (method 'robust')")
     d.set_defaults(func=cmd_design)
     g = sub.add_parser("generate", help="emit the controller C sources from DESIGN_DIR/design.json")
     g.add_argument("design_dir")
@@ -99,6 +120,15 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--no-sanitize", action="store_true")
     v.add_argument("--quiet", action="store_true")
     v.set_defaults(func=cmd_verify)
+    f = sub.add_parser("frontier", help="residual ratio against arrival time for every method (move-time sweep)",
+                       description="Sweeps the move time (config [frontier]) and writes DIR/frontier.json, "
+                                   "DIR/frontier.png and DIR/frontier.md. DIR is replaced as a whole or not at all.")
+    f.add_argument("--preset", help="built-in preset (default: neusser2022)")
+    f.add_argument("--config", help="TOML configuration file")
+    f.add_argument("--out", required=True, help="output directory")
+    f.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    f.add_argument("--quiet", action="store_true", help="no progress messages")
+    f.set_defaults(func=cmd_frontier)
     return ap
 
 
