@@ -69,7 +69,12 @@ def robust_base(problem, ks: list[float]) -> Reference:
 
 
 def _aligned_steps(problem, base: Reference, dt_target: float) -> tuple[float, int]:
-    """A step close to ``dt_target`` that puts every period boundary on a step boundary."""
+    """A step close to ``dt_target`` that puts every period boundary on a step boundary.
+
+    With a sampled (digital) controller the grid is the problem's: the control tick fixes it.
+    """
+    if problem.ctrl_substeps:
+        return problem.dt, problem.n_move
     lcm = 1
     for h in base.harmonics:
         c = len(h.amplitudes)
@@ -101,7 +106,7 @@ class _Models:
         """``(len(plants), len(amps), n_res)`` end residuals, one batched simulation."""
         pr = self.problem
         runs = [pr.run(self.base.with_amplitudes(a), pl) for pl in plants for a in amps]
-        res = simulate(pr.model, runs, self.dt, self.n, decimate=self.n)
+        res = simulate(pr.model, runs, self.dt, self.n, decimate=self.n, ctrl_substeps=pr.ctrl_substeps)
         self.simulations += len(runs)
         xf = res.x_final.reshape(len(plants), len(amps), -1)
         return np.stack([self._end_residual(pr, xf[i], pl, "lsq", self._weights(pr, pl))
@@ -126,7 +131,7 @@ def torque_sensitivity(problem, base: Reference, dt: float, n_steps: int, step: 
     amps = [np.zeros(n_amp)] + [step * e for e in np.eye(n_amp)]
     runs = [problem.run(base.with_amplitudes(a)) for a in amps]
     dec = max(1, int(round(1e-3 / dt)))      # 1 ms samples: the torque of 100+ runs must fit in memory
-    res = simulate(problem.model, runs, dt, n_steps, decimate=dec)
+    res = simulate(problem.model, runs, dt, n_steps, decimate=dec, ctrl_substeps=problem.ctrl_substeps)
     U = res.u.reshape(len(amps), -1)
     return (U[1:] - U[0]).T / step, float(np.max(np.abs(U[0]))), len(runs)
 

@@ -48,8 +48,12 @@ def test_robust_keeps_invariance_and_move_time(robust_short):
     p, pd, pdd = ref.eval(t)
     pa, pda, pdda = Reference(problem.quintic()).eval(t)
     assert np.max(np.abs(p - pa)) < 1e-12 and np.max(np.abs(pd - pda)) < 1e-12 and np.max(np.abs(pdd - pdda)) < 1e-12
-    # extra harmonic's periods fall on step boundaries (the step was aligned for it)
-    assert problem.n_move % 12 == 0
+    # a sampled controller fixes the grid (whole control ticks); a continuous law aligns the
+    # step with the extra harmonic's period boundaries
+    if problem.ctrl_substeps:
+        assert problem.n_move % problem.ctrl_substeps == 0
+    else:
+        assert problem.n_move % 12 == 0
 
 
 def test_robust_design_json_and_report(short, tmp_path):
