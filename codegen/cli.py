@@ -84,6 +84,22 @@ def cmd_frontier(args) -> int:
     return 0
 
 
+def cmd_hil(args) -> int:
+    from hil.harness import run_hil
+    res = run_hil(args.design_dir, args.mode, args.channel, args.fault, args.duration, fd=not args.classic,
+                  say=_progress(args.quiet))
+    cl = res["closed_loop"] or {}
+    fr = res["frames"]
+    print(f"HIL {res['mode']} via {res['vcan']}: frames sent {fr['sent']}, received {fr['received']}, "
+          f"classes {fr['rx_class']}; path error {cl.get('max_path_error_m', float('nan')):.3g} m, "
+          f"peak residual deflection {cl.get('peak_beam_deflection_m', float('nan')):.3g} m "
+          f"(design {res['closed_loop_reference']['design_peak_beam_deflection_m']:.3g} m); "
+          f"results in {args.design_dir}/hil/")
+    if res["mode"] == "realtime":
+        print(f"latency us {res['latency_us']}, missed deadlines {res['missed_deadlines']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="invctl",
@@ -129,6 +145,18 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     f.add_argument("--quiet", action="store_true", help="no progress messages")
     f.set_defaults(func=cmd_frontier)
+    h = sub.add_parser("hil", help="run the generated controller on SocketCAN (vcan) against the plant simulator",
+                       description="Builds the node from DESIGN_DIR/c (run 'invctl generate' first), runs it on vcan "
+                                   "(natively, or inside User-Mode Linux where the kernel has no CAN) against the "
+                                   "Python plant and writes DESIGN_DIR/hil/: hil.json, bus.log, bus.asc, bus.dbc, hil.png.")
+    h.add_argument("design_dir")
+    h.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
+    h.add_argument("--channel", default="vcan0")
+    h.add_argument("--fault", help="fault injection, e.g. 'drop:0.02,corrupt:0.01,silence:2.0-2.3'")
+    h.add_argument("--duration", type=float, help="seconds of simulated time (default: move + hold)")
+    h.add_argument("--classic", action="store_true", help="classic CAN instead of CAN FD (checked against bus load)")
+    h.add_argument("--quiet", action="store_true")
+    h.set_defaults(func=cmd_hil)
     return ap
 
 
@@ -137,12 +165,28 @@ def main(argv: list[str] | None = None) -> int:
     from .design import DesignError
     from .zero_dynamics import UnstableZeroDynamics
     from .ctrlgen.spec import GenerateError
+    from .sim import SimulationError
+    from hil.busload import BusLoadError
+    from hil.build_node import BuildError
+    from hil.ctrl_header import HeaderError
+    from hil.faults import FaultSpecError
+    from hil.harness import HilError
+    from hil.vcan import VcanUnavailable
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, DesignError, UnstableZeroDynamics, GenerateError) as e:
+    except (ConfigError, DesignError, UnstableZeroDynamics, GenerateError, BusLoadError, FaultSpecError,
+            HeaderError) as e:
         print(f"invctl: error: {e}", file=sys.stderr)
+        return 2
+    except (HilError, BuildError, VcanUnavailable) as e:
+        print(f"invctl: error: {e}", file=sys.stderr)
+        return 3
+    except SimulationError as e:
+        print(f"invctl: error: {e}. The closed loop diverged: with a sampled controller "
+              "(move.control_rate_hz) light actuators need a higher rate or more reflected rotor "
+              "inertia (model.base_rotor_inertia_kgm2, model.elbow_rotor_inertia_kgm2)", file=sys.stderr)
         return 2
 
 

@@ -1,0 +1,176 @@
+"""``invctl hil``: the generated controller as its own process on vcan against the Python plant.
+
+Host side: build the node from DESIGN_DIR/c (``invctl generate``), write the DBC next to the C,
+run :mod:`hil.session` where a vcan exists (natively, or inside User-Mode Linux on a CAN-less
+kernel), then evaluate the plant's trajectory against the design and write DESIGN_DIR/hil/.
+"""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from codegen.atomic import atomic_directory
+from codegen.ctrlgen.spec import load_spec
+from codegen.model import ArmModel
+
+from .analysis import move_start_tick, run_metrics
+from .build_node import build_node
+from .busload import check_bus_load
+from .ctrl_header import read_interface
+from .dbc import write_dbc
+from .faults import parse_spec
+from .logs import check_log
+from .protocol import build_protocol
+from .vcan import run_in_vcan
+
+START_TICK = 10          # IDLE ticks (holding the start) before the start command
+WATCHDOG_TICKS = 200     # 0.1 s at 2 kHz: lock-step tolerates host stalls, silence beyond it faults
+NOMINAL_BITRATE, DATA_BITRATE = 1e6, 5e6
+
+
+class HilError(RuntimeError):
+    pass
+
+
+def _design_float_run(spec, design: dict, n_ticks: int, k0: int) -> dict:
+    """The offline design's sampled closed loop on the same tick grid (for the plots)."""
+    from codegen.sim import Run, simulate
+    model = ArmModel.get(*spec.n_modes)
+    rate = float(design["control"]["rate_hz"])
+    cs = int(design["control"]["substeps"])
+    x0 = np.concatenate([spec.q_start, np.zeros(model.n)])
+    run = Run(spec.params, spec.params, spec.path, spec.reference, x0, spec.gains)
+    res = simulate(model, [run], 1.0 / (rate * cs), (n_ticks - k0) * cs, decimate=cs, ctrl_substeps=cs)
+    return {"t": res.t, "x": res.x[0]}
+
+
+def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan0", fault: str | None = None,
+            duration: float | None = None, fd: bool = True, sensor: dict | None = None,
+            say: Callable[[str], None] = lambda s: None) -> dict:
+    d = Path(design_dir)
+    if mode not in ("lockstep", "realtime"):
+        raise HilError(f"--mode must be lockstep or realtime, got {mode!r}")
+    if fault:
+        parse_spec(fault)   # a bad spec fails here, before anything is built or written
+    spec = load_spec(d)
+    design = json.loads((d / "design.json").read_text())
+    ci = read_interface(d / "c")
+    rate = ci.rate_hz
+    hold_ticks = int(round(spec.hold_s * rate))
+    n_ticks = START_TICK + ci.move_ticks + hold_ticks if duration is None else int(round(duration * rate))
+    if n_ticks <= START_TICK:
+        raise HilError(f"--duration {duration} s is shorter than the {START_TICK} idle ticks before the start")
+    proto = build_protocol(fd=fd, q_shifts=list(ci.q_shifts), qd_shifts=list(ci.qd_shifts), torque_shift=ci.torque_shift)
+    load = check_bus_load(proto, rate, NOMINAL_BITRATE, DATA_BITRATE, 10)
+    say(f"bus: {load.describe()}")
+    with tempfile.TemporaryDirectory(prefix="invctl-hil-") as tmp:
+        work = Path(tmp)
+        say("building the controller node (generated q31 controller + SocketCAN HAL)")
+        nb = build_node(proto, ci.sources, [ci.include_dir], work / "node")
+        dbc_path = write_dbc(proto, work / "bus.dbc")
+        x0 = np.concatenate([spec.q_start, np.zeros(len(spec.q_start))])
+        job = {
+            "node": str(nb.executable), "channel": channel, "fd": fd, "rate_hz": rate, "watchdog_ticks": WATCHDOG_TICKS,
+            "status_every": 10, "max_delta": 2, "q_shifts": list(ci.q_shifts), "qd_shifts": list(ci.qd_shifts),
+            "torque_shift": ci.torque_shift, "n_modes": list(spec.n_modes), "params": [float(v) for v in spec.params],
+            "x0": [float(v) for v in x0], "n_ticks": n_ticks, "controls": {str(START_TICK): ["start"]},
+            "nominal_bitrate": NOMINAL_BITRATE, "data_bitrate": DATA_BITRATE, "mode": mode, "fault": fault,
+            "sensor": sensor or {}, "out_dir": str(work / "run"), "seed": 1,
+        }
+        (work / "job.json").write_text(json.dumps(job))
+        say(f"running {mode} HIL for {n_ticks} ticks at {rate:g} Hz")
+        r = run_in_vcan([sys.executable, "-m", "hil.session", "--job", str(work / "job.json")],
+                        cwd=str(Path(__file__).resolve().parent.parent), timeout=900, channel=channel, fd=fd)
+        say(f"vcan: {r.path} (boot {r.boot_s} s, wall {r.wall_s:.1f} s)")
+        sess_file = work / "run" / "session.json"
+        if not sess_file.is_file():
+            raise HilError(f"HIL session produced no result ({r.path}, exit {r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}")
+        sess = json.loads(sess_file.read_text())
+        if "error" in sess:
+            raise HilError(f"HIL session failed: {sess['error']}\n{r.stderr[-4000:]}")
+        plant = np.load(work / "run" / "plant.npz")
+        model = ArmModel.get(*spec.n_modes)
+        lengths = (design["model"]["params"]["link1"]["length_m"], design["model"]["params"]["link2"]["length_m"])
+        k0 = move_start_tick(sess["state_changes"])
+        result = {
+            "mode": mode, "vcan": r.path, "uml_boot_s": r.boot_s, "wall_s": r.wall_s, "rate_hz": rate,
+            "n_ticks": n_ticks, "fault_spec": fault, "bus": "CAN FD" if fd else "classic CAN",
+            "bus_load": load.load, "bus_load_text": load.describe(),
+            "frames": {"sent": sess["frames_sent"], "received": sess["frames_received"], "rx_class": sess["rx_class"],
+                       "missing_replies": sess.get("missing_replies"), "stale_replies": sess.get("stale_replies")},
+            "node_status": sess.get("last_status"), "faults_injected": sess.get("faults_injected", {}),
+            "state_changes": sess.get("state_changes"), "first_fault": sess.get("first_fault"),
+            "node_exit": sess["node"],
+        }
+        if mode == "realtime":
+            result["latency_us"] = sess.get("latency_us")
+            result["send_jitter_us"] = sess.get("send_jitter_us")
+            result["missed_deadlines"] = sess.get("missed_deadlines")
+        if k0 is not None:
+            m = run_metrics(model, spec.params, lengths, spec.path, spec.reference, spec.q_end, plant["x"],
+                            float(plant["dt"]), k0, spec.hold_s)
+            series = m.pop("_series")
+            result["closed_loop"] = m
+        else:
+            series = None
+            result["closed_loop"] = None
+        result["closed_loop_reference"] = {
+            "design_peak_beam_deflection_m": spec.design_peak_beam_deflection_m,
+            "cffi_peak_beam_deflection_m": _verify_peak(d),
+        }
+        if result["closed_loop"] and math.isfinite(result["closed_loop"]["peak_beam_deflection_m"]):
+            result["closed_loop"]["db_vs_design"] = 20 * math.log10(
+                result["closed_loop"]["peak_beam_deflection_m"] / max(spec.design_peak_beam_deflection_m, 1e-300))
+        logs = sess["log_files"]
+        result["log_check"] = check_log(logs[0], dbc_path)
+        say("writing results")
+        with atomic_directory(d / "hil") as out:
+            for p in logs:
+                shutil.copy(p, out / Path(p).name)
+            shutil.copy(dbc_path, out / "bus.dbc")
+            (out / "hil.json").write_text(json.dumps(result, indent=1, default=str) + "\n")
+            if series is not None:
+                _plot(out / "hil.png", series, _design_float_run(spec, design, n_ticks, k0), model, lengths, spec, k0, rate)
+        # the DBC also sits next to the generated C
+        shutil.copy(dbc_path, d / "c" / "bus.dbc")
+    return result
+
+
+def _verify_peak(d: Path) -> float | None:
+    f = d / "verify.json"
+    if not f.is_file():
+        return None
+    try:
+        return json.loads(f.read_text())["closed_loop"]["peak_beam_deflection_m"]
+    except (KeyError, ValueError, TypeError):
+        return None
+
+
+def _plot(path: Path, series: dict, offline: dict, model, lengths, spec, k0: int, rate: float) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .analysis import tip_deflection_m
+    n = model.n
+    d_off = np.max(np.abs(tip_deflection_m(model, lengths, offline["x"][:, :n]) - tip_deflection_m(model, lengths, spec.q_end)), axis=1)
+    fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    t = series["t"]
+    ax[0].semilogy(t, np.maximum(series["path_error"], 1e-12), label="HIL (q31 node on vcan)")
+    ax[0].set(ylabel="|y - P(p(t))| [m]", title="Controlled point: HIL against the offline design")
+    ax[1].semilogy(t, np.maximum(series["deflection"], 1e-14), label="HIL (q31 node on vcan)", lw=0.8)
+    ax[1].semilogy(offline["t"], np.maximum(d_off, 1e-14), "--", label="offline design (float, sampled)", lw=0.8)
+    ax[1].axvline(spec.duration, color="k", ls=":", lw=1)
+    ax[1].set(xlabel="time from start command [s]", ylabel="max |tip deflection - static| [m]")
+    for a in ax:
+        a.legend()
+        a.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
