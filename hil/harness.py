@@ -98,7 +98,9 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         plant = np.load(work / "run" / "plant.npz")
         model = ArmModel.get(*spec.n_modes)
         lengths = (design["model"]["params"]["link1"]["length_m"], design["model"]["params"]["link2"]["length_m"])
-        k0 = move_start_tick(sess["state_changes"])
+        k0 = move_start_tick(sess.get("state_changes") or [])
+        if k0 is None and mode == "realtime" and sess.get("states_seen", {}).get("MOVE"):
+            k0 = START_TICK   # real time records no per-tick states; the start goes out at this tick
         result = {
             "mode": mode, "vcan": r.path, "uml_boot_s": r.boot_s, "wall_s": r.wall_s, "rate_hz": rate,
             "n_ticks": n_ticks, "fault_spec": fault, "bus": "CAN FD" if fd else "classic CAN",
@@ -106,7 +108,8 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             "frames": {"sent": sess["frames_sent"], "received": sess["frames_received"], "rx_class": sess["rx_class"],
                        "missing_replies": sess.get("missing_replies"), "stale_replies": sess.get("stale_replies")},
             "node_status": sess.get("last_status"), "faults_injected": sess.get("faults_injected", {}),
-            "state_changes": sess.get("state_changes"), "first_fault": sess.get("first_fault"),
+            "state_changes": sess.get("state_changes"), "states_seen": sess.get("states_seen"),
+            "first_fault": sess.get("first_fault"),
             "node_exit": sess["node"],
         }
         if mode == "realtime":
