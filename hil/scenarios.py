@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 from .bus_plant import BusOpenError, DoubleIntegratorPlant, LoopConfig, open_bus, run_lockstep, run_realtime
+from .node_process import start_node, stop_node
 from .faults import UNKNOWN_ID, FaultInjector, wrong_length
 from .logs import FrameLog, check_log
 from .protocol import build_protocol
@@ -41,24 +41,10 @@ NODE_ARGS = ["--period-us", "5000", "--watchdog-ticks", "40", "--status-every", 
 
 
 def _start_node(exe: str, fd: bool, extra: list[str]) -> subprocess.Popen:
-    p = subprocess.Popen([exe, "--iface", CHANNEL, "--fd" if fd else "--classic", *extra],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(0.15)  # socket bound before the first frame: a lost first tick would skew counts
-    if p.poll() is not None:
-        raise RuntimeError(f"node exited at start ({p.returncode}): {p.stderr.read()}")
-    return p
+    return start_node([exe, "--iface", CHANNEL, "--fd" if fd else "--classic", *extra], settle_s=0.15)
 
 
-def _stop_node(p: subprocess.Popen) -> dict:
-    t0 = time.monotonic()
-    p.send_signal(signal.SIGTERM)
-    try:
-        _, err = p.communicate(timeout=5)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        _, err = p.communicate()
-        return {"rc": None, "stop_s": None, "stderr": err, "killed": True}
-    return {"rc": p.returncode, "stop_s": time.monotonic() - t0, "stderr": err[-2000:], "killed": False}
+_stop_node = stop_node
 
 
 def run_lockstep_scenario(name: str, node: str, dbc: str, workdir: Path, fd: bool = True) -> dict:

@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -22,29 +20,15 @@ from .bus_plant import LoopConfig, open_bus, run_lockstep, run_realtime
 from .faults import FaultInjector
 from .flexarm import FlexArmPlant, SensorModel
 from .logs import FrameLog
+from .node_process import start_node, stop_node
 from .protocol import build_protocol
 
 
 def _start_node(job: dict) -> subprocess.Popen:
-    argv = [job["node"], "--iface", job["channel"], "--fd" if job["fd"] else "--classic",
-            "--period-us", str(int(round(1e6 / job["rate_hz"]))), "--watchdog-ticks", str(job["watchdog_ticks"]),
-            "--status-every", str(job["status_every"]), "--max-delta", str(job["max_delta"])]
-    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(0.05)
-    if p.poll() is not None:
-        raise RuntimeError(f"controller node exited at start ({p.returncode}): {p.stderr.read()}")
-    return p
-
-
-def _stop_node(p: subprocess.Popen) -> dict:
-    p.send_signal(signal.SIGTERM)
-    try:
-        _, err = p.communicate(timeout=5)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        _, err = p.communicate()
-        return {"rc": None, "stderr": err[-2000:], "killed": True}
-    return {"rc": p.returncode, "stderr": err[-2000:], "killed": False}
+    return start_node([job["node"], "--iface", job["channel"], "--fd" if job["fd"] else "--classic",
+                       "--period-us", str(int(round(1e6 / job["rate_hz"]))),
+                       "--watchdog-ticks", str(job["watchdog_ticks"]), "--status-every", str(job["status_every"]),
+                       "--max-delta", str(job["max_delta"])])
 
 
 def run(job: dict) -> dict:
@@ -71,7 +55,7 @@ def run(job: dict) -> dict:
     finally:
         bus.shutdown()
         log.close()
-        res_node = _stop_node(node)
+        res_node = stop_node(node)
     x, u = plant.trajectory()
     np.savez_compressed(out / "plant.npz", x=x, u=u, dt=dt)
     res["node"] = res_node
