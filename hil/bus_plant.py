@@ -14,6 +14,7 @@ Generic over a plant object with ``reset()``, ``sensors() -> (q, qd)`` (8 + 8 fl
 from __future__ import annotations
 
 import math
+import socket
 import statistics
 import time
 from dataclasses import dataclass, field
@@ -24,7 +25,7 @@ import can
 from .busload import check_bus_load
 from .e2e import E2EReceiver, E2EStatus, next_counter
 from .faults import FaultInjector, OutFrame
-from .protocol import (CONTROL_COMMANDS, NX, STATES, BusProtocol, pack_group, sensor_values, unpack_part)
+from .protocol import (CONTROL_COMMANDS, FAULT_REASONS, NX, STATES, BusProtocol, pack_group, sensor_values, unpack_part)
 
 
 class Plant(Protocol):
@@ -283,60 +284,179 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     return res
 
 
+class _StampedBus:
+    """Bus wrapper for :func:`run_realtime`: remembers the frame ``recv`` returned last.
+
+    ``NodeLink`` runs unchanged on top of it; the real-time loop takes the kernel receive
+    timestamp of the last part of a command group from ``last.timestamp`` (SocketCAN
+    SO_TIMESTAMPNS, CLOCK_REALTIME), so a latency does not depend on when the loop gets round
+    to reading the frame.  The loop drains the socket every tick, so the receive buffer only
+    has to hold what arrives during one plant step or a guest stall; it is enlarged for
+    headroom (the kernel caps it at rmem_max), and a drop would still show in the E2E classes.
+    (A reader thread was measured in User-Mode Linux too: on its single vCPU the extra
+    thread hop cost replies: at 1 kHz 2-4x the missed deadlines of this direct reading.)
+    """
+
+    RCVBUF = 1 << 20
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.last: can.Message | None = None
+        sock = getattr(bus, "socket", None)
+        if sock is not None:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.RCVBUF)
+            except OSError:
+                pass
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        msg = self.bus.recv(timeout if timeout and timeout > 0 else 0.0)
+        if msg is not None:
+            self.last = msg
+        return msg
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+
+
+def _stats_us(xs: Sequence[float]) -> dict:
+    us = [x * 1e6 for x in xs]
+    return {"p50": _percentile(us, 50), "p99": _percentile(us, 99), "max": max(us) if us else math.nan}
+
+
 def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopConfig,
                  log: Callable[[can.Message], None] | None = None) -> dict:
-    """Wall-clock paced run at 1/cfg.dt; latency and deadline statistics are measured."""
+    """Wall-clock paced run at 1/cfg.dt; latency and deadline statistics are measured.
+
+    * Tick 0 is a handshake: its sensor group goes out and the loop waits (up to
+      ``cfg.reply_timeout``) for the first command before the clock starts, like a drive that
+      enables only with a valid torque.  Without it the plant integrates its first ticks with
+      no torque at all, which on the flexible arm throws the modal velocities out of the
+      controller's fixed-point envelope within one tick (the node faults with SATURATION).
+    * Tick k is sent at ``t0 + k*dt`` (absolute schedule), immediately when the loop is late;
+      the loop never sleeps through a send time, it waits on the socket instead.
+    * After sending tick k the loop waits for its command until ``max(t0 + (k+1)*dt,
+      send_k + dt)`` (a late tick still gives its reply one period), then steps the plant with
+      the latest command (zero-order hold); the socket is drained every tick (:class:`_StampedBus`).
+    * Latency of tick k: send time of its sensor group -> kernel receive time of the last part
+      of the command for tick k, also when it comes late.  A deadline is missed when that
+      command is not back before tick k+1's sensor group goes out (for the last tick: before
+      ``send + dt``).  ``stale_steps`` counts plant steps that had to use an older command.
+    * ``send_jitter_us`` is the lateness of each send against the absolute schedule; when the
+      loop cannot sustain the rate (plant step + reply wait > dt) it grows over the run, and
+      ``achieved_rate_hz`` / ``send_interval_us`` say so.
+    """
     load = check_bus_load(proto, 1.0 / cfg.dt, cfg.nominal_bitrate, cfg.data_bitrate, cfg.status_every)
-    link = NodeLink(bus, proto, cfg.max_delta, log)
+    rb = _StampedBus(bus)
+    link = NodeLink(rb, proto, cfg.max_delta, log)  # type: ignore[arg-type]
     link.wait_ready()
     plant.reset()
+    dt = cfg.dt
     u = [0.0, 0.0]
-    lat: list[float] = []
-    send_err: list[float] = []
-    missed = 0
+    u_tick = -1                              # tick of the command in u
+    sent_wall: list[float] = []              # time.time() before tick k's first sensor frame
+    sent_mono: list[float] = []
+    lateness: list[float] = []
+    reply_at: dict[int, float] = {}          # tick -> kernel rx time of its command
     states: dict[str, int] = {}
-    sent_at: dict[int, float] = {}
-    t0 = time.monotonic() + 0.01
+    state_changes: list[tuple[int, str]] = []
+    statuses: list[dict] = []
+    last_state: str | None = None
+    stale_steps = other_replies = stale_run = max_stale_run = 0
+    first_fault: dict | None = None
+
+    def absorb(grp: str, vals: dict) -> None:
+        nonlocal u, u_tick, last_state, other_replies, first_fault
+        st = STATES.get(int(vals.get("state", -1)), "?")
+        states[st] = states.get(st, 0) + 1
+        j = int(vals.get("tick", -1))
+        if grp != "command":
+            statuses.append({kk: vv for kk, vv in vals.items() if kk != "rx_time"})
+            return
+        if st != last_state:   # from commands: the state after the node processed tick j
+            state_changes.append((j, st))
+            last_state = st
+            if st == "FAULT" and first_fault is None:
+                first_fault = {"tick": j, "reason": FAULT_REASONS.get(int(vals.get("fault_reason", -1)), "?"),
+                               "stale_run_before": max_stale_run}
+        ts = rb.last.timestamp if rb.last is not None else time.time()
+        if 0 <= j < len(sent_wall) and j not in reply_at:
+            reply_at[j] = ts
+        else:
+            other_replies += 1   # a repeat for a tick (e.g. the watchdog's safe-torque command)
+        if j >= u_tick:
+            u, u_tick = [vals["u0"], vals["u1"]], j
+
+    def pump(until: float, want: int | None = None) -> None:
+        """Process frames until monotonic time `until` (or the command for tick `want`)."""
+        while True:
+            left = until - time.monotonic()
+            got = link.recv(max(0.0, left))
+            if got is not None:
+                absorb(*got)
+                if want is not None and want in reply_at:
+                    return
+            elif left <= 0:
+                return
+
+    def drain() -> None:
+        while (got := link.recv(0.0)) is not None:
+            absorb(*got)
+
+    t0 = 0.0
     for k in range(cfg.n_ticks):
-        sched = t0 + k * cfg.dt
-        while (now := time.monotonic()) < sched:
-            if sched - now > 0.0005:
-                time.sleep(sched - now - 0.0004)
+        if k > 0:
+            sched = t0 + k * dt
+            pump(sched)          # wait for the send time on the socket, not in a sleep
         for c in cfg.controls.get(k, ()):
             link.send_control(c)
         q, qd = plant.sensors()
-        t_send = time.monotonic()
-        send_err.append(t_send - sched)
-        for cid, data in link.pack("sensor", sensor_values(q, qd, k)):
+        frames = link.pack("sensor", sensor_values(q, qd, k))
+        t_mono, t_wall = time.monotonic(), time.time()
+        if k == 0:
+            t0 = sched = t_mono
+        lateness.append(t_mono - sched)
+        sent_mono.append(t_mono)
+        sent_wall.append(t_wall)
+        for cid, data in frames:
             link.send_raw(cid, data)
-        sent_at[k] = t_send
-        next_sched = sched + cfg.dt
-        got_reply = False
-        while (left := next_sched - time.monotonic()) > 0 and not got_reply:
-            got = link.recv(left)
-            if got is None:
-                break
-            grp, vals = got
-            st = STATES.get(int(vals.get("state", -1)), "?")
-            states[st] = states.get(st, 0) + 1
-            if grp != "command":
-                continue
-            j = int(vals["tick"])
-            # a late reply still has a latency: match it to its own tick's send time
-            if j in sent_at:
-                lat.append(vals["rx_time"] - sent_at.pop(j))
-            u = [vals["u0"], vals["u1"]]
-            got_reply = j == k
-        if not got_reply:
+        if k == 0:
+            pump(t_mono + cfg.reply_timeout, want=0)   # handshake: the first command starts the clock
+            t0 = time.monotonic()
+        else:
+            pump(max(sched + dt, t_mono + dt), want=k)
+        drain()
+        if u_tick != k:
+            stale_steps += 1
+            stale_run += 1
+            max_stale_run = max(max_stale_run, stale_run)
+        else:
+            stale_run = 0
+        plant.step(u, dt)
+    # late replies still count for latency: drain well short of the node's watchdog span
+    end = time.monotonic() + min(0.05, 50 * dt)
+    while time.monotonic() < end and (cfg.n_ticks - 1) not in reply_at:
+        pump(min(end, time.monotonic() + 0.005))
+    drain()
+
+    n = len(sent_wall)
+    lat = [reply_at[k] - sent_wall[k] for k in range(n) if k in reply_at]
+    missed = 0
+    for k in range(n):
+        limit = sent_wall[k + 1] if k + 1 < n else sent_wall[k] + dt
+        if k not in reply_at or reply_at[k] >= limit:
             missed += 1
-        plant.step(u, cfg.dt)
+    intervals = [b - a for a, b in zip(sent_mono, sent_mono[1:])]
+    span = sent_mono[-1] - sent_mono[0] if n > 1 else math.nan
     res = _result_base(link, None, cfg, load)
-    us = [x * 1e6 for x in lat]
-    jit = [x * 1e6 for x in send_err]
-    res.update(mode="realtime", rate_hz=1.0 / cfg.dt, missed_deadlines=missed, replies=len(lat),
-               latency_us={"p50": _percentile(us, 50), "p99": _percentile(us, 99),
-                           "max": max(us) if us else math.nan, "mean": statistics.fmean(us) if us else math.nan},
-               send_jitter_us={"p50": _percentile(jit, 50), "p99": _percentile(jit, 99),
-                               "max": max(jit) if jit else math.nan},
-               states_seen=states, final_q=plant.sensors()[0][:2])
+    lat_stats = _stats_us(lat)
+    lat_stats["mean"] = statistics.fmean(lat) * 1e6 if lat else math.nan
+    res.update(mode="realtime", rate_hz=1.0 / dt, missed_deadlines=missed, replies=len(lat),
+               missing_replies=n - len(lat), extra_replies=other_replies, stale_steps=stale_steps,
+               max_stale_run=max_stale_run, first_fault=first_fault,
+               latency_us=lat_stats, send_jitter_us=_stats_us(lateness), send_interval_us=_stats_us(intervals),
+               achieved_rate_hz=(n - 1) / span if n > 1 and span > 0 else math.nan,
+               max_send_gap_ms=max(intervals) * 1e3 if intervals else math.nan,
+               states_seen=states, state_changes=state_changes, last_status=statuses[-1] if statuses else None,
+               final_q=plant.sensors()[0][:2])
     return res

@@ -83,6 +83,8 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             "x0": [float(v) for v in x0], "n_ticks": n_ticks, "controls": {str(START_TICK): ["start"]},
             "nominal_bitrate": NOMINAL_BITRATE, "data_bitrate": DATA_BITRATE, "mode": mode, "fault": fault,
             "sensor": sensor or {}, "out_dir": str(work / "run"), "seed": 1,
+            # the plant integrates with the design's own step (the sampled loop it was designed on)
+            "substeps": int(design["control"].get("substeps") or 4),
         }
         (work / "job.json").write_text(json.dumps(job))
         say(f"running {mode} HIL for {n_ticks} ticks at {rate:g} Hz")
@@ -99,8 +101,6 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         model = ArmModel.get(*spec.n_modes)
         lengths = (design["model"]["params"]["link1"]["length_m"], design["model"]["params"]["link2"]["length_m"])
         k0 = move_start_tick(sess.get("state_changes") or [])
-        if k0 is None and mode == "realtime" and sess.get("states_seen", {}).get("MOVE"):
-            k0 = START_TICK   # real time records no per-tick states; the start goes out at this tick
         result = {
             "mode": mode, "vcan": r.path, "uml_boot_s": r.boot_s, "wall_s": r.wall_s, "rate_hz": rate,
             "n_ticks": n_ticks, "fault_spec": fault, "bus": "CAN FD" if fd else "classic CAN",
@@ -113,9 +113,9 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             "node_exit": sess["node"],
         }
         if mode == "realtime":
-            result["latency_us"] = sess.get("latency_us")
-            result["send_jitter_us"] = sess.get("send_jitter_us")
-            result["missed_deadlines"] = sess.get("missed_deadlines")
+            for k in ("latency_us", "send_jitter_us", "missed_deadlines", "replies", "achieved_rate_hz",
+                      "send_interval_us", "stale_steps", "max_stale_run", "max_send_gap_ms"):
+                result[k] = sess.get(k)
         if k0 is not None:
             m = run_metrics(model, spec.params, lengths, spec.path, spec.reference, spec.q_end, plant["x"],
                             float(plant["dt"]), k0, spec.hold_s)
