@@ -49,10 +49,10 @@ def cmd_design(args) -> int:
 def cmd_generate(args) -> int:
     from .ctrlgen.commands import generate, print_ops
     from .ctrlgen.generate import Options
-    opts = Options(args.numeric, args.rate_hz, args.target, args.safe_torque, args.kd_scale)
-    out, ops = generate(args.design_dir, args.out, opts, _progress(args.quiet))
+    opts = Options(args.numeric, args.rate_hz, args.target, args.safe_torque)
+    out, ops, used = generate(args.design_dir, args.out, opts, _progress(args.quiet))
     print_ops(ops)
-    print(f"controller ({args.numeric}, {args.rate_hz:g} Hz, {args.target}) written to {out}")
+    print(f"controller ({args.numeric}, {used.rate_hz:g} Hz, {args.target}) written to {out}")
     return 0
 
 
@@ -62,7 +62,8 @@ def cmd_verify(args) -> int:
     cl = res["closed_loop"]
     print(f"bit-exact mismatches {res['bit_exact_mismatches']}; torque error {res['max_abs_error_nm']:.3g} N m "
           f"({res['max_rel_error']:.3g} of range); closed loop path error {cl['max_path_error_m']:.3g} m, "
-          f"peak deflection {cl['peak_beam_deflection_m']:.3g} m (float law {cl['float_law_zoh']['peak_beam_deflection_m']:.3g} m)")
+          f"peak residual deflection {cl['peak_beam_deflection_m']:.3g} m (design {cl['design_peak_beam_deflection_m']:.3g} m, "
+          f"{cl['deflection_vs_design_db']:+.2f} dB; float sampled loop {cl['float_sampled_loop']['peak_beam_deflection_m']:.3g} m)")
     for k, ok in res["checks"].items():
         print(f"  {'ok  ' if ok else 'FAIL'} {k}")
     return 0 if res["ok"] else 1
@@ -106,11 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="emit the controller C sources from DESIGN_DIR/design.json")
     g.add_argument("design_dir")
     g.add_argument("--numeric", default="q31", choices=["q31", "float32"])
-    g.add_argument("--rate-hz", type=float, default=1000.0)
+    g.add_argument("--rate-hz", type=float, default=None,
+                   help="control rate (default and only accepted value: the design's control.rate_hz)")
     g.add_argument("--target", default="host", choices=["host", "cortex-m4"])
     g.add_argument("--safe-torque", default="hold", choices=["zero", "hold"])
-    g.add_argument("--kd-scale", type=float, default=4.0,
-                   help="output-PD damping gain over the design's (the ZOH loop needs more damping)")
     g.add_argument("--out", help="output directory (default DESIGN_DIR/c)")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=cmd_generate)

@@ -1,5 +1,7 @@
 """invctl generate / the generated controller: determinism, strict build, bit-exact C vs Python
-integers, accuracy, state machine, saturation, sanitizer, bad input, Cortex-M4 (issue 3)."""
+integers, accuracy, state machine, saturation, sanitizer, bad input, Cortex-M4 (issue 3); the
+sampled law at the design's control rate (mid-tick prediction and reference) and verify's
+closed loop against the design's own sampled loop."""
 from __future__ import annotations
 
 import json
@@ -63,6 +65,21 @@ def test_bad_design_dir_exit_2(tmp_path, capsys):
     assert "missing field" in capsys.readouterr().err
 
 
+def test_rate_is_the_designs(design_dir, tmp_path, capsys):
+    d = json.loads((design_dir / "design.json").read_text())
+    rate = d["control"]["rate_hz"]
+    assert rate > 0 and d["control"]["substeps"] > 0
+    assert main(["generate", str(design_dir), "--rate-hz", str(rate / 2), "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"{rate / 2:g} Hz" in err and f"{rate:g} Hz" in err and "redesign" in err
+    cont = tmp_path / "cont"
+    cont.mkdir()
+    d["control"].update(rate_hz=0.0, substeps=0, sampling="continuous")
+    (cont / "design.json").write_text(json.dumps(d))
+    assert main(["generate", str(cont), "--quiet"]) == 2
+    assert "continuous-time" in capsys.readouterr().err
+
+
 def test_reference_and_law_bit_exact(ctrl, cc):
     from codegen.ctrlgen import envelope
     from codegen.ctrlgen.reference import eval_ref
@@ -75,6 +92,12 @@ def test_reference_and_law_bit_exact(ctrl, cc):
     np.testing.assert_array_equal(r, np.stack([p, pd, pdd], axis=1))
     assert p[-1] == c.tables.span and pd[-1] == 0 and pdd[-1] == 0  # invariance in integers
     assert not fl.any() and not rf.any()
+    # values at mid-tick: the design's reference at (k + 1/2) T, to the formats' resolution
+    tab = c.tables
+    fp, fpd, fpdd = c.spec.reference.eval((k + 0.5) / tab.rate_hz)
+    assert np.max(np.abs(p * 2.0 ** -tab.q_p - fp)) < 1e-7
+    assert np.max(np.abs(pd * 2.0 ** -tab.q_pd - fpd)) < 1e-7
+    assert np.max(np.abs(pdd * 2.0 ** -tab.q_pdd - fpdd)) < 1e-6
     smp = envelope.samples(c.spec, c.tables, c.nominal_x, 10_000, seed=7)
     qi = int_inputs(c, smp)
     u_c, f_c = x.law_batch(stack_inputs(c, qi))
@@ -95,6 +118,33 @@ def test_accuracy_against_float_law(ctrl, cc):
     rel = np.max(np.abs(u_c * 2.0 ** -c.q_torque - u_ref)) / np.max(np.abs(u_ref))
     print("q31 max relative torque error", rel)
     assert rel < 1e-5
+
+
+def test_law_uses_mid_tick_prediction(ctrl, cc):
+    """The law's inputs are q, qd, qd_prev: moving qd_prev changes the torque like the float
+    sampled law does (prediction qd + (qd - qd_prev) / 2), and the C step keeps qd_prev."""
+    from codegen.ctrlgen import envelope
+    from codegen.ctrlgen.verify import CController, float_law, int_inputs, python_law, stack_inputs
+    c, _ = ctrl
+    n = len(c.spec.q_start)
+    names = list(c.program.inputs)
+    assert names[2 * n:3 * n] == [nm + "_prev" for nm in names[n:2 * n]]
+    assert [c.formats.q(c.program.inputs[nm]) for nm in names[2 * n:3 * n]] == c.sensor_q[n:]
+    smp = envelope.samples(c.spec, c.tables, c.nominal_x, 200, seed=11)
+    smp[names[2 * n]] = smp[names[2 * n]] + 0.02                      # phi1_dot_prev
+    u_c, _ = CController(*cc).law_batch(stack_inputs(c, int_inputs(c, smp)))
+    u_ref = float_law(c, smp)
+    assert np.max(np.abs(u_c * 2.0 ** -c.q_torque - u_ref)) < 1e-5 * np.max(np.abs(u_ref))
+    # two steps of the state machine against the integer model (qd_prev = first step's qd)
+    x = CController(*cc)
+    assert x.lib.ivc_ctrl_start(x.c) == 0
+    sq = np.array(c.sensor_q)
+    raw = np.floor(c.nominal_x[[40, 41]] * 2.0 ** sq + 0.5).astype(np.int64)
+    u = [x.step(r[:n], r[n:])[0] for r in raw]
+    run = {"raw": raw, "u": np.array(u)}
+    from codegen.ctrlgen.verify import loop_inputs
+    u_py, _ = python_law(c, loop_inputs(c, run))
+    np.testing.assert_array_equal(u_py, np.array(u))
 
 
 def _rest_raw(c, q):
@@ -148,6 +198,25 @@ def test_saturation_and_bad_input_fault(ctrl, cc):
     far[n + 2:] = 2**31 - 2                       # modal rates far outside the envelope
     _, st, fr, fl = x.step(far[:n], far[n:])
     assert (st, fr) == (3, 4) and fl & 1
+
+
+def test_verify_closed_loop(ctrl):
+    """verify on the default design: bit-exact, torque error, and the closed loop (C controller on
+    the plant at the design's rate, move + hold) against the design's own sampled loop."""
+    from codegen.ctrlgen.verify import verify
+    c, files = ctrl
+    res = verify(c, files, sanitize=False)
+    cl = res["closed_loop"]
+    print("verify:", json.dumps({k: v for k, v in res.items() if k != "closed_loop"}, sort_keys=True))
+    print("closed loop:", json.dumps(cl, sort_keys=True))
+    assert res["rate_hz"] == c.spec.rate_hz
+    assert res["bit_exact_mismatches"] == 0 and res["bit_exact_detail"]["closed_loop_steps_compared"] == cl["ticks"]
+    assert res["max_rel_error"] < 1e-4
+    assert cl["max_path_error_m"] < 1e-4
+    assert cl["deflection_vs_design_db"] <= 3.0
+    assert abs(cl["float_sampled_loop"]["peak_beam_deflection_m"] / cl["design_peak_beam_deflection_m"] - 1) < 0.05
+    assert cl["states"]["HOLD"] > 0 and cl["states"]["FAULT"] == 0
+    assert res["ok"], res["checks"]
 
 
 def test_sanitizer_clean(ctrl):

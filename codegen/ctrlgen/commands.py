@@ -16,11 +16,11 @@ def generate(design_dir: str, out: str | None, opts, say) -> tuple[Path, dict]:
     from .generate import build_controller
     c = build_controller(design_dir, opts, say)
     files = render_all(c)
-    files[OPTIONS_FILE] = json.dumps({"options": asdict(opts), "design_sha256": c.spec.design_hash,
+    files[OPTIONS_FILE] = json.dumps({"options": asdict(c.opts), "design_sha256": c.spec.design_hash,
                                       "op_counts": c.info["op_counts"]}, indent=1, sort_keys=True) + "\n"
     out_dir = Path(out) if out else Path(design_dir) / "c"
     write_output(files, out_dir)
-    return out_dir, c.info["op_counts"]
+    return out_dir, c.info["op_counts"], c.opts
 
 
 def verify(design_dir: str, c_dir: str | None, say, sanitize: bool = True) -> dict:
@@ -32,7 +32,8 @@ def verify(design_dir: str, c_dir: str | None, say, sanitize: bool = True) -> di
     of = cdir / OPTIONS_FILE
     if not of.is_file():
         raise GenerateError(f"{of} not found: run 'invctl generate {design_dir}' first")
-    opts = Options(**json.loads(of.read_text())["options"])
+    known = set(Options.__dataclass_fields__)
+    opts = Options(**{k: v for k, v in json.loads(of.read_text())["options"].items() if k in known})
     c = build_controller(design_dir, opts, say)
     files = render_all(c)
     stale = [n for n, t in files.items() if not (cdir / n).is_file() or (cdir / n).read_text() != t]

@@ -33,7 +33,9 @@ def law_printed(c: Controller):
     names = list(prog.inputs)
 
     def src(name: str, i: int) -> str:
-        return f"q[{i}]" if i < n else (f"qd[{i - n}]" if i < 2 * n else name)
+        if i < 3 * n:
+            return ("q", "qd", "qd_prev")[i // n] + f"[{i % n}]"
+        return name
 
     if c.opts.numeric == "q31":
         printed = print_fixed(prog, c.formats, flags="flags", input_expr=src,
@@ -92,7 +94,7 @@ def render_all(c: Controller) -> dict[str, str]:
         _macro("IVC_REF_SPAN", tab.span, f"quintic end {s.path.length:.12g} rad in Q{tab.q_p}"),
         _macro("IVC_REF_C_PD", tab.c_pd, "30 span / T"), _macro("IVC_REF_Q_CPD", tab.q_cpd),
         _macro("IVC_REF_C_PDD", tab.c_pdd, "60 span / T^2"), _macro("IVC_REF_Q_CPDD", tab.q_cpdd),
-        _macro("IVC_REF_S_INC", f"UINT64_C({tab.s_inc})", "s increment per tick, Q46"),
+        _macro("IVC_REF_S_INC", f"UINT64_C({tab.s_inc})", "s increment per half tick, Q46"),
         _macro("IVC_REF_S_FRAC", 16),
     ]
     if o.safe_torque == "zero":

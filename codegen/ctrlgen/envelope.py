@@ -1,9 +1,11 @@
 """Operating envelope of the move: the design's closed-loop states at every tick plus margins.
 
-The nominal states come from the kernel's continuous-time closed loop (the design's
-reference and gains) over the move and the hold.  Margins cover tracking error and sensor
-noise: random perturbations of every coordinate (absolute for the joints, relative plus
-absolute for the modal coordinates) and of the reference.
+The nominal states come from the kernel's sampled closed loop (the design's digital
+controller: reference, gains, control rate and substeps) over the move and the hold.
+Margins cover tracking error and sensor noise: random perturbations of every coordinate
+(absolute for the joints, relative plus absolute for the modal coordinates), drawn
+independently for the previous tick's velocity (so the mid-tick prediction's range is
+covered with margin too), and of the reference.
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import numpy as np
 from codegen.model import ArmModel
 from codegen.sim import Run, simulate
 
+from .law import prev_name
 from .reference import RefTables, eval_ref
 from .spec import DesignSpec
 
@@ -26,13 +29,13 @@ REF_REL_MARGIN = 0.02
 
 
 def nominal_trajectory(spec: DesignSpec, gains, rate_hz: float, hold_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """(t, x) at every tick of move + hold (continuous-time law, 4 RK4 steps per tick)."""
+    """(t, x) at every tick of move + hold: the design's sampled loop (law at mid-tick, ZOH)."""
     model = ArmModel.get(*spec.n_modes)
-    sub = 4
-    n_ticks = int(math.ceil((spec.duration + hold_s) * rate_hz))
+    sub = spec.substeps
+    n_ticks = int(math.ceil(spec.duration * rate_hz - 1e-9)) + int(math.ceil(hold_s * rate_hz - 1e-9))
     x0 = np.concatenate([spec.q_start, np.zeros(model.n)])
     run = Run(spec.params, spec.params, spec.path, spec.reference, x0, gains)
-    res = simulate(model, [run], 1.0 / rate_hz / sub, n_ticks * sub, decimate=sub)
+    res = simulate(model, [run], 1.0 / rate_hz / sub, n_ticks * sub, decimate=sub, ctrl_substeps=sub)
     return res.t, res.x[0]
 
 
@@ -52,9 +55,13 @@ def samples(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, seed: int) 
     for i, s in enumerate(arm.q):
         m = JOINT_Q_MARGIN if i < 2 else MODAL_REL_MARGIN * span_q[i] + MODAL_Q_ABS
         out[str(s)] = x[idx, i] + rng.uniform(-m, m, n)
+    prev = np.maximum(idx - 1, 0)
     for i, s in enumerate(arm.qd):
         m = JOINT_QD_MARGIN if i < 2 else MODAL_REL_MARGIN * span_qd[i] + MODAL_QD_ABS
         out[str(s)] = x[idx, nq + i] + rng.uniform(-m, m, n)
+    for i, s in enumerate(arm.qd):
+        m = JOINT_QD_MARGIN if i < 2 else MODAL_REL_MARGIN * span_qd[i] + MODAL_QD_ABS
+        out[prev_name(str(s))] = x[prev, nq + i] + rng.uniform(-m, m, n)
     for name, v in zip(("p", "pd", "pdd"), ref):
         scale = REF_REL_MARGIN * np.max(np.abs(v))
         out[name] = v + rng.uniform(-scale, scale, n)

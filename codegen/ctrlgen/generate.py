@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -29,10 +29,9 @@ N_RANGE_SAMPLES = 20_000
 @dataclass
 class Options:
     numeric: str = "q31"
-    rate_hz: float = 1000.0
+    rate_hz: float | None = None      # None: the design's control.rate_hz (the only rate accepted)
     target: str = "host"
     safe_torque: str = "hold"
-    kd_scale: float = 4.0
 
     def check(self) -> None:
         if self.numeric not in NUMERICS:
@@ -41,10 +40,21 @@ class Options:
             raise GenerateError(f"--target must be one of {', '.join(TARGETS)}")
         if self.safe_torque not in SAFE_TORQUES:
             raise GenerateError(f"--safe-torque must be one of {', '.join(SAFE_TORQUES)}")
-        if not (math.isfinite(self.rate_hz) and 50 <= self.rate_hz <= 100_000):
+        if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and 50 <= self.rate_hz <= 100_000):
             raise GenerateError("--rate-hz must be in [50, 100000]")
-        if not (math.isfinite(self.kd_scale) and self.kd_scale > 0):
-            raise GenerateError("--kd-scale must be positive")
+
+    def resolve_rate(self, spec: DesignSpec) -> "Options":
+        """The design's control rate; a different --rate-hz or a continuous-time design is refused."""
+        if spec.rate_hz <= 0:
+            raise GenerateError("the design is continuous-time (control.rate_hz = 0): its harmonics were not "
+                                "optimized for a digital controller; design with a control rate "
+                                "(config [move] control_rate_hz, e.g. 2000) and generate from that design")
+        if self.rate_hz is not None and self.rate_hz != spec.rate_hz:
+            raise GenerateError(f"--rate-hz {self.rate_hz:g} Hz differs from the design's control rate "
+                                f"{spec.rate_hz:g} Hz (control.rate_hz): the harmonics were optimized for the loop "
+                                f"sampled at {spec.rate_hz:g} Hz; redesign with move.control_rate_hz = "
+                                f"{self.rate_hz:g} instead")
+        return replace(self, rate_hz=spec.rate_hz)
 
 
 @dataclass
@@ -70,20 +80,32 @@ class Controller:
         return evaluate.quantize(u, self.q_torque)
 
 
+def check_hold_reference(tab: RefTables) -> None:
+    """HOLD commands (span, 0, 0) directly: the integer reference must already be there."""
+    from .reference import eval_ref
+    p, pd, pdd, fl = eval_ref(tab, np.array([tab.move_ticks]))
+    if (int(p[0]), int(pd[0]), int(pdd[0]), int(fl[0])) != (tab.span, 0, 0, 0):
+        raise GenerateError(f"integer reference at the first HOLD tick is ({p[0]}, {pd[0]}, {pdd[0]}), "
+                            f"not the end ({tab.span}, 0, 0)")
+
+
 def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) -> Controller:
     opts.check()
     spec = load_spec(design_dir)
-    gains = (spec.gains[0], spec.gains[1] * opts.kd_scale)
+    opts = opts.resolve_rate(spec)
+    gains = spec.gains
     tab = build_tables(spec.reference, opts.rate_hz)
-    say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz, {len(tab.terms)} harmonic table terms")
-    say("law: lowering eq. (28) into the IR (cached after the first run)")
-    lp = build_law(*spec.n_modes, spec.params, spec.path, gains)
+    check_hold_reference(tab)
+    say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz (mid-tick), {len(tab.terms)} harmonic table terms")
+    say("law: lowering the sampled eq. (28) into the IR (cached after the first run)")
+    lp = build_law(*spec.n_modes, spec.params, spec.path, gains, opts.rate_hz)
     prog = lp.program
     t, x = envelope.nominal_trajectory(spec, gains, opts.rate_hz, spec.hold_s)
     smp = envelope.samples(spec, tab, x, N_RANGE_SAMPLES, seed=1)
     # sensor and reference formats are part of the interface: fix them first
     names = list(prog.inputs)
-    for name in names:
+    n = spec.q_start.size
+    for i, name in enumerate(names):
         vid = prog.inputs[name]
         if name == "p":
             q = tab.q_p
@@ -91,6 +113,11 @@ def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) 
             q = tab.q_pd
         elif name == "pdd":
             q = tab.q_pdd
+        elif n <= i < 3 * n:
+            # qd and qd_prev are the same sensor channel (qd_prev is the stored raw qd)
+            j = n + (i - n) % n
+            m = max(float(np.max(np.abs(smp[names[j]]))), float(np.max(np.abs(smp[names[j + n]]))))
+            q = qformat_for(m, SENSOR_HEADROOM)
         else:
             q = qformat_for(float(np.max(np.abs(smp[name]))), SENSOR_HEADROOM)
         prog.forced_q[vid] = q

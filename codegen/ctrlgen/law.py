@@ -6,13 +6,23 @@ ydd_des = P' pdd + P'' pd^2 + kd (P' pd - J qd) + kp (P - y).
 The design's parameter vector is substituted as exact binary rationals before cse,
 so sympy folds every parameter product into one constant (the op count collapses).
 M X = [B F] is an unrolled LDL^T (ProgramBuilder.solve_spd), the 2x2 system an
-adjugate solve.  Inputs: measured q, qd and the reference p, pd, pdd.
+adjugate solve.
+
+Sampled law (the design's digital controller, codegen/csim/closed_loop.c sampled_law): the law
+is evaluated once per tick of T = 1/rate at the state predicted to mid-tick,
+
+    q_m = q + (T/2) qd,   qd_m = qd + (qd - qd_prev) / 2,
+
+with the reference at mid-tick (reference.py).  The prediction is the first ops of the same IR
+(one representation for the C printers and the Python integer model).  Inputs: measured q, qd,
+the previous tick's measured qd (qd_prev, same format as qd) and the reference p, pd, pdd.
 """
 from __future__ import annotations
 
 import hashlib
 import pickle
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 import sympy as sp
@@ -24,7 +34,7 @@ from codegen.native import cache_dir, file_lock
 from codegen.path import ArcPath
 
 #: part of the cache key of the built IR: bump when the lowering changes
-LAW_IR_VERSION = 1
+LAW_IR_VERSION = 2
 
 
 @dataclass
@@ -38,7 +48,18 @@ def _rational(x: float) -> sp.Rational:
     return sp.Rational(float(x))  # exact binary value of the float
 
 
-def _build(n1: int, n2: int, params: np.ndarray, path: ArcPath, gains: tuple[float, float]) -> LawProgram:
+def prev_name(qd_name: str) -> str:
+    """Input name of the previous tick's measured velocity."""
+    return qd_name + "_prev"
+
+
+def predict_float(q: np.ndarray, qd: np.ndarray, qd_prev: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """float64 mid-tick prediction (the kernel's sampled_law)."""
+    return q + (0.5 / rate_hz) * qd, qd + 0.5 * (qd - qd_prev)
+
+
+def _build(n1: int, n2: int, params: np.ndarray, path: ArcPath, gains: tuple[float, float],
+           rate_hz: float) -> LawProgram:
     arm = symbolic_arm(n1, n2)
     n = len(arm.q)
     sub = {s: _rational(v) for s, v in zip(arm.params, params)}
@@ -49,10 +70,14 @@ def _build(n1: int, n2: int, params: np.ndarray, path: ArcPath, gains: tuple[flo
     dJ = arm.dJy_qd.xreplace(sub)
     M_low = sp.Matrix(n, n, lambda i, j: M[max(i, j), min(i, j)])  # solve_spd reads the lower triangle
     b = ProgramBuilder()
-    for s in arm.q:
-        b.add_input(str(s), s)
-    for s in arm.qd:
-        b.add_input(str(s), s)
+    # measured inputs under their own symbols; the law's q, qd symbols are bound to the prediction
+    q_in = [b.add_input(str(s), sp.Dummy(str(s))) for s in arm.q]
+    qd_in = [b.add_input(str(s), sp.Dummy(str(s))) for s in arm.qd]
+    qdp_in = [b.add_input(prev_name(str(s)), sp.Dummy(prev_name(str(s)))) for s in arm.qd]
+    half_t = Fraction(1) / (2 * Fraction(rate_hz))
+    for i in range(n):
+        b.bind(arm.q[i], q_in[i] + qd_in[i] * half_t)
+        b.bind(arm.qd[i], qd_in[i] + (qd_in[i] - qdp_in[i]).mul_pow2(-1))
     p, pd, pdd = sp.symbols("p pd pdd", real=True)
     for s in (p, pd, pdd):
         b.add_input(str(s), s)
@@ -79,18 +104,19 @@ def _build(n1: int, n2: int, params: np.ndarray, path: ArcPath, gains: tuple[flo
     return LawProgram(b.program, (U[0][0].id, U[1][0].id), n)
 
 
-def build_law(n1: int, n2: int, params: np.ndarray, path: ArcPath, gains: tuple[float, float]) -> LawProgram:
-    """The law's IR (cached on disk: sympy cse of the 8-dof model takes a while)."""
+def build_law(n1: int, n2: int, params: np.ndarray, path: ArcPath, gains: tuple[float, float],
+              rate_hz: float) -> LawProgram:
+    """The sampled law's IR (cached on disk: sympy cse of the 8-dof model takes a while)."""
     from codegen import derive
     key = hashlib.sha256(pickle.dumps((LAW_IR_VERSION, derive.DERIVATION_VERSION, n1, n2,
                                        [float(v) for v in params], [float(v) for v in path.coefficients()],
-                                       [float(g) for g in gains]))).hexdigest()[:20]
+                                       [float(g) for g in gains], float(rate_hz)))).hexdigest()[:20]
     f = cache_dir() / f"law-ir-{key}.pkl"
     with file_lock(f.name):
         if f.exists():
             with open(f, "rb") as fh:
                 return pickle.load(fh)
-        lp = _build(n1, n2, params, path, gains)
+        lp = _build(n1, n2, params, path, gains, rate_hz)
         tmp = f.with_suffix(".tmp")
         with open(tmp, "wb") as fh:
             pickle.dump(lp, fh)

@@ -1,20 +1,27 @@
-"""Integer reference generator: p, pdot, pddot at tick k, bit-exact between C and this model.
+"""Integer reference generator: p, pdot, pddot at the middle of tick k, bit-exact between C and this model.
 
-Quintic w_A: s = min(1, k / N_T) in Q30 from a 48.16 increment; p_A = span s^3 (6 s^2 - 15 s + 10) (poly in Q29 held in int64),
+Mid-tick (the design's sampled law): the value for tick k is the reference at time (k + 1/2) T,
+T = 1/rate, so every time base below counts half ticks, h = 2 k + 1 (uint64).
+
+Quintic w_A: s = min(1, h / (2 N_T)) in Q30 from a Q46 increment per half tick,
+s = min(2^30, (h * s_inc + 2^15) >> 16); p_A = span s^3 (6 s^2 - 15 s + 10) (poly in Q29 held in int64),
 pd_A = (30 span / T) (s (1 - s))^2, pdd_A = (60 span / T^2) s (1 - s)(1 - 2 s).  At s = 1 every
-product is exact, so p_A(end) == span_int in integers.
+product is exact, so p_A == span_int, pd_A == pdd_A == 0 in integers once (k + 1/2) T >= T_move.
 
-Harmonics w_I: a phase accumulator per harmonic, Phi(k) = k * inc with inc = round(k_h f_N / rate
-* 2^48) (2^48 = one turn): the period index is Phi >> 48, the binary angle (Phi >> 16) mod 2^32.
+Harmonics w_I: a phase accumulator per harmonic, Phi(k) = h * inc with inc = round(k_h f_N / (2 rate)
+* 2^48) per half tick (2^48 = one turn): the period index is Phi >> 48, the binary angle (Phi >> 16) mod 2^32.
 Each period j has three pre-scaled amplitude tables (closed forms of the 'paper' basis with
 phase +-pi/2, or the 'smooth' basis), so per tick
     pdd += TA[j] cos(m theta),  pd += TV[j] sin(m theta),  p += TP[j] (1 - cos(m theta)),
 values that are zero exactly at theta = 0, so every pulse leaves p and pd unchanged at its
-period's end and p at tick IVC_MOVE_TICKS equals the quintic's end exactly.
+period's end; a harmonic is off (adds exactly 0) once its period index reaches its count.
+
+After the move (HOLD, tick k >= IVC_MOVE_TICKS) the state machine uses (span_int, 0, 0) directly;
+eval_ref(IVC_MOVE_TICKS) returns the same values (checked at generation).
 
 Harmonic periods need not be an integer number of ticks: the phase is evaluated at each tick
 (no re-timing, the design's frequencies and optimized amplitudes are kept); the phase error is
-below 2^-49 turn per tick (< 2^-34 turn over 2^15 ticks, below one binary-angle LSB).
+below 2^-49 turn per half tick (< 2^-32 turn over 2^16 half ticks, about one binary-angle LSB).
 """
 from __future__ import annotations
 
@@ -31,7 +38,7 @@ from .spec import GenerateError
 
 PHASE_BITS = 48          # 2^48 = one turn in the accumulator
 S_FRAC = 16              # extra fraction bits of the quintic's s increment
-MAX_TICKS = 1 << 15      # keeps k * inc < 2^63
+MAX_TICKS = 1 << 15      # keeps (2 k + 1) * inc < 2^63
 
 
 @dataclass(frozen=True)
@@ -40,7 +47,7 @@ class Term:
 
     harmonic: int
     n_periods: int
-    inc: int                  # phase increment per tick, 2^48 = one turn
+    inc: int                  # phase increment per half tick, 2^48 = one turn
     mult: int                 # 1 or 2 (smooth basis has theta and 2 theta)
     qa: int
     qv: int
@@ -54,7 +61,7 @@ class Term:
 class RefTables:
     rate_hz: float
     move_ticks: int
-    s_inc: int                # Q(30 + S_FRAC) increment of s per tick
+    s_inc: int                # Q(30 + S_FRAC) increment of s per half tick
     q_p: int
     q_pd: int
     q_pdd: int
@@ -69,9 +76,10 @@ class RefTables:
         out = [f"p: Q{31 - self.q_p}.{self.q_p} rad, pd: Q{31 - self.q_pd}.{self.q_pd} rad/s, "
                f"pdd: Q{31 - self.q_pdd}.{self.q_pdd} rad/s^2",
                f"span = {self.span} (Q{self.q_p}); 30 span/T = {self.c_pd} (Q{self.q_cpd}); "
-               f"60 span/T^2 = {self.c_pdd} (Q{self.q_cpdd}); s increment {self.s_inc} (Q{30 + S_FRAC})"]
+               f"60 span/T^2 = {self.c_pdd} (Q{self.q_cpdd}); s increment {self.s_inc} (Q{30 + S_FRAC}) per half tick",
+               "values at mid-tick: time (k + 1/2) / rate, half-tick count h = 2 k + 1"]
         for t in self.terms:
-            out.append(f"harmonic {t.harmonic} x{t.mult}: {t.n_periods} periods, phase inc {t.inc}/2^48 turn, "
+            out.append(f"harmonic {t.harmonic} x{t.mult}: {t.n_periods} periods, phase inc {t.inc}/2^48 turn per half tick, "
                        f"tables Q{t.qa} (pdd) Q{t.qv} (pd) Q{t.qp} (p)")
         return out
 
@@ -103,11 +111,11 @@ def build_tables(ref: Reference, rate_hz: float, headroom: float = 2.0) -> RefTa
             comps = [(1, s * a, s * a / w, s * a / w**2)]
         else:
             comps = [(1, a, a / w, a / w**2), (2, -a, -a / (2 * w), -a / (4 * w**2))]
-        inc = int(round(h.k * h.f_n / rate_hz * 2.0**PHASE_BITS))
-        if not 0 < inc < 2**PHASE_BITS // 2:
+        inc = int(round(h.k * h.f_n / (2 * rate_hz) * 2.0**PHASE_BITS))
+        if not 0 < inc < 2**PHASE_BITS // 4:
             raise GenerateError(f"harmonic {hi} ({h.k * h.f_n:.4g} Hz) is not below half the rate {rate_hz} Hz")
-        # the last period must be over by the first HOLD tick
-        if (move_ticks * inc) >> PHASE_BITS < len(a):
+        # the last period must be over by the middle of the first HOLD tick
+        if ((2 * move_ticks + 1) * inc) >> PHASE_BITS < len(a):
             raise GenerateError(f"harmonic {hi}: its last period does not end by tick {move_ticks}")
         for m, A, V, P in comps:
             qa, ta = _table(A)
@@ -115,25 +123,26 @@ def build_tables(ref: Reference, rate_hz: float, headroom: float = 2.0) -> RefTa
             qp, tp = _table(P)
             terms.append(Term(hi, len(a), inc, m, qa, qv, qp, ta, tv, tp))
     # output formats from the float reference over the move, with headroom
-    t = np.arange(move_ticks + 1) / rate_hz
+    t = (np.arange(move_ticks + 1) + 0.5) / rate_hz
     p, pd, pdd = ref.eval(t)
     q_p = qformat_for(max(float(np.max(np.abs(p))), span), headroom)
     q_pd = qformat_for(float(np.max(np.abs(pd))), headroom)
     q_pdd = qformat_for(float(np.max(np.abs(pdd))), headroom)
     q_cpd, c_pd = const_format(30 * span / T)
     q_cpdd, c_pdd = const_format(60 * span / T**2)
-    s_inc = int(round(2.0 ** (30 + S_FRAC) / n_t))
+    s_inc = int(round(2.0 ** (30 + S_FRAC) / (2 * n_t)))
     return RefTables(rate_hz, move_ticks, s_inc, q_p, q_pd, q_pdd, int(math.floor(span * 2.0**q_p + 0.5)),
                      c_pd, q_cpd, c_pdd, q_cpdd, tuple(terms))
 
 
 def eval_ref(tab: RefTables, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(p, pd, pdd, flags) at ticks k (int arrays, k <= move_ticks), bit-exact model of ivc_ref_eval."""
+    """(p, pd, pdd, flags) at the middle of ticks k (uint32 values), bit-exact model of ivc_ref_eval."""
     k = np.asarray(k, dtype=np.int64)
+    hk = np.uint64(2) * k.astype(np.uint64) + np.uint64(1)   # half ticks, wraps like the C uint64
     n = len(k)
     flags = np.zeros(n, dtype=np.uint32)
     one = np.int64(1 << 30)
-    s = np.minimum((k.astype(np.uint64) * np.uint64(tab.s_inc) + np.uint64(1 << (S_FRAC - 1))) >> np.uint64(S_FRAC),
+    s = np.minimum((hk * np.uint64(tab.s_inc) + np.uint64(1 << (S_FRAC - 1))) >> np.uint64(S_FRAC),
                    np.uint64(one)).astype(np.int64)
     s2 = fm.np_mul_q(s, 30, s, 30, 30, flags)
     s3 = fm.np_mul_q(s2, 30, s, 30, 30, flags)
@@ -146,7 +155,7 @@ def eval_ref(tab: RefTables, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
     pd = fm.np_mul_q(np.full(n, tab.c_pd, np.int64), tab.q_cpd, g2, 30, tab.q_pd, flags)
     pdd = fm.np_mul_q(np.full(n, tab.c_pdd, np.int64), tab.q_cpdd, gg, 30, tab.q_pdd, flags)
     for t in tab.terms:
-        phi = k.astype(np.uint64) * np.uint64(t.inc)
+        phi = hk * np.uint64(t.inc)
         j = (phi >> np.uint64(PHASE_BITS)).astype(np.int64)
         ang = ((phi >> np.uint64(PHASE_BITS - 32)) & np.uint64(0xFFFFFFFF)).astype(np.int64)
         ang = (ang * t.mult) & np.int64(0xFFFFFFFF)

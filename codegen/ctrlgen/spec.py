@@ -38,6 +38,8 @@ class DesignSpec:
     hold_s: float
     design_peak_beam_deflection_m: float
     n_modes: tuple[int, int]
+    rate_hz: float = 0.0        # control.rate_hz: the sampled loop the harmonics were optimized for (0 = continuous)
+    substeps: int = 0           # control.substeps: the design kernel's RK4 steps per control tick
 
     @property
     def reference(self) -> Reference:
@@ -131,4 +133,12 @@ def load_spec(design_dir: str | Path) -> DesignSpec:
         hs.append(Harmonic(k, f_n, tuple(float(a) for a in amps), phase, basis))
     hold = _num(_get(d, "config", "move", "hold_s"), "config.move.hold_s", positive=True)
     peak = _num(_get(d, "residual", "invariant", "peak_beam_deflection_m"), "residual.invariant.peak_beam_deflection_m")
-    return DesignSpec(d, digest, params, arc, gains, f_n, duration, tuple(hs), q_start, q_end, u_end, hold, peak, (n1, n2))
+    # the digital controller the design was made for (absent in designs older than the sampled loop)
+    rate = _num(ctl.get("rate_hz", 0.0), "control.rate_hz")
+    sub = ctl.get("substeps", 0)
+    if isinstance(sub, bool) or not isinstance(sub, int) or sub < 0 or sub % 2:
+        raise GenerateError(f"design.json: control.substeps must be 0 or a positive even integer, got {sub!r}")
+    if rate < 0 or (rate > 0) != (sub > 0):
+        raise GenerateError(f"design.json: control.rate_hz {rate!r} and control.substeps {sub!r} are inconsistent")
+    return DesignSpec(d, digest, params, arc, gains, f_n, duration, tuple(hs), q_start, q_end, u_end, hold, peak,
+                      (n1, n2), rate, int(sub))

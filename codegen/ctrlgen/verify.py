@@ -1,5 +1,11 @@
 """``invctl verify``: build the generated C (strict, and sanitized), compare with the Python
-integer model and the float64 law, run the closed loop on the plant; write verify.json."""
+integer model and the float64 sampled law, run the closed loop on the plant at the design's
+control rate; write verify.json.
+
+The float reference of the closed loop is the design's own sampled loop (the simulation
+kernel's law at the mid-tick prediction, ZOH, same RK4 grid), i.e. what the harmonics were
+optimized against; design.json's residual.invariant.peak_beam_deflection_m is its figure.
+"""
 from __future__ import annotations
 
 import json
@@ -18,6 +24,7 @@ from codegen.model import ArmModel
 from . import envelope
 from .emit import HOST_SOURCES, cdef_text
 from .generate import Controller
+from .law import predict_float
 from .plant import ZohPlant
 from .reference import eval_ref
 
@@ -88,23 +95,29 @@ def python_law(c: Controller, qi: dict[str, np.ndarray]):
 
 
 def float_law(c: Controller, smp: dict[str, np.ndarray]) -> np.ndarray:
+    """float64 sampled law: law_eq28 at the mid-tick prediction of (q, qd, qd_prev)."""
     model = ArmModel.get(*c.spec.n_modes)
     names = list(c.program.inputs)
     n = c.spec.q_start.size
     X = np.stack([smp[k] for k in names], axis=1)
-    return np.array([law_eq28(model, x[:n], x[n:2 * n], c.spec.params, c.spec.path, x[2 * n:], c.gains) for x in X])
+    qm, qdm = predict_float(X[:, :n], X[:, n:2 * n], X[:, 2 * n:3 * n], c.opts.rate_hz)
+    return np.array([law_eq28(model, qm[i], qdm[i], c.spec.params, c.spec.path, X[i, 3 * n:], c.gains)
+                     for i in range(len(X))])
 
 
-def closed_loop(c: Controller, cc: CController | None, hold_s: float) -> dict:
-    """ZOH loop over move + hold: the C controller (cc) or, with cc None, the float64 law."""
+def loop_ticks(c: Controller, hold_s: float) -> int:
+    return c.tables.move_ticks + int(math.ceil(hold_s * c.opts.rate_hz - 1e-9))
+
+
+def closed_loop(c: Controller, cc: CController, hold_s: float) -> dict:
+    """ZOH loop over move + hold at the design's rate: the C controller on the plant, stepped with
+    the design's RK4 grid (control.substeps per tick); sensors = the state rounded to the sensor
+    formats (the controller keeps qd_prev itself)."""
     spec, rate = c.spec, c.opts.rate_hz
     model = ArmModel.get(*spec.n_modes)
     n = model.n
-    plant = ZohPlant(model, spec.params, rate)
-    ticks = c.tables.move_ticks + int(math.ceil(hold_s * rate))
-    t = np.arange(ticks) / rate
-    ref = np.array(spec.reference.eval(t)).T
-    ref[c.tables.move_ticks:] = [spec.path.length, 0.0, 0.0]
+    plant = ZohPlant(model, spec.params, rate, substeps=spec.substeps)
+    ticks = loop_ticks(c, hold_s)
     x = np.concatenate([spec.q_start, np.zeros(n)])
     xs = np.empty((ticks + 1, 2 * n))
     xs[0] = x
@@ -112,21 +125,34 @@ def closed_loop(c: Controller, cc: CController | None, hold_s: float) -> dict:
     raw_in = np.zeros((ticks, 2 * n), np.int64)
     u_c = np.zeros((ticks, 2), np.int64)
     states = np.zeros(ticks, np.int64)
-    if cc is not None:
-        assert cc.lib.ivc_ctrl_start(cc.c) == 0
+    assert cc.lib.ivc_ctrl_start(cc.c) == 0
     for k in range(ticks):
-        if cc is None:
-            u = law_eq28(model, x[:n], x[n:], spec.params, spec.path, ref[k], c.gains)
-        else:
-            raw = evaluate.quantize(x, 0) if False else np.clip(np.floor(x * 2.0 ** sq + 0.5), -2**31, 2**31 - 1)
-            raw_in[k] = raw
-            ui, st, _, _ = cc.step(raw[:n], raw[n:])
-            u_c[k], states[k] = ui, st
-            u = np.array(ui, float) * 2.0 ** -c.q_torque
-        x = plant.step(x, u)
+        raw = np.clip(np.floor(x * 2.0 ** sq + 0.5), -2**31, 2**31 - 1).astype(np.int64)
+        raw_in[k] = raw
+        ui, st, _, _ = cc.step(raw[:n], raw[n:])
+        u_c[k], states[k] = ui, st
+        x = plant.step(x, np.array(ui, float) * 2.0 ** -c.q_torque)
         xs[k + 1] = x
-    return {"t": np.arange(ticks + 1) / rate, "x": xs, "raw": raw_in, "u": u_c, "states": states,
-            "ref": ref}
+    return {"t": np.arange(ticks + 1) / rate, "x": xs, "raw": raw_in, "u": u_c, "states": states}
+
+
+def float_loop(c: Controller) -> dict:
+    """The design's sampled float64 loop (kernel), at every tick: computed at generation."""
+    return {"t": c.nominal_t, "x": c.nominal_x}
+
+
+def loop_inputs(c: Controller, run: dict) -> dict[str, np.ndarray]:
+    """Integer law inputs of every closed-loop step, as the C state machine forms them."""
+    ticks = len(run["u"])
+    n = c.spec.q_start.size
+    names = list(c.program.inputs)
+    raw = run["raw"]
+    qd_prev = np.concatenate([raw[:1, n:], raw[:-1, n:]])          # first step: qd itself
+    pr = eval_ref(c.tables, np.minimum(np.arange(ticks), c.tables.move_ticks))
+    qi = {nm: raw[:, i] for i, nm in enumerate(names[: 2 * n])}
+    qi.update({nm: qd_prev[:, i] for i, nm in enumerate(names[2 * n: 3 * n])})
+    qi.update({"p": pr[0], "pd": pr[1], "pdd": pr[2]})
+    return qi
 
 
 def loop_metrics(c: Controller, run: dict) -> dict:
@@ -171,7 +197,7 @@ u, fl = cc.law_batch(x)
 r, rf = cc.ref_batch(np.concatenate([d["k"], [0xFFFFFFFF, 2**20]]).astype(np.uint32))
 cc.lib.ivc_ctrl_start(cc.c)
 for i in range(200):
-    cc.step(x[i, :8], x[i, 8:16])
+    cc.step(x[i, :8], x[i, 8:16])  # q, qd (the controller keeps qd_prev)
 cc.step(np.full(8, 2**31 - 1), np.zeros(8))
 print("sanitized ok", len(x), int((fl != 0).sum()))
 """
@@ -195,37 +221,35 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
     u_c, f_c = cc.law_batch(X)
     u_py, f_py = python_law(c, qi)
     rnd_mis = int(np.sum(np.any(u_c != u_py, axis=1) | (f_c != f_py)))
-    say("accuracy: against the float64 law (law_eq28)")
+    say("accuracy: against the float64 sampled law (law_eq28 at the mid-tick prediction)")
     u_ref = float_law(c, smp)
     err = np.abs(u_c * 2.0 ** -c.q_torque - u_ref)
     u_range = float(np.max(np.abs(u_ref)))
-    say("closed loop: C controller and float64 law on the ZOH plant (move + hold)")
+    say(f"closed loop: C controller on the ZOH plant at {c.opts.rate_hz:g} Hz (move + {spec.hold_s:g} s hold)")
     run_c = closed_loop(c, cc, spec.hold_s)
-    run_f = closed_loop(c, None, spec.hold_s)
-    # every tick of the closed loop: C command == Python integer model of the same step
-    ticks = len(run_c["u"])
-    kk = np.minimum(np.arange(ticks), c.tables.move_ticks)
-    pr = eval_ref(c.tables, kk)
-    names = list(c.program.inputs)
-    n = spec.q_start.size
-    qi_loop = {nm: run_c["raw"][:, i] for i, nm in enumerate(names[: 2 * n])}
-    qi_loop.update({"p": pr[0], "pd": pr[1], "pdd": pr[2]})
-    u_loop, _ = python_law(c, qi_loop)
-    loop_mis = int(np.sum(np.any(u_loop != run_c["u"], axis=1)))
-    m_c, m_f = loop_metrics(c, run_c), loop_metrics(c, run_f)
-    db = 20 * math.log10(max(m_c["peak_beam_deflection_m"], 1e-300) / max(m_f["peak_beam_deflection_m"], 1e-300))
+    # every step of the closed loop: C command == Python integer model of the same step
+    u_loop, _ = python_law(c, loop_inputs(c, run_c))
+    run_ok = run_c["states"] != 3
+    loop_mis = int(np.sum(np.any(u_loop != run_c["u"], axis=1) & run_ok))
+    m_c, m_f = loop_metrics(c, run_c), loop_metrics(c, float_loop(c))
+    design_peak = spec.design_peak_beam_deflection_m
+    db = 20 * math.log10(max(m_c["peak_beam_deflection_m"], 1e-300) / max(design_peak, 1e-300))
+    db_f = 20 * math.log10(max(m_c["peak_beam_deflection_m"], 1e-300) / max(m_f["peak_beam_deflection_m"], 1e-300))
     states = {STATE_NAMES[s]: int(np.sum(run_c["states"] == s)) for s in range(4)}
     result = {
         "numeric": c.opts.numeric, "rate_hz": c.opts.rate_hz, "design_sha256": spec.design_hash,
         "random_states": N_RANDOM, "move_ticks": c.tables.move_ticks,
         "bit_exact_mismatches": (rnd_mis + ref_mis + loop_mis) if c.opts.numeric == "q31" else None,
-        "bit_exact_detail": {"random_law": rnd_mis, "reference_ticks": ref_mis, "closed_loop_ticks": loop_mis},
+        "bit_exact_detail": {"random_law": rnd_mis, "reference_ticks": ref_mis, "closed_loop_ticks": loop_mis,
+                             "closed_loop_steps_compared": int(np.sum(run_ok))},
         "saturated_random_states": int(np.sum(f_c != 0)),
         "max_abs_error_nm": float(np.max(err)), "max_rel_error": float(np.max(err) / u_range),
         "torque_range_nm": u_range,
-        "closed_loop": {**m_c, "design_peak_beam_deflection_m": spec.design_peak_beam_deflection_m,
-                        "float_law_zoh": m_f, "cancellation_vs_float_db": db, "states": states,
-                        "hold_s": spec.hold_s, "tracking_gains": list(c.gains)},
+        "closed_loop": {**m_c, "design_peak_beam_deflection_m": design_peak,
+                        "deflection_vs_design_db": db,
+                        "float_sampled_loop": m_f, "deflection_vs_float_loop_db": db_f, "states": states,
+                        "hold_s": spec.hold_s, "ticks": len(run_c["u"]), "plant_substeps": spec.substeps,
+                        "tracking_gains": list(c.gains)},
     }
     if sanitize:
         say("sanitizer build (-fsanitize=undefined,address) over the same vectors")
@@ -233,7 +257,7 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
     checks = {
         "compiled_strict": True,
         "closed_loop_path_error_below_0.1mm": m_c["max_path_error_m"] < 1e-4,
-        "closed_loop_within_3db_of_float": db <= 3.0,
+        "closed_loop_deflection_within_3db_of_design": db <= 3.0,
         "in_envelope_no_saturation": result["saturated_random_states"] == 0,
         "state_machine_reached_hold": states["HOLD"] > 0 and states["FAULT"] == 0,
     }
