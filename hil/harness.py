@@ -67,7 +67,10 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
     n_ticks = START_TICK + ci.move_ticks + hold_ticks if duration is None else int(round(duration * rate))
     if n_ticks <= START_TICK:
         raise HilError(f"--duration {duration} s is shorter than the {START_TICK} idle ticks before the start")
-    proto = build_protocol(fd=fd, q_shifts=list(ci.q_shifts), qd_shifts=list(ci.qd_shifts), torque_shift=ci.torque_shift)
+    # CAN FD carries the sensors at the controller's full int32 resolution (bus quantization would
+    # otherwise feed the law's modal feedback); classic CAN falls back to the protocol default
+    proto = build_protocol(fd=fd, sensor_bits=32 if fd else None, q_shifts=list(ci.q_shifts),
+                           qd_shifts=list(ci.qd_shifts), torque_shift=ci.torque_shift)
     load = check_bus_load(proto, rate, NOMINAL_BITRATE, DATA_BITRATE, 10)
     say(f"bus: {load.describe()}")
     with tempfile.TemporaryDirectory(prefix="invctl-hil-") as tmp:
@@ -79,7 +82,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         job = {
             "node": str(nb.executable), "channel": channel, "fd": fd, "rate_hz": rate, "watchdog_ticks": WATCHDOG_TICKS,
             "status_every": 10, "max_delta": 2, "q_shifts": list(ci.q_shifts), "qd_shifts": list(ci.qd_shifts),
-            "torque_shift": ci.torque_shift, "n_modes": list(spec.n_modes), "params": [float(v) for v in spec.params],
+            "torque_shift": ci.torque_shift, "sensor_bits": proto.sensor_bits, "n_modes": list(spec.n_modes), "params": [float(v) for v in spec.params],
             "x0": [float(v) for v in x0], "n_ticks": n_ticks, "controls": {str(START_TICK): ["start"]},
             "nominal_bitrate": NOMINAL_BITRATE, "data_bitrate": DATA_BITRATE, "mode": mode, "fault": fault,
             "sensor": sensor or {}, "out_dir": str(work / "run"), "seed": 1,

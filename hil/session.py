@@ -34,8 +34,8 @@ def _start_node(job: dict) -> subprocess.Popen:
 def run(job: dict) -> dict:
     out = Path(job["out_dir"])
     out.mkdir(parents=True, exist_ok=True)
-    proto = build_protocol(fd=job["fd"], q_shifts=job["q_shifts"], qd_shifts=job["qd_shifts"],
-                           torque_shift=job["torque_shift"])
+    proto = build_protocol(fd=job["fd"], sensor_bits=job.get("sensor_bits"), q_shifts=job["q_shifts"],
+                           qd_shifts=job["qd_shifts"], torque_shift=job["torque_shift"])
     sensor = SensorModel(**job.get("sensor", {}))
     plant = FlexArmPlant(tuple(job["n_modes"]), np.array(job["params"]), np.array(job["x0"]), job["rate_hz"],
                          job.get("substeps", 4), sensor)

@@ -1,0 +1,79 @@
+"""HIL with the generated q31 controller as a SocketCAN node against the flexible-arm plant.
+
+Runs for real: on a native vcan where the kernel has one, else inside User-Mode Linux.
+A HIL run that cannot run fails (it is never skipped).
+"""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from codegen.cli import main
+
+
+@pytest.fixture(scope="module")
+def design_dir(tmp_path_factory, design_result):
+    from codegen.report import write_design
+    d = tmp_path_factory.mktemp("hil_design") / "design"
+    write_design(design_result, d)
+    assert main(["generate", str(d), "--quiet"]) == 0
+    return d
+
+
+@pytest.fixture(scope="module")
+def nominal(design_dir):
+    assert main(["hil", str(design_dir), "--quiet"]) == 0
+    return json.loads((design_dir / "hil" / "hil.json").read_text())
+
+
+def test_nominal_lockstep(nominal, design_dir):
+    r = nominal
+    fr = r["frames"]
+    assert fr["missing_replies"] == 0 and fr["stale_replies"] == 0
+    assert fr["rx_class"]["OK"] == fr["received"] > 0
+    st = r["node_status"]
+    for k in ("rej_crc", "rej_sequence", "rej_repeated", "rej_dlc", "rej_unknown_id", "rx_some_lost", "wd_trips"):
+        assert st[k] == 0, k
+    lc = r["log_check"]
+    assert lc["failures"] == [] and lc["decoded"] == lc["frames"] > 2 * r["n_ticks"]
+    cl = r["closed_loop"]
+    assert cl["max_path_error_m"] < 1e-4
+    assert cl["db_vs_design"] <= 3.0, cl        # residual vibration within 3 dB of the offline design
+    out = design_dir / "hil"
+    for f in ("bus.log", "bus.asc", "bus.dbc", "hil.png", "hil.json"):
+        assert (out / f).stat().st_size > 0
+    assert (design_dir / "c" / "bus.dbc").is_file()
+
+
+def test_silence_gives_watchdog_fault_with_safe_torque(design_dir, tmp_path):
+    assert main(["hil", str(design_dir), "--fault", "silence:2.0-2.3", "--quiet"]) == 0
+    r = json.loads((design_dir / "hil" / "hil.json").read_text())
+    ff = r["first_fault"]
+    assert ff is not None
+    bound_s = 200 / r["rate_hz"]                  # WATCHDOG_TICKS node periods
+    assert bound_s - 0.005 <= ff["after_last_sensor_s"] <= bound_s + 0.05, ff
+    assert r["node_status"]["wd_trips"] == 1 and r["node_status"]["fault_reason"] == 1   # WATCHDOG
+    assert r["state_changes"][-1][1] == "FAULT"   # recovery only through an explicit enable
+    assert r["node_exit"]["rc"] == 0
+
+
+def test_bad_inputs_give_clear_errors(design_dir, tmp_path, capsys):
+    assert main(["hil", str(design_dir), "--fault", "drop:2"]) == 2
+    assert "drop" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["hil", str(empty)]) == 2
+    assert "design.json" in capsys.readouterr().err
+
+
+def test_realtime_mode_measures_latency(design_dir):
+    assert main(["hil", str(design_dir), "--mode", "realtime", "--duration", "1.0", "--quiet"]) == 0
+    r = json.loads((design_dir / "hil" / "hil.json").read_text())
+    lat = r["latency_us"]
+    print(f"\nreal-time at {r['rate_hz']:g} Hz via {r['vcan']}: latency us {lat}, "
+          f"missed {r['missed_deadlines']}/{r['n_ticks']}, achieved {r['achieved_rate_hz']} Hz")
+    assert r["replies"] > 0.5 * r["n_ticks"]
+    assert 0 < lat["p50"] <= lat["p99"] <= lat["max"]
+    assert 0 <= r["missed_deadlines"] <= r["n_ticks"]
+    assert r["node_exit"]["rc"] == 0
