@@ -57,7 +57,25 @@ def verdict(data: dict, bound: float = 0.05) -> str:
         lead = ", ".join(f"{(t - rb) * 1e3:.0f} ms ({(t - rb) * f:.2f}/f_N) before {m.upper()}" for m, t in known.items())
         return f"The robust invariant method reaches the {bound:g} bound over the band at {_fmt(rb, f)}: {lead or 'ZVD and EI never do'}."
     lag = ", ".join(f"{(rb - t) * 1e3:.0f} ms ({(rb - t) * f:.2f}/f_N) after {m.upper()}" for m, t in known.items() if t <= rb)
-    return f"The robust invariant method reaches the {bound:g} bound over the band only at {_fmt(rb, f)}, {lag}."
+    return f"The robust invariant method reaches the {bound:g} bound over the band only at {_fmt(rb, f)}, {lag}." + _why(data, rb)
+
+
+def _why(data: dict, robust_arrival: float) -> str:
+    """The shorter moves at which the robust optimizer was held by its torque-change bound."""
+    pts = [p for p in data.get("points", []) if p["move_time_s"] < robust_arrival - 1e-9]
+    caps = [p.get("robust_predicted_torque_change") for p in pts]
+    if not pts or any(c is None for c in caps):
+        return ""
+    cap = max(caps)
+    held = [p for p in pts if p["robust_predicted_torque_change"] >= 0.999 * cap]
+    if not held:
+        return ""
+    ct = ", ".join(f"{100 * p['methods']['computed_torque']['ratio_worst_band']:.0f} % at n = {p['periods']}"
+                   for p in held)
+    return (f" Why: at the shorter moves the robust optimizer sits on its torque-change bound (predicted "
+            f"{100 * cap:.1f} %, the share of `robust.max_torque_change` it may use) while computed torque's worst "
+            f"residual ratio over the band is {ct}: cancelling that over the band needs more torque change than "
+            "the bound allows; a larger `robust.max_torque_change` trades torque for a shorter move.")
 
 
 def frontier_markdown(data: dict) -> str:
