@@ -1,5 +1,5 @@
 """Instructions per ivc_ctrl_step (valgrind callgrind, host build; total(2N) - total(N) over N steps)
-for q31 and float32, and the Python reference law's time per step.
+for q31 (generic primitives and --specialize) and float32, and the Python reference law's time per step.
 
     python benchmarks/bench_ctrl_step.py DESIGN_DIR
 """
@@ -49,13 +49,15 @@ def main() -> None:
     res = {}
     from codegen.ctrlgen.spec import load_spec
     spec = load_spec(design)
-    for numeric in ("q31", "float32"):
-        out = Path(tempfile.mkdtemp()) / numeric
-        cli(["generate", str(design), "--numeric", numeric, "--out", str(out), "--quiet"])
+    for variant in ("q31", "q31-specialized", "float32"):
+        numeric = variant.split("-")[0]
+        out = Path(tempfile.mkdtemp()) / variant
+        cli(["generate", str(design), "--numeric", numeric, "--out", str(out), "--quiet",
+             *(["--specialize"] if variant.endswith("specialized") else [])])
         hdr = (out / "ivc_ctrl.h").read_text()
         shifts = [int(v) for v in re.search(r"IVC_SENSOR_Q_SHIFT_Q\[IVC_NX\] = \{ ([^}]*) \}", hdr).group(1).split(",")]
         q0 = [int(round(v * 2.0 ** k)) for v, k in zip(spec.q_start, shifts)]  # IDLE at the start's rest state
-        res[numeric] = (instructions(out, 2 * n, q0) - instructions(out, n, q0)) / n
+        res[variant] = (instructions(out, 2 * n, q0) - instructions(out, n, q0)) / n
     from codegen.ctrlgen.spec import load_spec
     from codegen.control_law import law_eq28
     from codegen.model import ArmModel

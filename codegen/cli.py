@@ -49,7 +49,7 @@ def cmd_design(args) -> int:
 def cmd_generate(args) -> int:
     from .ctrlgen.commands import generate, print_ops
     from .ctrlgen.generate import Options
-    opts = Options(args.numeric, args.rate_hz, args.target, args.safe_torque)
+    opts = Options(args.numeric, args.rate_hz, args.target, args.safe_torque, args.specialize)
     out, ops, used = generate(args.design_dir, args.out, opts, _progress(args.quiet))
     print_ops(ops)
     print(f"controller ({args.numeric}, {used.rate_hz:g} Hz, {args.target}) written to {out}")
@@ -111,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control rate (default and only accepted value: the design's control.rate_hz)")
     g.add_argument("--target", default="host", choices=["host", "cortex-m4"])
     g.add_argument("--safe-torque", default="hold", choices=["zero", "hold"])
+    g.add_argument("--specialize", action="store_true",
+                   help="q31: constant-shift straight-line code instead of generic primitive calls "
+                        "(fewer instructions per step, much slower to compile)")
     g.add_argument("--out", help="output directory (default DESIGN_DIR/c)")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=cmd_generate)

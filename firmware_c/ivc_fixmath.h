@@ -59,6 +59,16 @@ static inline int32_t ivc_sat32(int64_t v, uint32_t *flags)
     return (int32_t)v;
 }
 
+/* ivc_sat32 without branches (two min/max selects and a compare), for generated straight-line
+ * code: a compiler's jump threading is quadratic in thousands of saturation branches. */
+static inline int32_t ivc_sat32_acc(int64_t v, uint32_t *flags)
+{
+    const int64_t c = (v > (int64_t)INT32_MAX) ? (int64_t)INT32_MAX : v;
+    const int64_t d = (c < (int64_t)INT32_MIN) ? (int64_t)INT32_MIN : c;
+    *flags |= (uint32_t)(d != v) * IVC_FLAG_SAT;
+    return (int32_t)d;
+}
+
 /* floor(p / 2^s + 1/2) for s >= 0, exact for every int64 p (s >= 64 gives
  * 0 because |p / 2^64| < 1/2).  Works on p + 2^63 in unsigned arithmetic so
  * no negative value is shifted. */

@@ -38,9 +38,10 @@ def law_printed(c: Controller):
         return name
 
     if c.opts.numeric == "q31":
-        printed = print_fixed(prog, c.formats, flags="flags", input_expr=src,
+        # a local flag word (not the caller's pointer) keeps the accumulation in a register
+        printed = print_fixed(prog, c.formats, flags="&fl", input_expr=src, specialize=c.opts.specialize,
                               output_stmt=lambda nm, j, v: f"u[{j}] = {v};")
-        return printed, [], []
+        return printed, [], [], ["uint32_t fl = 0u;"], ["*flags |= fl;"]
     qs = {nm: c.formats.q(vid) for nm, vid in prog.inputs.items()}
     printed = print_float(prog, input_expr=lambda nm, i: f"((float){src(nm, i)} * {_pow2_float(qs[names[i]])})",
                           output_stmt=lambda nm, j, v: f"u[{j}] = ivc_f32_to_torque({v}, flags);")
@@ -61,14 +62,14 @@ def law_printed(c: Controller):
         "    return (int32_t)((x >= 0.0f) ? x + 0.5f : x - 0.5f);",
         "}",
     ]
-    return printed, helpers, ["<math.h>"]
+    return printed, helpers, ["<math.h>"], [], []
 
 
 def render_all(c: Controller) -> dict[str, str]:
     env = environment()
     s, o, tab = c.spec, c.opts, c.tables
     n = s.q_start.size
-    printed, helpers, incs = law_printed(c)
+    printed, helpers, incs, prologue, epilogue = law_printed(c)
     sq = c.sensor_q
     common = {"banner": BANNER, "version": __version__, "design_hash": s.design_hash, "numeric": o.numeric,
               "rate_hz": f"{o.rate_hz:g}", "target": o.target}
@@ -106,7 +107,7 @@ def render_all(c: Controller) -> dict[str, str]:
            "terms": [t.__dict__ for t in tab.terms], "table_notes": tab.describe(), "safe_u": safe,
            "safe_torque_note": safe_note, "kp": f"{c.gains[0]:.9g}", "kd": f"{c.gains[1]:.9g}",
            "op_summary": printed.op_count_summary(), "n_samples": c.formats.n_samples,
-           "io_notes": [x.replace("*/", "* /") for x in io_notes], "body": printed.lines, "prologue": [],
+           "io_notes": [x.replace("*/", "* /") for x in io_notes], "body": printed.lines, "prologue": prologue, "epilogue": epilogue,
            "helpers": helpers, "extra_includes": incs, "nx": n, "firmware_sources": list(FIRMWARE_SOURCES)}
     out = {}
     for name in ("ivc_ctrl.h", "ivc_internal.h", "ivc_tables.c", "ivc_ref.c", "ivc_law.c", "ivc_ctrl.c",

@@ -32,6 +32,10 @@ class Options:
     rate_hz: float | None = None      # None: the design's control.rate_hz (the only rate accepted)
     target: str = "host"
     safe_torque: str = "hold"
+    # q31: print add/sub/mul/neg/rescale with their constant shifts as straight-line int64 code
+    # (~2.3x fewer instructions per step) instead of the generic ivc_*_q calls; slow to compile
+    # at -O3 -g (minutes for the cffi verification build), hence opt-in
+    specialize: bool = False
 
     def check(self) -> None:
         if self.numeric not in NUMERICS:

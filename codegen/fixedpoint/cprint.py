@@ -43,11 +43,74 @@ def _default_out(name: str, index: int, value: str) -> str:
     return f"out[{index}] = {value};"
 
 
+_I32 = 1 << 31
+
+
+def _rnd_expr(expr: str, s: int) -> str:
+    """floor(expr * 2^-s + 1/2) of an int64 C expression, s in [1, 62], valid when
+    -2^63 <= expr < 2^63 - 2^(s-1): (expr + 2^63 + 2^(s-1)) is then in [0, 2^64) as uint64,
+    its shift is below 2^63 (a value-preserving int64), minus 2^(63-s) exactly.  No negative
+    value is shifted and nothing is implementation-defined (the ivc_rshr64 result)."""
+    return (f"((int64_t)(((uint64_t)({expr}) + UINT64_C({(1 << 63) + (1 << (s - 1))})) >> {s}) "
+            f"- INT64_C({1 << (63 - s)}))")
+
+
+def _narrow_expr(expr: str, s: int, bound: int, flags: str) -> str | None:
+    """Specialized ivc_narrow64(expr, s, flags) for a constant s, |expr| <= bound; None if the
+    generic primitive is needed.  The clamp (ivc_sat32) is left out only when the bound proves
+    it cannot trigger for any int32 operands (so the flags are those of the generic code)."""
+    if s == 0:
+        r, rb = expr, bound
+    elif 0 < s <= 62 and bound + (1 << (s - 1)) < (1 << 63):
+        r, rb = _rnd_expr(expr, s), (bound + (1 << (s - 1))) >> s
+    else:
+        return None
+    if rb <= _I32 - 1:
+        return f"(int32_t){r}"
+    return f"ivc_sat32_acc({r}, {flags})"
+
+
+def _bound(fmt: Formats, prog: Program, vid: int) -> int:
+    """Largest |raw| of a value for any inputs: its constant, else the int32 range."""
+    c = fmt.info[vid].const_int if prog.ops[vid].kind == "const" else None
+    return abs(c) if c is not None else _I32
+
+
+def _special(prog: Program, fmt: Formats, i: int, args: list[str], qa: list, flags: str) -> str | None:
+    """Constant-shift code of one op (the generic ivc_*_q calls take their shifts as arguments,
+    which a compiler only folds if it inlines them, and it stops inlining in a large function)."""
+    op = prog.ops[i]
+    k, q = op.kind, fmt.info[i].q
+    b = [_bound(fmt, prog, a) for a in op.args]
+    if k == "mul":
+        return _narrow_expr(f"(int64_t){args[0]} * {args[1]}", qa[0] + qa[1] - q, b[0] * b[1], flags)
+    if k in ("add", "sub"):
+        hi, lo = max(qa), min(qa)
+        g = lo + 31 if hi - lo > 31 else hi
+        sh = [g - qa[0], g - qa[1]]
+        if min(sh) < 0:
+            return None
+        terms = [f"(int64_t){x}" + (f" * INT64_C({1 << h})" if h else "") for x, h in zip(args, sh)]
+        sym = "+" if k == "add" else "-"
+        return _narrow_expr(f"{terms[0]} {sym} {terms[1]}", g - q, b[0] * (1 << sh[0]) + b[1] * (1 << sh[1]), flags)
+    if k == "neg":
+        return _narrow_expr(f"-(int64_t){args[0]}", qa[0] - q, b[0], flags)
+    if k == "mulp2":
+        return _narrow_expr(f"(int64_t){args[0]}", qa[0] - op.param - q, b[0], flags)
+    if k == "rescale":
+        return _narrow_expr(f"(int64_t){args[0]}", qa[0] - q, b[0], flags)
+    return None
+
+
 def print_fixed(prog: Program, fmt: Formats, *, flags: str = "flags",
                 input_expr: Callable[[str, int], str] = _default_in,
                 output_stmt: Callable[[str, int, str], str] = _default_out,
-                comments: bool = True) -> PrintedProgram:
-    """Fixed-point body; ``flags`` is the C expression of the ``uint32_t *`` flag accumulator."""
+                comments: bool = True, specialize: bool = True) -> PrintedProgram:
+    """Fixed-point body; ``flags`` is the C expression of the ``uint32_t *`` flag accumulator.
+
+    ``specialize``: add/sub/mul/neg/rescale with constant shifts are printed as straight-line
+    int64 code (same values and flags as the ivc_*_q primitives, checked bit-exact against the
+    Python model), saturation checks dropped where the operands' bounds prove them unneeded."""
     live = prog.live()
     in_index = {vid: j for j, vid in enumerate(prog.inputs.values())}
     lines: list[str] = []
@@ -62,7 +125,10 @@ def print_fixed(prog: Program, fmt: Formats, *, flags: str = "flags",
         qa = [fmt.info[a].q for a in op.args]
         k = op.kind
         counts[k] += 1
-        if k == "input":
+        sp = _special(prog, fmt, i, args, qa, flags) if specialize else None
+        if sp is not None:
+            rhs = sp
+        elif k == "input":
             rhs = input_expr(op.param, in_index[i])
         elif k == "const":
             rhs = f"{info.const_int}"
