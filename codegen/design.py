@@ -284,12 +284,7 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
     f_n = spec.peak_hz
 
     duration = cfg.move.periods / f_n
-    counts = []
-    for k in cfg.harmonics.k:
-        try:
-            counts.append(periods_in_move(k, f_n, duration))
-        except ValueError as e:
-            raise DesignError(f"harmonics.k: {e} (move.periods = {cfg.move.periods})") from None
+    counts = _period_counts(cfg.harmonics.k, "harmonics.k", cfg, f_n, duration)
     lcm = 1
     for c in counts + _robust_extra_counts(cfg, f_n, duration):
         lcm = lcm * c // math.gcd(lcm, c)
@@ -312,19 +307,24 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
     return problem, diag
 
 
+def _period_counts(ks, field: str, cfg: DesignConfig, f_n: float, duration: float) -> list[int]:
+    """Full periods of each ``k f_N`` in the move; a harmonic that does not fit names ``field``."""
+    out = []
+    for k in ks:
+        try:
+            out.append(periods_in_move(k, f_n, duration))
+        except ValueError as e:
+            raise DesignError(f"{field}: {e} (move.periods = {cfg.move.periods})") from None
+    return out
+
+
 def _robust_extra_counts(cfg: DesignConfig, f_n: float, duration: float) -> list[int]:
     """Period counts of the robust design's extra harmonics: their period boundaries must fall
     on step boundaries too (``pddot`` of the paper's basis jumps there). Empty unless robust
     design is enabled, so the nominal design's step is unchanged."""
     if not cfg.robust.enabled:
         return []
-    out = []
-    for k in cfg.robust.extra_k:
-        try:
-            out.append(periods_in_move(k, f_n, duration))
-        except ValueError as e:
-            raise DesignError(f"robust.extra_k: {e} (move.periods = {cfg.move.periods})") from None
-    return out
+    return _period_counts(cfg.robust.extra_k, "robust.extra_k", cfg, f_n, duration)
 
 
 def mismatch_closed_loop_eigenvalues(problem: Problem, stiffness: float) -> np.ndarray:
