@@ -77,37 +77,3 @@ def kernel_law(model: ArmModel, q, qd, pc, path: ArcPath, ref, gains=(0.0, 0.0))
     if not lib.ivm_law(*ptrs):
         raise RuntimeError("control law failed: mass matrix not positive definite or output Jacobian singular")
     return u
-
-
-def settled_state(model: ArmModel, pp, pc, path: ArcPath, p_hold: float, gains, q_guess,
-                  tol: float = 1e-14, max_iter: int = 40) -> tuple[np.ndarray, np.ndarray]:
-    """Rest state of plant ``pp`` held by the law built on model ``pc`` at ``p = p_hold``.
-
-    With a perturbed plant the nominal law leaves a small static offset (PD without
-    integral); this is the configuration the residual vibration decays to.
-    """
-    n = model.n
-    zero = np.zeros(n)
-    ref = np.array([p_hold, 0.0, 0.0])
-
-    def resid(q):
-        u = kernel_law(model, q, zero, pc, path, ref, gains)
-        return model.accel(q, zero, u, pp), u
-
-    q = np.array(q_guess, float)
-    for _ in range(max_iter):
-        r, u = resid(q)
-        if np.max(np.abs(r)) < tol * 1e3:
-            return q, u
-        Jn = np.empty((n, n))
-        h = 1e-7
-        for k in range(n):
-            e = np.zeros(n)
-            e[k] = h
-            Jn[:, k] = (resid(q + e)[0] - resid(q - e)[0]) / (2 * h)
-        dq = np.linalg.lstsq(Jn, -r, rcond=None)[0]
-        q += dq
-        if np.max(np.abs(dq)) < 1e-16:
-            break
-    r, u = resid(q)
-    return q, u

@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 
 from .config import DesignConfig
-from .control_law import kernel_law, settled_state
+from .control_law import kernel_law
 from .model import ArmModel
 from .natural_motion import Spectrum, peak_frequency
 from .optimize import OptimizerResult, optimize

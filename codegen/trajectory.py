@@ -75,12 +75,6 @@ class Harmonic:
             raise ValueError(f"unknown harmonic basis {self.basis!r}; allowed: {', '.join(BASES)}")
         return pos, vel, acc
 
-    def pulse_response(self, t: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Contribution of a unit amplitude in period ``j`` alone (for sensitivities)."""
-        amps = [0.0] * len(self.amplitudes)
-        amps[j] = 1.0
-        return Harmonic(self.k, self.f_n, tuple(amps), self.phase, self.basis).eval(t)
-
 
 @dataclass(frozen=True)
 class Shaper:
