@@ -17,6 +17,13 @@ METHOD_LABEL = {"computed_torque": "computed torque", "invariant": "invariant (h
                 "zv": "ZV shaper", "zvd": "ZVD shaper", "ei": "EI shaper", "robust": "robust invariant"}
 
 
+def _save(fig, path: Path) -> None:
+    """Every figure: tight layout, one resolution, and the figure closed (no leak across figures)."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _fig_natural(res: DesignResult, path: Path) -> None:
     d = res.diagnostics
     nat, spec = d["natural"], d["spectrum"]
@@ -33,9 +40,7 @@ def _fig_natural(res: DesignResult, path: Path) -> None:
     ax[1].axvline(d["f_eigen"], color="g", ls=":", label=f"eigen {d['f_eigen']:.4f} Hz")
     ax[1].set(xlim=(0, 40), xlabel="f [Hz]", ylabel="PSD (normalized)", title="Welch PSD of the modal coordinates")
     ax[1].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _fig_parameter(res: DesignResult, path: Path) -> None:
@@ -50,9 +55,7 @@ def _fig_parameter(res: DesignResult, path: Path) -> None:
         a.grid(alpha=0.3)
     ax[0].set_title("Parameter p: quintic w_A plus invariant harmonics w_I (paper Figs. 3, 5)")
     ax[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _fig_torques(res: DesignResult, path: Path) -> None:
@@ -70,9 +73,7 @@ def _fig_torques(res: DesignResult, path: Path) -> None:
         ax[1, j].legend(fontsize=8)
         for a in ax[:, j]:
             a.axvline(res.problem.duration, color="k", ls=":", lw=1)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _fig_residual(res: DesignResult, path: Path) -> None:
@@ -87,9 +88,7 @@ def _fig_residual(res: DesignResult, path: Path) -> None:
            title="Residual beam deflection after the move (nominal plant)")
     ax.legend()
     ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _fig_robustness(res: DesignResult, path: Path) -> None:
@@ -102,9 +101,7 @@ def _fig_robustness(res: DesignResult, path: Path) -> None:
            title="Robustness: nominal designs on perturbed plants")
     ax.legend()
     ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _fig_path(res: DesignResult, path: Path) -> None:
@@ -119,9 +116,7 @@ def _fig_path(res: DesignResult, path: Path) -> None:
     for a in ax:
         a.legend()
         a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _fig_robust(res: DesignResult, path: Path) -> None:
@@ -151,9 +146,7 @@ def _fig_robust(res: DesignResult, path: Path) -> None:
               title="All methods: payload x1 (solid), min (dotted), max (dashed)")
     ax[1].legend(fontsize=8)
     ax[1].grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def robust_markdown(res: DesignResult) -> str:
