@@ -90,6 +90,10 @@ class OptimizerConfig:
 class EvaluationConfig:
     stiffness_scales: tuple[float, ...] = (0.8, 0.9, 1.1, 1.2)
     shapers: tuple[str, ...] = ("zv", "zvd")
+    # robust structure only (the real loop models them): plants with other modal damping and with
+    # transport delay between command and torque
+    damping_scales: tuple[float, ...] = (0.5, 2.0)
+    delay_ticks: tuple[float, ...] = (1, 2)
 
 
 @dataclass(frozen=True)
@@ -127,6 +131,43 @@ class FrontierConfig:
     dt_s: float = 5.0e-4                                            # integration step of the sweep (replaces move.dt_s)
 
 
+STRUCTURES = ("robust", "exact")
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """``[control]``: the controller structure the C runs (codegen.joint_servo)."""
+    # "robust": feedforward + collocated joint PID on encoders (codegen.joint_servo); "exact": eq. (28) on
+    # all 16 states (the paper's law; fragile on a plant that is not its model). The C generator,
+    # verify and HIL take exact designs only so far, hence the default.
+    structure: str = "exact"
+    joint_bandwidth_hz: float = 2.0           # each joint's PID on its locked-mode inertia (codegen.joint_servo)
+    delay_margin_ticks: int = 2               # transport delay the derivative gain must tolerate
+    integrator_limit_nm: float = 0.0          # anti-windup bound of each joint's integrator; 0: half the largest design torque
+
+
+@dataclass(frozen=True)
+class SensorsConfig:
+    """``[sensors]``: what the drive measures (robust structure: joint encoders only)."""
+    # joint-side counts per revolution: a 20-bit motor encoder through the 1:50 gear of the preset's
+    # reflected rotor inertia (2e-5 kg m^2 x 50^2); the residual's floor scales with its LSB
+    encoder_counts_per_rev: int = 52428800
+    strain: bool = False                      # root strain of each link in the sensor frame
+    strain_noise: float = 1.0e-6              # strain noise, standard deviation [strain]
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """``[plant]``: the arm the controller meets, which is not its model (verify and HIL)."""
+    stiffness_scale: float = 1.0
+    payload_scale: float = 1.0
+    damping_scale: float = 1.0
+    delay_ticks: int = 0                      # control ticks between the command and the applied torque
+    encoder_counts_per_rev: int = 0           # the plant's encoder resolution; 0: [sensors]
+    strain_noise: float = -1.0                # < 0: [sensors]
+    seed: int = 0
+
+
 @dataclass(frozen=True)
 class DesignConfig:
     name: str = "custom"
@@ -138,6 +179,9 @@ class DesignConfig:
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     robust: RobustConfig = field(default_factory=RobustConfig)
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
 
     def arm_params(self) -> ArmParams:
         m = self.model
@@ -253,6 +297,26 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be an integer in [0, 100]")
     if key == "bounds" and (not v or any(not 0 < x < 1 for x in v)):
         bad("needs at least one residual ratio bound, each in (0, 1)")
+    if key == "damping_scales" and any(not 0.1 <= s <= 10 for s in v):
+        bad("each scale must be in [0.1, 10]")
+    if key == "delay_ticks" and isinstance(v, tuple) and any(x != int(x) or not 0 <= x <= 16 for x in v):
+        bad("each delay must be an integer in [0, 16] ticks")
+    if key == "structure" and v not in STRUCTURES:
+        bad(f"must be one of {', '.join(STRUCTURES)}")
+    if key == "joint_bandwidth_hz" and not 0.1 <= v <= 100:
+        bad("must be in [0.1, 100] Hz")
+    if key == "integrator_limit_nm" and not 0 <= v <= 1e4:
+        bad("must be in [0, 10000] N m (0: half the largest design torque)")
+    if key == "encoder_counts_per_rev" and not (v == 0 and path.startswith("plant")) and not 16 <= v <= 2**30:
+        bad("must be in [16, 2^30] counts per revolution" + (" (or 0: the [sensors] value)" if path.startswith("plant") else ""))
+    if key == "strain_noise" and not (path.startswith("plant") and v < 0) and not 0 <= v <= 1e-2:
+        bad("must be in [0, 0.01] strain" + (" (or < 0: the [sensors] value)" if path.startswith("plant") else ""))
+    if key in ("stiffness_scale", "payload_scale", "damping_scale") and not 0.1 <= v <= 10:
+        bad("must be in [0.1, 10]")
+    if key in ("delay_ticks", "delay_margin_ticks") and not isinstance(v, tuple) and not 0 <= v <= 16:
+        bad("must be an integer in [0, 16]")
+    if key == "seed" and not 0 <= v < 2**32:
+        bad("must be an integer in [0, 2^32)")
     if key == "shapers" and any(s not in ("zv", "zvd", "ei") for s in v):
         bad("allowed shapers: zv, zvd, ei")
 

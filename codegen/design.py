@@ -19,7 +19,8 @@ from .natural_motion import Spectrum, peak_frequency
 from .optimize import OptimizerResult, optimize
 from .params import ArmParams
 from .path import ArcPath, radius_from_elbow, rigid_ik
-from .sim import Run, SimResult, simulate
+from .joint_servo import JointServo, ServoError, build_servo, loop_frequencies
+from .sim import MODE_JOINT, Run, SimResult, simulate
 from .statics import static_equilibrium
 from .trajectory import Harmonic, Quintic, Reference, periods_in_move, shaper_ei, shaper_zv, shaper_zvd
 from .zero_dynamics import ZeroDynamics, check_stable, linearize
@@ -42,6 +43,9 @@ class Plant:
     q_start: np.ndarray
     q_end: np.ndarray
     u_end: np.ndarray
+    damping_scale: float = 1.0
+    delay_ticks: int = 0             # control ticks between command and applied torque (robust structure)
+    encoder_lsb_rad: float = 0.0     # the plant's encoder resolution (robust structure; 0 = exact)
 
 
 @dataclass
@@ -62,32 +66,71 @@ class Problem:
     n_move: int
     nominal: Plant
     ctrl_substeps: int = 0        # > 0: the law is sampled every ctrl_substeps steps (digital controller)
+    servo: JointServo | None = None   # robust structure (control.structure = "robust"); None: eq. (28)
+
+    @property
+    def structure(self) -> str:
+        return "robust" if self.servo is not None else "exact"
 
     def simulate(self, runs: list[Run], n_steps: int, decimate: int) -> SimResult:
         return simulate(self.model, runs, self.dt, n_steps, decimate, self.ctrl_substeps)
 
-    def plant(self, stiffness: float = 1.0, payload: float = 1.0) -> Plant:
+    def plant(self, stiffness: float = 1.0, payload: float = 1.0, damping: float = 1.0, delay_ticks: int = 0,
+              encoder_lsb_rad: float | None = None) -> Plant:
         """A perturbed plant, at rest with the controlled point on the path at both ends."""
-        if stiffness == 1.0 and payload == 1.0:
+        lsb = self.nominal.encoder_lsb_rad if encoder_lsb_rad is None else encoder_lsb_rad
+        if stiffness == 1.0 and payload == 1.0 and damping == 1.0 and delay_ticks == 0 and lsb == self.nominal.encoder_lsb_rad:
             return self.nominal
-        pp = self.arm.scaled(stiffness, payload).vector()
+        pp = self.arm.scaled(stiffness, payload, damping).vector()
         q0, _ = static_equilibrium(self.model, pp, self.path.eval(0.0)[0], self.nominal.q_start)
         q1, u1 = static_equilibrium(self.model, pp, self.path.eval(self.path.length)[0], self.nominal.q_end)
-        return Plant(f"k{stiffness:g}-m{payload:g}", stiffness, payload, pp, q0, q1, u1)
+        label = f"k{stiffness:g}-m{payload:g}" + (f"-c{damping:g}" if damping != 1.0 else "") + \
+            (f"-d{delay_ticks}" if delay_ticks else "")
+        return Plant(label, stiffness, payload, pp, q0, q1, u1, damping, delay_ticks, lsb)
 
     def run(self, reference: Reference, plant: Plant | None = None) -> Run:
-        """The design's reference on ``plant`` with ideal output tracking.
+        """The design's reference on ``plant`` under the controller structure that will run.
 
-        The linearizing law is built on the plant's own model, so the controlled point
-        follows ``P(p(t))`` of the (nominal) design exactly and only the zero dynamics
-        see the perturbation. A law on the nominal model applied to a stiffness-perturbed
-        plant is not an option to evaluate: it feeds the measured modal coordinates back
-        through the wrong elastic forces and is unstable already at 1% stiffness error
-        (see ``mismatch_closed_loop_eigenvalues``).
+        Robust structure: the nominal model's feedforward and the joint PID (codegen.joint_servo)
+        on the plant, sampled like the C, with the plant's encoder resolution and delay: the real
+        loop. Exact structure (eq. 28): the linearizing law is built on the plant's own model
+        (ideal output tracking), so only the zero dynamics see the perturbation; the nominal law
+        on a stiffness-perturbed plant is unstable already at 1 % error (see
+        ``mismatch_closed_loop_eigenvalues``), which is why that structure is kept only for the
+        paper's comparison.
         """
         plant = plant or self.nominal
         x0 = np.concatenate([plant.q_start, np.zeros(self.model.n)])
+        if self.servo is not None:
+            return Run(plant.params, self.params, self.path, reference, x0, self.gains, MODE_JOINT,
+                       self.servo.block(plant.encoder_lsb_rad, plant.delay_ticks))
         return Run(plant.params, plant.params, self.path, reference, x0, self.gains)
+
+    def residuals(self, pairs: list[tuple[Reference, "Plant"]], objective: str = "lsq") -> np.ndarray:
+        """``(len(pairs), n_res)`` residual vectors of each reference on its plant, one batched
+        simulation; the quantity the harmonics are chosen to make small.
+
+        Exact structure: the modal state at the end of the move (``end_residual``): with ideal
+        output tracking nothing else moves afterwards. Robust structure: the joints are still
+        servoing (tracking error, integrator) when the move ends, so the end state of the
+        beams alone does not say what follows; the residual is the tip deflection of each link
+        against its static value, sampled every 5 ms over the hold window (``move.hold_s``),
+        which is the deflection the metrics report.
+        """
+        runs = [self.run(ref, pl) for ref, pl in pairs]
+        if self.servo is None:
+            res = self.simulate(runs, self.n_move, decimate=self.n_move)
+            return np.stack([end_residual(self, res.x_final[i], pl, objective, residual_weights(self, pl))
+                             for i, (_, pl) in enumerate(pairs)])
+        dec = max(1, int(round(5e-3 / self.dt)))
+        step = dec * self.ctrl_substeps // math.gcd(dec, self.ctrl_substeps)
+        n_hold = int(math.ceil(self.config.move.hold_s / self.dt / step)) * step
+        n_move = int(math.ceil(self.n_move / step)) * step
+        res = self.simulate(runs, n_move + n_hold, decimate=dec)
+        after = res.t >= self.duration - 1e-12
+        d = tip_deflection_m(self, res.x[:, after, : self.model.n])
+        out = np.stack([(d[i] - tip_deflection_m(self, pl.q_end)).ravel() for i, (_, pl) in enumerate(pairs)])
+        return out / math.sqrt(d.shape[1])
 
     def quintic(self, duration: float | None = None) -> Quintic:
         return Quintic(self.path.length, duration or self.duration)
@@ -262,26 +305,47 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
         )
     gains = (wc * wc, 2 * wc)
 
-    # natural motion: w_A only over natural_motion_duration_s, then hold
-    say("natural motion: w_A-only move and residual vibration")
-    Tn = cfg.move.natural_motion_duration_s
     rate = cfg.move.control_rate_hz
     if rate > 0:
         cs = 2 * int(math.ceil(1.0 / (rate * cfg.move.dt_s * 2)))
         dt_grid = 1.0 / (rate * cs)
     else:
         cs, dt_grid = 0, cfg.move.dt_s
+    u_start = static_equilibrium(model, p, path.eval(0.0)[0], q_start)[1]
+    u_end = static_equilibrium(model, p, path.eval(path.length)[0], q_end)[1]
+    servo, lsb = _servo(cfg, model, p, path, q_start, u_start, q_end, u_end)
+    if servo is not None:
+        # the arm's first mode under the joint servo, not with the output held (zero dynamics)
+        f_loop, z_loop = loop_frequencies(model, p, q_end, servo)
+        f_eig, zeta = float(f_loop[0]), float(z_loop[0])
+
+    # natural motion: w_A only over natural_motion_duration_s, then hold
+    say("natural motion: w_A-only move and residual vibration" + (" (joint servo)" if servo else ""))
+    Tn = cfg.move.natural_motion_duration_s
     dtn = dt_grid if rate > 0 else min(cfg.move.dt_s * 2, 5e-4)
     nn = int(round((Tn + cfg.move.natural_motion_hold_s) / dtn))
     if cs:
         nn = int(math.ceil(nn / cs)) * cs
     x0 = np.concatenate([q_start, np.zeros(model.n)])
     dec = max(1, int(round(1e-3 / dtn)))
-    nat = simulate(model, [Run(p, p, path, Reference(Quintic(path.length, Tn)), x0, gains)], dtn, nn, dec, cs)
+    nat_ref = Reference(Quintic(path.length, Tn))
+    nat_run = (Run(p, p, path, nat_ref, x0, gains, MODE_JOINT, servo.block(lsb, 0)) if servo
+               else Run(p, p, path, nat_ref, x0, gains))
+    nat = simulate(model, [nat_run], dtn, nn, dec, cs)
     after = nat.t >= Tn + 0.5
     sig = nat.x[0, after, 2 : model.n]
-    spec = peak_frequency(sig, fs=1.0 / (dtn * dec))
+    if servo is not None:
+        # tip deflections in metres, not unit-variance modal coordinates: under the servo the higher
+        # modes carry encoder-quantization noise that normalization would make dominant
+        L = np.array([arm.link1.length_m, arm.link2.length_m])
+        sig = model.tip_deflections(nat.x[0, after, : model.n]) * L
+        spec = peak_frequency(sig, fs=1.0 / (dtn * dec), min_hz=0.5, detrend="linear")
+    else:
+        spec = peak_frequency(sig, fs=1.0 / (dtn * dec))
     f_n = spec.peak_hz
+    if not 0.05 <= f_n <= 1000.0:
+        raise DesignError(f"natural motion: the residual vibration's PSD peaks at {f_n:.4g} Hz, outside [0.05, 1000] Hz; "
+                          "the move.natural_motion_* settings or the arm are not giving a usable vibration")
 
     duration = cfg.move.periods / f_n
     counts = _period_counts(cfg.harmonics.k, "harmonics.k", cfg, f_n, duration)
@@ -296,15 +360,38 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
     else:
         n_move = int(math.ceil(duration / cfg.move.dt_s / lcm)) * lcm
         dt = duration / n_move
-    u_end = static_equilibrium(model, p, path.eval(path.length)[0], q_end)[1]
-    nominal = Plant("nominal", 1.0, 1.0, p, q_start, q_end, u_end)
-    problem = Problem(cfg, arm, model, p, arc, path, gains, f_n, zeta, duration, dt, n_move, nominal, cs)
+    nominal = Plant("nominal", 1.0, 1.0, p, q_start, q_end, u_end, encoder_lsb_rad=lsb)
+    problem = Problem(cfg, arm, model, p, arc, path, gains, f_n, zeta, duration, dt, n_move, nominal, cs, servo)
     diag = {
         "f_psd": f_n, "f_eigen": f_eig, "zeta": zeta, "spectrum": spec, "natural": nat,
         "natural_move_s": Tn, "zero_dynamics_path": [(s, z.max_real) for s, z, _ in zd_path],
         "zero_dynamics_end": zd_end, "period_counts": counts,
     }
     return problem, diag
+
+
+def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_start, u_start, q_end, u_end
+           ) -> tuple[JointServo | None, float]:
+    """The robust structure's joint servo and the encoder LSB [rad]; (None, 0) for the exact law."""
+    ctl = cfg.control
+    if ctl.structure == "exact":
+        return None, 0.0
+    if cfg.move.control_rate_hz <= 0:
+        raise DesignError("control.structure = \"robust\" is a digital controller: move.control_rate_hz must be > 0 "
+                          "(or use control.structure = \"exact\" for the continuous-time law)")
+    if cfg.model.output_lambda != 0.0:
+        raise DesignError(f"control.structure = \"robust\" servos the joints onto the rigid inverse kinematics of the "
+                          f"path, so the controlled point must be the rigid endpoint: model.output_lambda must be 0 "
+                          f"(got {cfg.model.output_lambda:g}); use control.structure = \"exact\" for lambda > 0")
+    m = cfg.model
+    try:
+        servo = build_servo(model, p, path, m.link1.length_m, m.link2.length_m, cfg.path.elbow_sign, q_start,
+                            u_start, q_end, ctl.joint_bandwidth_hz, cfg.move.control_rate_hz,
+                            ctl.integrator_limit_nm, float(max(np.max(np.abs(u_start)), np.max(np.abs(u_end)))),
+                            ctl.delay_margin_ticks)
+    except ServoError as e:
+        raise DesignError(str(e)) from None
+    return servo, 2 * math.pi / cfg.sensors.encoder_counts_per_rev
 
 
 def _period_counts(ks, field: str, cfg: DesignConfig, f_n: float, duration: float) -> list[int]:
@@ -401,13 +488,12 @@ def optimize_harmonics(problem: Problem, progress: Progress | None = None) -> tu
     cfg = problem.config.optimizer
     base = invariant_reference(problem)
     n_amp = len(base.amplitude_vector())
-    weights = residual_weights(problem)
-    plant = problem.nominal
+    # the sensitivities are finite differences: encoder quantization would make them noise, so the
+    # amplitudes are fitted with exact joint sensing (every evaluation then runs the real encoders)
+    plant = problem.plant(encoder_lsb_rad=0.0)
 
     def evaluate(amps: list[np.ndarray]) -> np.ndarray:
-        runs = [problem.run(base.with_amplitudes(a), plant) for a in amps]
-        res = problem.simulate(runs, problem.n_move, decimate=problem.n_move)
-        return end_residual(problem, res.x_final, plant, cfg.objective, weights)
+        return problem.residuals([(base.with_amplitudes(a), plant) for a in amps], cfg.objective)
 
     opt = optimize(evaluate, n_amp, cfg.objective, cfg.step, cfg.max_iterations, cfg.tolerance, progress=progress)
     return base.with_amplitudes(opt.amplitudes), opt
@@ -484,6 +570,9 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
     for s in shapers:
         refs[s] = shaped_reference(problem, s)
     plants = [problem.nominal] + [problem.plant(k) for k in cfg.evaluation.stiffness_scales]
+    if problem.servo is not None:
+        plants += [problem.plant(damping=c) for c in cfg.evaluation.damping_scales]
+        plants += [problem.plant(delay_ticks=int(d)) for d in cfg.evaluation.delay_ticks]
     if rob is not None:
         seen = {(p.stiffness_scale, p.payload_scale) for p in plants}
         for k in cfg.robust.sweep_stiffness_scales:
@@ -508,7 +597,9 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
     inv_err = {"p_end": float(abs(pT[0][0] - pA[0][0])), "pdot_end": float(abs(pT[1][0] - pA[1][0]))}
     errs = {name: path_errors(problem, r, stride=4) for name, r in nominal.items()}
     robustness = [
-        {"stiffness_scale": r.plant.stiffness_scale, "payload_scale": r.plant.payload_scale, "method": r.name,
+        {"stiffness_scale": r.plant.stiffness_scale, "payload_scale": r.plant.payload_scale,
+         "damping_scale": r.plant.damping_scale, "delay_ticks": r.plant.delay_ticks, "method": r.name,
+         "loop": "real" if problem.servo is not None else "ideal_output_tracking",
          "peak_beam_deflection_m": metrics(problem, r, cfg.move.hold_s)["peak_beam_deflection_m"]}
         for r in runs
     ]
@@ -533,7 +624,10 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
                  "start_angle_rad": problem.arc.start_rad, "dt_s": problem.dt, "steps": problem.n_move,
                  "path_coefficients": [float(v) for v in problem.path.coefficients()],
                  "static_sag_compensated": cfg.path.compensate_static_sag},
-        "control": {"tracking_kp": problem.gains[0], "tracking_kd": problem.gains[1],
+        "control": {"structure": problem.structure,
+                    "servo": problem.servo.to_dict() if problem.servo is not None else None,
+                    "encoder_counts_per_rev": cfg.sensors.encoder_counts_per_rev if problem.servo is not None else None,
+                    "tracking_kp": problem.gains[0], "tracking_kd": problem.gains[1],
                     "rate_hz": cfg.move.control_rate_hz, "substeps": problem.ctrl_substeps,
                     "sampling": ("zero-order hold; law at the state predicted to mid-tick (q + T/2 qd, "
                                  "qd + (qd - qd_prev)/2) and the reference at mid-tick") if problem.ctrl_substeps else "continuous"},

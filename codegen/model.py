@@ -162,7 +162,7 @@ def _strip_preprocessor(text: str) -> str:
     for line in text.splitlines():
         s = line.strip()
         if s.startswith("#define"):
-            parts = s.split()
+            parts = s.split("/*")[0].split()
             if len(parts) == 3 and parts[2].lstrip("-").isdigit():
                 out.append(f"#define {parts[1]} {parts[2]}")
             continue

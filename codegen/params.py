@@ -77,12 +77,16 @@ class ArmParams:
         assert len(v) == len(param_names(*self.n_modes))
         return np.array(v, dtype=float)
 
-    def scaled(self, stiffness: float = 1.0, payload: float = 1.0) -> "ArmParams":
-        """A perturbed plant: both links' EI times ``stiffness``, payload mass and inertia times ``payload``."""
+    def scaled(self, stiffness: float = 1.0, payload: float = 1.0, damping: float = 1.0) -> "ArmParams":
+        """A perturbed plant: both links' EI times ``stiffness``, payload mass and inertia times
+        ``payload``, every modal damping ratio times ``damping``."""
+        def link(c: LinkParams) -> LinkParams:
+            return replace(c, EI_Nm2=c.EI_Nm2 * stiffness, damping_ratio=tuple(z * damping for z in c.damping_ratio))
+
         return replace(
             self,
-            link1=replace(self.link1, EI_Nm2=self.link1.EI_Nm2 * stiffness),
-            link2=replace(self.link2, EI_Nm2=self.link2.EI_Nm2 * stiffness),
+            link1=link(self.link1),
+            link2=link(self.link2),
             payload_mass_kg=self.payload_mass_kg * payload,
             payload_inertia_kgm2=self.payload_inertia_kgm2 * payload,
         )

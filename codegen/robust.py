@@ -105,6 +105,10 @@ class _Models:
     def residuals(self, plants, amps: list[np.ndarray]) -> np.ndarray:
         """``(len(plants), len(amps), n_res)`` end residuals, one batched simulation."""
         pr = self.problem
+        if pr.servo is not None:   # the real loop's residual over the hold window (Problem.residuals)
+            R = pr.residuals([(self.base.with_amplitudes(a), pl) for pl in plants for a in amps])
+            self.simulations += len(R)
+            return R.reshape(len(plants), len(amps), -1)
         runs = [pr.run(self.base.with_amplitudes(a), pl) for pl in plants for a in amps]
         res = simulate(pr.model, runs, self.dt, self.n, decimate=self.n, ctrl_substeps=pr.ctrl_substeps)
         self.simulations += len(runs)

@@ -9,7 +9,7 @@ from .model import ArmModel
 from .path import ArcPath
 from .trajectory import Reference
 
-MODE_LAW, MODE_ZERO_U, MODE_FIXED_U = 0, 1, 2
+MODE_LAW, MODE_ZERO_U, MODE_FIXED_U, MODE_JOINT = 0, 1, 2, 3
 
 
 @dataclass
@@ -23,6 +23,7 @@ class Run:
     x0: np.ndarray
     gains: tuple[float, float] = (0.0, 0.0)   # kp [1/s^2], kd [1/s] of the output PD
     mode: int = MODE_LAW
+    joint: np.ndarray | None = None          # MODE_JOINT: the joint servo's parameter block (IVM_JC doubles)
 
 
 @dataclass
@@ -96,6 +97,16 @@ def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate
     s.x0, s.plant_params, s.ctrl_params = (ffi.cast("double *", ffi.from_buffer(a)) for a in (x0, pp, pc))
     s.path, s.gains, s.ref = (ffi.cast("double *", ffi.from_buffer(a)) for a in (path, gains, ref))
     s.u_fixed = ffi.NULL
+    if runs[0].mode == MODE_JOINT:
+        if ctrl_substeps <= 0:
+            raise ValueError("the joint-servo structure is a digital controller: ctrl_substeps must be > 0")
+        joint = np.ascontiguousarray([r.joint for r in runs], float)
+        if joint.shape != (b, lib.IVM_JC):
+            raise ValueError(f"joint parameter blocks must have {lib.IVM_JC} entries each")
+        keep.append(joint)
+        s.joint = ffi.cast("double *", ffi.from_buffer(joint))
+    else:
+        s.joint = ffi.NULL
     s.out = ffi.cast("double *", ffi.from_buffer(out))
     s.x_final = ffi.cast("double *", ffi.from_buffer(xf))
     lib.ivm_simulate(s, ffi.cast("int *", ffi.from_buffer(status)))

@@ -120,6 +120,75 @@ int ivm_accel(const double *q, const double *qd, const double *pp, const double 
     return 1;
 }
 
+/* Robust structure, feedforward: the linearizing law of the locked-mode model (modal coordinates
+ * and rates held at zero) at the joint reference.  The reference polynomials give the *joint*
+ * angles th = (phi1, phi2 - phi1), the coordinates each motor and its encoder see (collocated);
+ * phi = (th1, th1 + th2).  B_a u = M_aa phidd - F_a.  Returns th and thd of the reference. */
+int ivm_joint_ff(const double *jc, const double *pc, const double *ref, double *u, double *th, double *thd)
+{
+    double q[N], qd[N], M[N * N], F[N], thdd[2];
+    const double p = ref[0], pd = ref[1], pdd = ref[2];
+    for (int i = 0; i < N; ++i) { q[i] = 0.0; qd[i] = 0.0; }
+    for (int j = 0; j < 2; ++j) {
+        const double *c = jc + 12 + j * (IVM_JC_DEG + 1);
+        double f = 0.0, d1 = 0.0, d2 = 0.0;
+        for (int k = IVM_JC_DEG; k >= 0; --k) {     /* Horner for the value and both derivatives */
+            d2 = d2 * p + 2.0 * d1;
+            d1 = d1 * p + f;
+            f = f * p + c[k];
+        }
+        th[j] = f;
+        thd[j] = d1 * pd;
+        thdd[j] = d2 * pd * pd + d1 * pdd;
+    }
+    q[0] = th[0]; q[1] = th[0] + th[1];
+    qd[0] = thd[0]; qd[1] = thd[0] + thd[1];
+    const double a0 = thdd[0], a1 = thdd[0] + thdd[1];
+    ivm_mass(q, pc, M);
+    ivm_forces(q, qd, pc, F);
+    const double r0 = M[0] * a0 + M[1] * a1 - F[0];
+    const double r1 = M[N] * a0 + M[N + 1] * a1 - F[1];
+    u[1] = r1;                 /* B_a = [[1, -1], [0, 1]] */
+    u[0] = r0 + r1;
+    return isfinite(u[0]) && isfinite(u[1]);
+}
+
+/* Robust structure, one control tick: joint encoders (rounded to the LSB), velocity by backward
+ * difference, joint angle predicted to mid-tick, PID about the joint reference at mid-tick,
+ * integrator clamped (anti-windup). */
+typedef struct {
+    double th_prev[2];
+    double z[2];
+    int started;
+} joint_state_t;
+
+static int joint_law(const double *jc, const double *pc, const double *x, const double *rm, double rate,
+                     joint_state_t *js, double *u)
+{
+    double thm[2], v[2], uff[2], thr[2], thdr[2];
+    const double lsb = jc[10];
+    const double th[2] = {x[0], x[1] - x[0]};
+    for (int j = 0; j < 2; ++j) {
+        const double meas = (lsb > 0.0) ? lsb * floor(th[j] / lsb + 0.5) : th[j];
+        if (!js->started) js->th_prev[j] = meas;
+        v[j] = (meas - js->th_prev[j]) * rate;
+        thm[j] = meas + 0.5 * v[j] / rate;
+        js->th_prev[j] = meas;
+    }
+    js->started = 1;
+    if (!ivm_joint_ff(jc, pc, rm, uff, thr, thdr)) return 0;
+    for (int j = 0; j < 2; ++j) {
+        const double e = thr[j] - thm[j], ev = thdr[j] - v[j];
+        double z = js->z[j] + jc[4 + j] / rate * e;
+        const double zmax = jc[6 + j];
+        if (z > zmax) z = zmax;
+        if (z < -zmax) z = -zmax;
+        js->z[j] = z;
+        u[j] = uff[j] + jc[j] * e + jc[2 + j] * ev + z;
+    }
+    return isfinite(u[0]) && isfinite(u[1]);
+}
+
 /* derivative of the closed-loop state; u_out receives the torque used */
 static int rhs(const double *x, const double *pp, const double *pc, const double *path,
                const double *ref, const double *gains, int mode, const double *u_fixed,
@@ -172,18 +241,44 @@ static int simulate_one(const ivm_sim_t *s, int b)
     const double *gains = s->gains + (size_t)b * 2;
     const double *ref = s->ref + (size_t)b * (size_t)s->n_steps * 9;
     const double *uf = s->u_fixed ? s->u_fixed + (size_t)b * 2 : 0;
+    const double *jc = s->joint ? s->joint + (size_t)b * IVM_JC : 0;
+    const int joint = (s->mode == IVM_MODE_JOINT);
+    joint_state_t js = {{0.0, 0.0}, {0.0, 0.0}, 0};
+    double fifo[IVM_MAX_DELAY + 1][2];
+    int delay = 0;
     double *out = s->out + (size_t)b * (size_t)s->n_rec * (NS + 2);
     const double h = s->dt;
-    const int sampled = (s->mode == IVM_MODE_LAW && s->ctrl_substeps > 0);
+    const int sampled = ((s->mode == IVM_MODE_LAW || joint) && s->ctrl_substeps > 0);
     const int mode = sampled ? IVM_MODE_FIXED_U : s->mode;
+    if (joint && (!jc || !sampled)) return -1;
     if (sampled) uf = u_hold;
+    if (joint) {
+        js.z[0] = jc[8]; js.z[1] = jc[9];
+        js.started = 0;
+        delay = (int)jc[11];
+        if (delay < 0 || delay > IVM_MAX_DELAY) return -1;
+    }
     memcpy(x, s->x0 + (size_t)b * NS, sizeof x);
     memcpy(qd_prev, x + N, sizeof qd_prev);
     int rec = 0;
     for (int k = 0; k <= s->n_steps; ++k) {
         /* per step: reference at its start (right limit), middle and end (left limit) */
         const double *r0 = (k < s->n_steps) ? ref + (size_t)k * 9 : ref + (size_t)(k - 1) * 9 + 6;
-        if (sampled && k % s->ctrl_substeps == 0) {
+        if (joint && k % s->ctrl_substeps == 0) {
+            /* the command computed now reaches the plant `delay` ticks later (FIFO); before the
+             * first command the plant holds the first one (the controller was holding at rest) */
+            const int km = k + s->ctrl_substeps / 2;
+            const double *rmid = (km < s->n_steps) ? ref + (size_t)km * 9 : ref + (size_t)(s->n_steps - 1) * 9 + 6;
+            double un[2];
+            const int tick = k / s->ctrl_substeps;
+            if (!joint_law(jc, pc, x, rmid, 1.0 / (s->ctrl_substeps * s->dt), &js, un)) return -(k + 1);
+            if (tick == 0)
+                for (int d = 0; d <= delay; ++d) { fifo[d][0] = un[0]; fifo[d][1] = un[1]; }
+            fifo[(tick + delay) % (delay + 1)][0] = un[0];
+            fifo[(tick + delay) % (delay + 1)][1] = un[1];
+            u_hold[0] = fifo[tick % (delay + 1)][0];
+            u_hold[1] = fifo[tick % (delay + 1)][1];
+        } else if (sampled && k % s->ctrl_substeps == 0) {
             if (!sampled_law(s, x, qd_prev, pc, path, ref, k, gains, u_hold)) return -(k + 1);
             memcpy(qd_prev, x + N, sizeof qd_prev);
         }

@@ -2,6 +2,15 @@
 #define IVM_MODE_LAW 0
 #define IVM_MODE_ZERO_U 1
 #define IVM_MODE_FIXED_U 2
+#define IVM_MODE_JOINT 3        /* robust structure: feedforward (locked-mode law at the reference) + joint PID, sampled */
+
+/* Joint-servo parameters (IVM_MODE_JOINT), batch x IVM_JC doubles:
+ *   [0..1] kp [N m/rad], [2..3] kd [N m s/rad], [4..5] ki [N m/(rad s)], [6..7] integrator bound [N m],
+ *   [8..9] integrator start value [N m], [10] encoder LSB [rad] (0: exact), [11] delay [ticks],
+ *   [12 .. 12 + 2 * (IVM_JC_DEG + 1)) joint reference polynomials phi_i(p) = sum c_ij p^j (c_i0 first). */
+#define IVM_JC_DEG 7
+#define IVM_JC 28               /* 12 + 2 * (IVM_JC_DEG + 1) */
+#define IVM_MAX_DELAY 16
 
 typedef struct {
     int batch;                   /* number of independent trajectories */
@@ -18,6 +27,7 @@ typedef struct {
     const double *gains;         /* batch x 2: kp, kd of the output PD */
     const double *ref;           /* batch x n_steps x 3 x 3: (p, pdot, pddot) at each step's start (right limit), middle, end (left limit) */
     const double *u_fixed;       /* batch x 2, for IVM_MODE_FIXED_U (may be NULL otherwise) */
+    const double *joint;         /* batch x IVM_JC, for IVM_MODE_JOINT (may be NULL otherwise) */
     double *out;                 /* batch x n_rec x (2N + 2): state and torque */
     double *x_final;             /* batch x 2N */
 } ivm_sim_t;
@@ -25,4 +35,5 @@ typedef struct {
 int ivm_law(const double *q, const double *qd, const double *pc, const double *path,
             const double *ref, const double *gains, double *u);
 int ivm_accel(const double *q, const double *qd, const double *pp, const double *u, double *qdd);
+int ivm_joint_ff(const double *jc, const double *pc, const double *ref, double *u, double *phi, double *phid);
 void ivm_simulate(const ivm_sim_t *s, int *status);

@@ -1,0 +1,197 @@
+"""The robust controller structure: model-based feedforward plus a collocated joint PID.
+
+Why: the exact law of eq. (28) feeds the measured modal coordinates back through the model's
+elastic forces, so a 1 % stiffness error destabilizes it (``design.mismatch_closed_loop_eigenvalues``).
+Collocated joint feedback (motor torque and joint angle at the same joint) is passive and
+cannot be destabilized by link stiffness, mass or damping errors (De Luca & Siciliano 1993); the
+vibration is then suppressed by the *shape* of the reference, which degrades gracefully.
+
+Per control tick of period ``T`` (the digital controller the C runs):
+
+    th_k      joint encoders (th = (phi1, phi2 - phi1): each motor's own angle, collocated), rounded to the encoder LSB
+    v_k       = (th_k - th_{k-1}) / T                       backward-difference velocity
+    th_m      = th_k + (T/2) v_k                                predicted to mid-tick
+    th_r      = c(p_m),  thd_r = c'(p_m) pd_m                  joint reference at mid-tick
+    z_k       = clamp(z_{k-1} + Ki T (th_r - th_m), +-z_max)    integrator (anti-windup)
+    u         = u_ff(p_m, pd_m, pdd_m) + Kp (th_r - th_m) + Kd (thd_r - v_k) + z_k
+
+``c(p)`` is the rigid inverse kinematics of the controlled point's path ``P(p)`` as a polynomial
+(exact to 1e-10 rad on the arc), so ``p(t)`` from the harmonic tables gives the joint reference.
+``u_ff`` is the linearizing law of the locked-mode model (modal coordinates at zero): the rigid
+two-link inverse dynamics along the path, ``B_a u = M_aa(phi_r) phidd_r - F_a(phi_r, phid_r)``.
+Gains: see :func:`build_servo`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import ArmModel
+from .path import ArcPath, rigid_ik
+
+#: polynomial degree of the joint reference c(p) (IVM_JC_DEG of the kernel)
+DEGREE = 7
+#: largest accepted error of the joint-reference polynomial against the exact inverse kinematics [rad]
+IK_FIT_TOL = 1e-9
+
+
+class ServoError(ValueError):
+    """The joint servo cannot be built for this design (path, gains, sampling)."""
+
+
+@dataclass(frozen=True)
+class JointServo:
+    kp: tuple[float, float]
+    kd: tuple[float, float]
+    ki: tuple[float, float]
+    z_max: tuple[float, float]      # integrator bound [N m]
+    z0: tuple[float, float]         # integrator at start: holding torque minus feedforward at p = 0
+    ik: np.ndarray                  # (2, DEGREE + 1): c_j(p) = sum ik[j, k] p^k
+    bandwidth_hz: float
+    inertia: tuple[float, float]    # locked-mode joint inertias the gains were placed on [kg m^2]
+
+    def block(self, encoder_lsb_rad: float = 0.0, delay_ticks: int = 0) -> np.ndarray:
+        """The kernel's IVM_JC parameter block for one run (sensing and delay are the plant's)."""
+        if not 0 <= delay_ticks <= 16:
+            raise ServoError(f"delay_ticks must be in [0, 16], got {delay_ticks}")
+        head = [*self.kp, *self.kd, *self.ki, *self.z_max, *self.z0, float(encoder_lsb_rad), float(delay_ticks)]
+        return np.concatenate([head, self.ik.ravel()])
+
+    def to_dict(self) -> dict:
+        return {"kp": list(self.kp), "kd": list(self.kd), "ki": list(self.ki), "integrator_limit_nm": list(self.z_max),
+                "integrator_start_nm": list(self.z0), "bandwidth_hz": self.bandwidth_hz,
+                "inertia_kgm2": list(self.inertia), "ik_polynomial": self.ik.tolist()}
+
+
+def joint_angles(phi: np.ndarray) -> np.ndarray:
+    """Absolute link angles ``(phi1, phi2)`` -> joint angles ``(phi1, phi2 - phi1)`` (what each motor's
+    encoder measures), unwrapped along the first axis."""
+    phi = np.asarray(phi, float)
+    th = np.stack([phi[..., 0], phi[..., 1] - phi[..., 0]], axis=-1)
+    return np.unwrap(th, axis=0) if th.ndim > 1 else th
+
+
+def fit_joint_reference(path: ArcPath, l1: float, l2: float, elbow_sign: float) -> np.ndarray:
+    """``(2, DEGREE + 1)`` monomial coefficients of the joint angles of the rigid IK of ``P(p)`` on ``[0, L]``."""
+    L = path.length
+    # Chebyshev nodes on [0, L]: the least-squares fit is then near-minimax
+    s = 0.5 * L * (1 - np.cos(np.pi * (np.arange(64) + 0.5) / 64))
+    phi = joint_angles(np.array([rigid_ik(path.eval(v)[0], l1, l2, elbow_sign) for v in s]))
+    out = np.empty((2, DEGREE + 1))
+    for j in range(2):
+        poly = np.polynomial.Polynomial.fit(s, phi[:, j], DEGREE, domain=[0.0, L]).convert()
+        c = np.zeros(DEGREE + 1)
+        c[: len(poly.coef)] = poly.coef
+        out[j] = c
+    check = np.linspace(0.0, L, 257)
+    exact = joint_angles(np.array([rigid_ik(path.eval(v)[0], l1, l2, elbow_sign) for v in check]))
+    # align the branch of the exact solution with the fit at p = 0
+    exact += 2 * math.pi * np.round((out[:, 0] - exact[0]) / (2 * math.pi))
+    err = np.max(np.abs(np.stack([np.polynomial.polynomial.polyval(check, out[j]) for j in range(2)], axis=1) - exact))
+    if err > IK_FIT_TOL:
+        raise ServoError(f"the joint reference polynomial (degree {DEGREE}) misses the inverse kinematics of the "
+                         f"path by {err:.3g} rad (> {IK_FIT_TOL:g}); shorten path.span_rad or keep the elbow away "
+                         "from the singularity")
+    return out
+
+
+def locked_inertia(model: ArmModel, params: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Inertia with the modes locked in joint coordinates ``th = B_a^T phi`` (diagonal of
+    ``B_a^-1 M_aa B_a^-T``), the inertia each joint's motor drives."""
+    q0 = np.zeros(model.n)
+    q0[:2] = q[:2]
+    return np.diag(joint_inertia(model.mass(q0, params)[:2, :2], model.B[:2])).copy()
+
+
+def joint_inertia(Maa: np.ndarray, Ba: np.ndarray) -> np.ndarray:
+    Bi = np.linalg.inv(Ba)
+    return Bi @ Maa @ Bi.T
+
+
+def feedforward(model: ArmModel, servo: JointServo, params: np.ndarray, ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Kernel feedforward at one reference ``(p, pd, pdd)``: ``(u_ff, phi_ref, phid_ref)``."""
+    ffi, lib = model.ffi, model.lib
+    jc = np.ascontiguousarray(servo.block(), float)
+    pc = np.ascontiguousarray(params, float)
+    r = np.ascontiguousarray(ref, float)
+    u, phi, phid = np.empty(2), np.empty(2), np.empty(2)
+    ptr = lambda a: ffi.cast("double *", ffi.from_buffer(a))  # noqa: E731
+    if not lib.ivm_joint_ff(ptr(jc), ptr(pc), ptr(r), ptr(u), ptr(phi), ptr(phid)):
+        raise ServoError("feedforward is not finite at the reference")
+    return u, phi, phid
+
+
+def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l2: float, elbow_sign: float,
+                q_start: np.ndarray, u_start: np.ndarray, q_end: np.ndarray, bandwidth_hz: float, rate_hz: float,
+                integrator_limit_nm: float, u_scale_nm: float, delay_margin_ticks: int = 2) -> JointServo:
+    """Gains, joint reference and integrator start for the design's nominal model.
+
+    Low frequencies: each joint's PID on the locked-mode inertia ``J``: ``Kp = J w^2``,
+    ``Kd = 1.4 J w``, ``Ki = Kp w / 4``. High frequencies: the joints' inertia with the modes free
+    (``J_fast``: rotor plus the fast part, far below ``J``) meets the derivative gain alone, a loop
+    that crosses over at ``Kd / J_fast``. Sampling (half a tick of ZOH) and ``delay_margin_ticks``
+    of transport delay must cost at most 0.5 rad of phase there, which caps
+    ``Kd <= 0.5 J_fast / ((delay_margin_ticks + 1/2) T)``; this is what limits low control rates.
+    The capped ``Kd`` must still satisfy the Routh condition ``Kd Kp > J Ki`` of the PID.
+    """
+    ik = fit_joint_reference(path, l1, l2, elbow_sign)
+    J = locked_inertia(model, params, q_end)
+    w = 2 * math.pi * bandwidth_hz
+    T = 1.0 / rate_hz
+    # free-mode (fast) inertia: Schur complement of the modal block at the end pose
+    M = model.mass(q_end, params)
+    a, z = slice(0, 2), slice(2, model.n)
+    S = M[a, a] - M[a, z] @ np.linalg.solve(M[z, z], M[z, a])
+    j_fast = np.diag(joint_inertia(S, model.B[:2]))
+    kp, kd, ki = [], [], []
+    for i in range(2):
+        kd_max = 0.5 * j_fast[i] / ((delay_margin_ticks + 0.5) * T)
+        kpi = J[i] * w * w
+        kii = kpi * w / 4
+        kdi = min(1.4 * J[i] * w, kd_max)
+        if kdi * kpi <= 2.0 * J[i] * kii:
+            raise ServoError(
+                f"control.joint_bandwidth_hz = {bandwidth_hz:g} Hz: joint {i + 1} needs Kd >= {2 * J[i] * kii / kpi:.3g} "
+                f"N m s/rad for a damped PID, but {delay_margin_ticks} ticks of delay margin at {rate_hz:g} Hz allow "
+                f"at most {kd_max:.3g} (the joint's inertia with the modes free is {j_fast[i]:.3g} kg m^2); lower "
+                f"the bandwidth, raise move.control_rate_hz or lower control.delay_margin_ticks")
+        kp.append(float(kpi))
+        kd.append(float(kdi))
+        ki.append(float(kii))
+    zmax = integrator_limit_nm if integrator_limit_nm > 0 else 0.5 * u_scale_nm
+    inertia = (float(J[0]), float(J[1]))
+    servo = JointServo(tuple(kp), tuple(kd), tuple(ki), (zmax, zmax), (0.0, 0.0), ik, bandwidth_hz, inertia)
+    # start with the integrator at the nominal holding torque's difference from the feedforward
+    # (bumpless: the controller was holding at rest before the move)
+    uff0, _, _ = feedforward(model, servo, params, (0.0, 0.0, 0.0))
+    z0 = np.asarray(u_start) - uff0
+    return JointServo(tuple(kp), tuple(kd), tuple(ki), (zmax, zmax), (float(z0[0]), float(z0[1])), ik,
+                      bandwidth_hz, inertia)
+
+
+def loop_frequencies(model: ArmModel, params: np.ndarray, q_end: np.ndarray, servo: JointServo) -> tuple[np.ndarray, np.ndarray]:
+    """Oscillatory modes of the servoed arm at rest at the end (continuous-time PID on the
+    linearized plant): frequencies [Hz] and damping ratios, ascending. The first one is what the
+    natural motion's PSD should find."""
+    from .statics import force_jacobians
+    n = model.n
+    Kq, Kv = force_jacobians(model, q_end, np.zeros(n), params)
+    M = model.mass(q_end, params)
+    B = model.B
+    Kp, Kd, Ki = (np.diag(g) for g in (servo.kp, servo.kd, servo.ki))
+    Mi = np.linalg.inv(M)
+    A = np.zeros((2 * n + 2, 2 * n + 2))
+    A[:n, n:2 * n] = np.eye(n)
+    A[n:2 * n, :n] = Mi @ (Kq - B @ Kp @ B.T)
+    A[n:2 * n, n:2 * n] = Mi @ (Kv - B @ Kd @ B.T)
+    A[n:2 * n, 2 * n:] = -Mi @ B @ Ki
+    A[2 * n:, :n] = B.T
+    ev = np.linalg.eigvals(A)
+    ev = ev[ev.imag > 1e-6]
+    f = np.abs(ev) / (2 * math.pi)
+    zeta = -ev.real / np.abs(ev)
+    keep = zeta < 0.3
+    order = np.argsort(f[keep])
+    return f[keep][order], zeta[keep][order]
