@@ -240,6 +240,9 @@ def metrics(problem: Problem, r: MethodRun, hold_s: float) -> dict:
     d_static = tip_deflection_m(problem, r.plant.q_end)
     peak_defl = float(np.max(np.abs(d[after] - d_static)))
     ripple = float(np.max(np.abs(r.u[after] - r.plant.u_end)))
+    settle = r.t >= T + min(1.0, hold_s) - 1e-12
+    y_end = problem.path.eval(problem.path.length)[0]
+    y = np.array([problem.model.output(q_i, problem.params)[0] for q_i in q[settle][:: max(1, int(settle.sum() // 50))]])
     pa = Reference(r.reference.quintic).eval(r.t)[0]
     dp = r.reference.eval(r.t)[0] - pa
     return {
@@ -249,6 +252,8 @@ def metrics(problem: Problem, r: MethodRun, hold_s: float) -> dict:
         "duration_s": float(T),
         "max_abs_delta_p_rad": float(np.max(np.abs(dp[during]))),
         "peak_dynamic_deflection_m": float(np.max(np.abs(d[during] - d_static))),
+        # the controlled point against the end of the path from 1 s after arrival on (integral action)
+        "final_position_error_m": float(np.max(np.linalg.norm(y - y_end, axis=1))),
     }
 
 
