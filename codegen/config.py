@@ -152,20 +152,17 @@ class SensorsConfig:
     # joint-side counts per revolution: a 20-bit motor encoder through the 1:50 gear of the preset's
     # reflected rotor inertia (2e-5 kg m^2 x 50^2); the residual's floor scales with its LSB
     encoder_counts_per_rev: int = 52428800
-    strain: bool = False                      # root strain of each link in the sensor frame
-    strain_noise: float = 1.0e-6              # strain noise, standard deviation [strain]
 
 
 @dataclass(frozen=True)
 class PlantConfig:
-    """``[plant]``: the arm the controller meets, which is not its model (verify and HIL)."""
+    """``[plant]``: the arm the controller meets, which is not its model; the design evaluates every method on
+    it too (robustness row ``"configured_plant": true``)."""
     stiffness_scale: float = 1.0
     payload_scale: float = 1.0
     damping_scale: float = 1.0
     delay_ticks: int = 0                      # control ticks between the command and the applied torque
     encoder_counts_per_rev: int = 0           # the plant's encoder resolution; 0: [sensors]
-    strain_noise: float = -1.0                # < 0: [sensors]
-    seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -309,14 +306,10 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be in [0, 10000] N m (0: half the largest design torque)")
     if key == "encoder_counts_per_rev" and not (v == 0 and path.startswith("plant")) and not 16 <= v <= 2**30:
         bad("must be in [16, 2^30] counts per revolution" + (" (or 0: the [sensors] value)" if path.startswith("plant") else ""))
-    if key == "strain_noise" and not (path.startswith("plant") and v < 0) and not 0 <= v <= 1e-2:
-        bad("must be in [0, 0.01] strain" + (" (or < 0: the [sensors] value)" if path.startswith("plant") else ""))
     if key in ("stiffness_scale", "payload_scale", "damping_scale") and not 0.1 <= v <= 10:
         bad("must be in [0.1, 10]")
     if key in ("delay_ticks", "delay_margin_ticks") and not isinstance(v, tuple) and not 0 <= v <= 16:
         bad("must be an integer in [0, 16]")
-    if key == "seed" and not 0 <= v < 2**32:
-        bad("must be an integer in [0, 2^32)")
     if key == "shapers" and any(s not in ("zv", "zvd", "ei") for s in v):
         bad("allowed shapers: zv, zvd, ei")
 

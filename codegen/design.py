@@ -399,6 +399,17 @@ def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_s
     return servo, 2 * math.pi / cfg.sensors.encoder_counts_per_rev
 
 
+def configured_plant(problem: Problem) -> Plant:
+    """The ``[plant]`` section as a Plant (the nominal one when it asks for nothing else). The exact
+    structure's loop models neither delay nor encoders: asking for them there is an error."""
+    pc = problem.config.plant
+    if problem.servo is None and (pc.delay_ticks or pc.encoder_counts_per_rev):
+        raise DesignError("plant.delay_ticks and plant.encoder_counts_per_rev need control.structure = \"robust\": "
+                          "the exact structure's loop measures every state exactly and has no command delay")
+    lsb = 2 * math.pi / pc.encoder_counts_per_rev if pc.encoder_counts_per_rev else None
+    return problem.plant(pc.stiffness_scale, pc.payload_scale, pc.damping_scale, pc.delay_ticks, lsb)
+
+
 def _period_counts(ks, field: str, cfg: DesignConfig, f_n: float, duration: float) -> list[int]:
     """Full periods of each ``k f_N`` in the move; a harmonic that does not fit names ``field``."""
     out = []
@@ -551,6 +562,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
     timings = {}
     t = time.perf_counter()
     problem, diag = prepare(cfg, say)
+    configured = configured_plant(problem)     # before any long work: a bad [plant] fails fast
     timings["model_and_natural_motion_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -578,6 +590,8 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
     if problem.servo is not None:
         plants += [problem.plant(damping=c) for c in cfg.evaluation.damping_scales]
         plants += [problem.plant(delay_ticks=int(d)) for d in cfg.evaluation.delay_ticks]
+    if configured is not problem.nominal:
+        plants.append(configured)
     if rob is not None:
         seen = {(p.stiffness_scale, p.payload_scale) for p in plants}
         for k in cfg.robust.sweep_stiffness_scales:
@@ -605,6 +619,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
         {"stiffness_scale": r.plant.stiffness_scale, "payload_scale": r.plant.payload_scale,
          "damping_scale": r.plant.damping_scale, "delay_ticks": r.plant.delay_ticks, "method": r.name,
          "loop": "real" if problem.servo is not None else "ideal_output_tracking",
+         "configured_plant": r.plant is configured and configured is not problem.nominal,
          "peak_beam_deflection_m": metrics(problem, r, cfg.move.hold_s)["peak_beam_deflection_m"]}
         for r in runs
     ]

@@ -221,6 +221,34 @@ def _table(rows: list[list], head: list[str]) -> str:
     return "\n".join(out)
 
 
+def structure_markdown(s: dict) -> str:
+    """The controller structure that runs, with its gains (robust) or its fragility (exact)."""
+    ctl = s["control"]
+    if ctl.get("structure") != "robust":
+        return ("## Controller structure: exact (eq. 28)\n"
+                "The linearizing law of eq. (28) on all 16 measured states, sampled at the control rate. It is the paper's "
+                "law and is kept for comparison: it is stable only on an exact twin of its model (see Robustness).\n")
+    sv = ctl["servo"]
+    return f"""## Controller structure: robust (feedforward + collocated joint PID)
+Per tick: joint encoders ({ctl['encoder_counts_per_rev']} counts per revolution) of each motor's own angle, velocity by
+backward difference, joint reference from the rigid inverse kinematics of the path (a degree-7 polynomial in p) at
+mid-tick, feedforward from the linearizing law of the locked-mode model, and a PID per joint around it. No modal
+coordinate is measured or fed back, so the loop is collocated and passive: stiffness, payload and damping errors
+cannot destabilize it. The harmonics are optimized on this loop (residual: tip deflections over the hold window).
+
+| joint | J locked [kg m²] | Kp [N m/rad] | Kd [N m s/rad] | Ki [N m/(rad s)] | integrator bound [N m] |
+|---|---|---|---|---|---|
+| 1 | {sv['inertia_kgm2'][0]:.4g} | {sv['kp'][0]:.4g} | {sv['kd'][0]:.4g} | {sv['ki'][0]:.4g} | {sv['integrator_limit_nm'][0]:.4g} |
+| 2 | {sv['inertia_kgm2'][1]:.4g} | {sv['kp'][1]:.4g} | {sv['kd'][1]:.4g} | {sv['ki'][1]:.4g} | {sv['integrator_limit_nm'][1]:.4g} |
+
+Bandwidth {sv['bandwidth_hz']:g} Hz; Kd is capped so that {s['config']['control']['delay_margin_ticks']} ticks of command
+delay cost at most 0.5 rad at the crossover of the joints' fast (modes-free) inertia, which is what limits low control
+rates. Under this servo the first oscillatory mode is {s['natural_frequency_hz']['eigen']:.4g} Hz (linearized closed loop), the
+frequency the natural motion's PSD should find. The residual figures include the encoders' quantization: their floor
+scales with the encoder's LSB.
+"""
+
+
 def report_markdown(res: DesignResult) -> str:
     s = res.summary
     nf, mv, zd = s["natural_frequency_hz"], s["move"], s["zero_dynamics"]
@@ -229,16 +257,37 @@ def report_markdown(res: DesignResult) -> str:
         rows.append([METHOD_LABEL.get(m, m), f"{v['duration_s']:.4f}", f"{v['peak_beam_deflection_m']:.3e}",
                      f"{v['peak_torque_ripple_nm']:.3e}", f"{v['max_torque_nm']:.4f}", f"{v['max_abs_delta_p_rad']:.3e}",
                      f"{s['largest_torque_step_nm'][m]:.3e}"])
-    scales = sorted({r["stiffness_scale"] for r in s["robustness"]})
-    methods = list(dict.fromkeys(r["method"] for r in s["robustness"]))
+    rows_r = s["robustness"]
+    cols = list(dict.fromkeys((r["stiffness_scale"], r.get("damping_scale", 1.0), r.get("delay_ticks", 0))
+                              for r in rows_r if r["payload_scale"] == 1.0))
+    methods = list(dict.fromkeys(r["method"] for r in rows_r))
     rob = []
     for m in methods:
         row = [METHOD_LABEL.get(m, m)]
-        for k in scales:
-            v = [r["peak_beam_deflection_m"] for r in s["robustness"]
-                 if r["method"] == m and r["stiffness_scale"] == k and r["payload_scale"] == 1.0]
+        for k, c, d in cols:
+            v = [r["peak_beam_deflection_m"] for r in rows_r
+                 if r["method"] == m and r["payload_scale"] == 1.0 and
+                 (r["stiffness_scale"], r.get("damping_scale", 1.0), r.get("delay_ticks", 0)) == (k, c, d)]
             row.append(f"{v[0]:.2e}" if v else "")
         rob.append(row)
+    col_names = [f"k x {k:g}" + (f", damping x {c:g}" if c != 1.0 else "") + (f", delay {d}" if d else "") for k, c, d in cols]
+    real = s["control"].get("structure") == "robust"
+    if real:
+        rob_intro = ("The same designs on plants that are not the model, each through the real loop: the nominal model's "
+                     "feedforward and the joint PID on the plant's encoders, with the plant's stiffness, damping and "
+                     "command delay. Peak residual deflection [m]:")
+        rob_note = ("Every figure here is the loop that runs. Computed torque and the shapers use the same feedback, so the "
+                    "comparison is fair.")
+    else:
+        rob_intro = ("The same designs on plants whose link stiffness is scaled, with **ideal output tracking**: the law is "
+                     "built on each plant's own model, so the controlled point follows the designed p(t) exactly and only "
+                     "the perturbed plant's zero dynamics respond. This is not the loop that would run. Peak residual "
+                     "deflection [m]:")
+        rob_note = ("The exact law built on the nominal model and applied to a plant of different stiffness is not robust: it "
+                    "feeds the measured modal coordinates back through the model's elastic forces. In the sampled loop on the "
+                    "preset, a 1 % stiffer plant drags the joints off by more than 1e-2 rad within half a second "
+                    "(tests/test_joint_servo.py), and the generated C faults. Use `control.structure = \"robust\"` for an arm "
+                    "that is not its model.")
     pe = s["path_error"]
     harm = _table([[h["k"], f"{h['frequency_hz']:.4f}", h["periods"], h["basis"],
                     f"{max(abs(a) for a in h['amplitudes']):.4e}"] for h in s["harmonics"]],
@@ -249,11 +298,12 @@ Generated by invctl {s['generator']['version']}. Figures are in this folder; num
 
 ## Natural motion (paper sec. 2.3, 3.3.1)
 A {res.diagnostics['natural_move_s']:g} s move with the quintic `w_A` only, then hold; the residual vibration of the modal
-coordinates gives, by Welch PSD with parabolic peak interpolation, **f_N = {nf['psd']:.5f} Hz**. The eigenfrequency of the
-zero dynamics linearized at the end configuration is {nf['eigen']:.5f} Hz (relative difference {nf['relative_difference']:.2e}).
+coordinates{' (tip deflections, under the joint servo)' if s['control'].get('structure') == 'robust' else ''} gives, by Welch PSD with parabolic peak interpolation, **f_N = {nf['psd']:.5f} Hz**. The eigenfrequency of the
+{"servoed arm's closed loop" if s['control'].get('structure') == 'robust' else 'zero dynamics'} linearized at the end configuration is {nf['eigen']:.5f} Hz (relative difference {nf['relative_difference']:.2e}).
 
 ![natural motion](natural_motion.png)
 
+{structure_markdown(s)}
 ## Zero dynamics and the controlled point
 Controlled point `y = R_rigid + lambda * elastic`, lambda = {zd['output_lambda']:g}. Largest real part of the zero dynamics'
 eigenvalues along the path: {zd['max_real_part_along_path']:.4g} 1/s (stable). The zero dynamics stay stable up to
@@ -300,14 +350,11 @@ Residual figures are over the {s['config']['move']['hold_s']:g} s after each met
 ![residual](residual.png)
 
 ## Robustness
-The same designs on plants whose link stiffness is scaled (the design keeps the nominal model; the controlled point
-follows the designed p(t) exactly, the perturbed plant's zero dynamics respond). Peak residual deflection [m]:
+{rob_intro}
 
-{_table(rob, ['method'] + [f'k x {k:g}' for k in scales])}
+{_table(rob, ['method'] + col_names)}
 
-Note: the exact linearizing law built on the nominal model and applied to a plant with a different stiffness is
-unstable (closed-loop eigenvalues with positive real parts already at 1 % stiffness error), because it feeds the
-measured modal coordinates back through the model's elastic forces.
+{rob_note}
 
 ![robustness](robustness.png)
 """

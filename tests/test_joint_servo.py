@@ -193,9 +193,13 @@ def test_preset_robust_design_beats_computed_torque_and_arrives_on_corner_plants
     with the computed-torque reference."""
     cfg = _robust(load_preset("neusser2022"))
     cfg = dataclasses.replace(cfg, evaluation=dataclasses.replace(cfg.evaluation, stiffness_scales=(0.9,), shapers=("zvd",),
-                                                                   damping_scales=(0.5,), delay_ticks=(2,)))
+                                                                   damping_scales=(0.5,), delay_ticks=(2,)),
+                              plant=dataclasses.replace(cfg.plant, stiffness_scale=1.1, payload_scale=1.2, delay_ticks=1))
     res = D.design(cfg)
     s = res.summary
+    mine = [r for r in s["robustness"] if r["configured_plant"]]
+    assert {(r["stiffness_scale"], r["payload_scale"], r["delay_ticks"]) for r in mine} == {(1.1, 1.2, 1)}
+    assert all(0 < r["peak_beam_deflection_m"] < 1e-5 for r in mine)
     assert s["control"]["structure"] == "robust"
     assert s["attenuation_db"] > 10.0                              # measured 16.5 dB (encoder-limited)
     assert s["torque_change_ratio"] < 0.10
@@ -208,3 +212,16 @@ def test_preset_robust_design_beats_computed_torque_and_arrives_on_corner_plants
         m = D.metrics(pr, r, 3.0)
         assert np.all(np.isfinite(r.x)), r.plant.label
         assert m["final_position_error_m"] < 1e-4, (r.plant.label, m["final_position_error_m"])
+
+
+def test_plant_section_is_validated_and_needs_the_robust_structure_for_delay():
+    from codegen.config import ConfigError, config_from_dict
+    for bad, field in (({"plant": {"delay_ticks": 17}}, "plant.delay_ticks"), ({"plant": {"stiffness_scale": 0.0}}, "plant.stiffness_scale"),
+                       ({"plant": {"encoder_counts_per_rev": 3}}, "plant.encoder_counts_per_rev"),
+                       ({"control": {"structure": "pid"}}, "control.structure"), ({"plant": {"mass": 1}}, "plant: unknown"),
+                       ({"sensors": {"encoder_counts_per_rev": 1.5}}, "sensors.encoder_counts_per_rev")):
+        with pytest.raises(ConfigError, match=field):
+            config_from_dict(bad)
+    cfg = config_from_dict({"plant": {"delay_ticks": 1}})
+    with pytest.raises(D.DesignError, match="plant.delay_ticks"):
+        D.design(cfg)
