@@ -95,9 +95,8 @@ class Problem:
         on the plant, sampled like the C, with the plant's encoder resolution and delay: the real
         loop. Exact structure (eq. 28): the linearizing law is built on the plant's own model
         (ideal output tracking), so only the zero dynamics see the perturbation; the nominal law
-        on a stiffness-perturbed plant is unstable already at 1 % error (see
-        ``mismatch_closed_loop_eigenvalues``), which is why that structure is kept only for the
-        paper's comparison.
+        on a plant 1 % stiffer drags the joints off in the sampled loop (tests/test_joint_servo.py),
+        which is why that structure is kept only for the paper's comparison.
         """
         plant = plant or self.nominal
         x0 = np.concatenate([plant.q_start, np.zeros(self.model.n)])

@@ -83,6 +83,13 @@ def _aligned_steps(problem, base: Reference, dt_target: float) -> tuple[float, i
     return problem.duration / n, n
 
 
+def _model_plant(problem, key: tuple[float, float]):
+    """A plant of the model set (stiffness, payload) as the optimizer sees it: exact joint sensing, since
+    finite-difference sensitivities through encoder rounding would be noise (the verification on the
+    screening grid, robust_summary, runs the real encoders)."""
+    return problem.plant(*key, encoder_lsb_rad=0.0)
+
+
 def grid(lo_hi: tuple[float, float], step: float) -> list[float]:
     lo, hi = lo_hi
     n = max(1, int(round((hi - lo) / step)))
@@ -120,7 +127,7 @@ class _Models:
         keys = [k for k in keys if k not in self.keys]
         if not keys:
             return
-        plants = [self.problem.plant(*k) for k in keys]
+        plants = [_model_plant(self.problem, k) for k in keys]
         amps = [np.zeros(self.n_amp)] + [self.step * e for e in np.eye(self.n_amp)]
         R = self.residuals(plants, amps)
         for k, Rm in zip(keys, R):
@@ -210,7 +217,7 @@ def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult
     ks_grid = grid((min(rc.stiffness_scales), max(rc.stiffness_scales)), rc.screen_stiffness_step)
     ms_grid = grid((min(rc.payload_scales), max(rc.payload_scales)), rc.screen_payload_step)
     cand = list(itertools.product(ks_grid, ms_grid))
-    cand_plants = [problem.plant(*c) for c in cand]
+    cand_plants = [_model_plant(problem, c) for c in cand]
     ct_norm = np.linalg.norm(M.residuals(cand_plants, [np.zeros(M.n_amp)])[:, 0], axis=-1)
     floor = rc.weight_floor * float(np.median(ct_norm))
     added: list[tuple[float, float]] = []
@@ -233,7 +240,7 @@ def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult
         if rc.criterion == "minimax":
             A = solve_minimax(M.r0, M.G, w, D, u_max, lim, rc.l1_penalty)
             # one chord step on the true residuals of the models (the response is affine to ~1e-3)
-            Rm = M.residuals([problem.plant(*k) for k in M.keys], [A])[:, 0]
+            Rm = M.residuals([_model_plant(problem, k) for k in M.keys], [A])[:, 0]
             A = solve_minimax([r - g @ A for r, g in zip(Rm, M.G)], M.G, w, D, u_max, lim, rc.l1_penalty)
         else:
             A = solve_weighted_sum(M.r0, M.G, w, rc.regularization)
@@ -254,7 +261,7 @@ def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult
     # (or weighting it) spent freedom that then showed up as bumps between the models.
     if rc.criterion == "minimax" and (1.0, 1.0) in M.keys:
         w = 1.0 / np.maximum([np.linalg.norm(r) for r in M.r0], floor)
-        Rm = M.residuals([problem.plant(*k) for k in M.keys], [A])[:, 0]
+        Rm = M.residuals([_model_plant(problem, k) for k in M.keys], [A])[:, 0]
         r_off = [r - g @ A for r, g in zip(Rm, M.G)]
         i = M.keys.index((1.0, 1.0))
         if np.max(np.abs(w[i] * Rm[i])) > nominal_bound:
