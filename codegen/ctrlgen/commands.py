@@ -17,7 +17,7 @@ def generate(design_dir: str, out: str | None, opts, say) -> tuple[Path, dict]:
     c = build_controller(design_dir, opts, say)
     files = render_all(c)
     files[OPTIONS_FILE] = json.dumps({"options": asdict(c.opts), "design_sha256": c.spec.design_hash,
-                                      "op_counts": c.info["op_counts"]}, indent=1, sort_keys=True) + "\n"
+                                      "structure": c.structure, "op_counts": c.info["op_counts"]}, indent=1, sort_keys=True) + "\n"
     out_dir = Path(out) if out else Path(design_dir) / "c"
     write_output(files, out_dir)
     return out_dir, c.info["op_counts"], c.opts

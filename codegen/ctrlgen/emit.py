@@ -7,6 +7,9 @@ from pathlib import Path
 
 from codegen import __version__
 from codegen.atomic import atomic_directory
+import numpy as np
+
+from codegen.fixedpoint import evaluate
 from codegen.fixedpoint.cprint import float_literal, print_fixed, print_float
 from codegen.fixedpoint.render import environment
 from codegen.resources import firmware_dir
@@ -65,18 +68,66 @@ def law_printed(c: Controller):
     return printed, helpers, ["<math.h>"], [], []
 
 
+def law_printed_robust(c: Controller):
+    """The robust law's body: inputs enc[2], enc_prev[2], z[2], p, pd, pdd; outputs u[2], z_next[2]."""
+    prog = c.program
+    names = list(prog.inputs)
+
+    def src(name: str, i: int) -> str:
+        return (f"enc[{i}]", f"enc[{i - 1}]", f"enc_prev[{i - 2}]", f"enc_prev[{i - 3}]", f"z[{i - 4}]",
+                f"z[{i - 5}]", "p", "pd", "pdd")[i] if i < 9 else name
+
+    def dest(j: int) -> str:
+        return f"u[{j}]" if j < 2 else f"z_next[{j - 2}]"
+
+    if c.opts.numeric == "q31":
+        printed = print_fixed(prog, c.formats, flags="&fl", input_expr=src, specialize=c.opts.specialize,
+                              output_stmt=lambda nm, j, v: f"{dest(j)} = {v};")
+        return printed, [], [], ["uint32_t fl = 0u;"], ["*flags |= fl;"]
+    qs = {nm: c.formats.q(vid) for nm, vid in prog.inputs.items()}
+    out_q = [c.q_torque, c.q_torque, c.q_integrator, c.q_integrator]
+    printed = print_float(prog, input_expr=lambda nm, i: f"((float){src(nm, i)} * {_pow2_float(qs[names[i]])})",
+                          output_stmt=lambda nm, j, v: f"{dest(j)} = ivc_f32_to_fixed({v} * "
+                                                       f"{float_literal(2.0 ** out_q[j])}, flags);")
+    lim = float(2**31 - 128)  # largest float32 below 2^31
+    helpers = [
+        "/* float32 value already scaled by 2^q -> int32, rounded, saturating (NaN saturates too) */",
+        "static int32_t ivc_f32_to_fixed(float x, uint32_t *flags)",
+        "{",
+        f"    if (!(x < {float_literal(lim)})) {{",
+        "        *flags |= IVC_FLAG_SAT;",
+        "        return (x < 0.0f) ? INT32_MIN : INT32_MAX;",
+        "    }",
+        f"    if (!(x > {float_literal(-lim)})) {{",
+        "        *flags |= IVC_FLAG_SAT;",
+        "        return INT32_MIN;",
+        "    }",
+        "    return (int32_t)((x >= 0.0f) ? x + 0.5f : x - 0.5f);",
+        "}",
+    ]
+    return printed, helpers, ["<math.h>"], [], []
+
+
 def render_all(c: Controller) -> dict[str, str]:
     env = environment()
     s, o, tab = c.spec, c.opts, c.tables
     n = s.q_start.size
-    printed, helpers, incs, prologue, epilogue = law_printed(c)
-    sq = c.sensor_q
+    robust = c.structure == "robust"
+    printed, helpers, incs, prologue, epilogue = law_printed_robust(c) if robust else law_printed(c)
+    sq = c.sensor_q if not robust else []
     common = {"banner": BANNER, "version": __version__, "design_hash": s.design_hash, "numeric": o.numeric,
               "rate_hz": f"{o.rate_hz:g}", "target": o.target}
     safe_note = ("zero torque" if o.safe_torque == "zero"
                  else "static holding torque of the nearer end")
     macros = [
         _macro("IVC_NX", n, "generalized coordinates: 2 joints + modal coordinates"),
+    ] if not robust else [
+        _macro("IVC_N_JOINTS", 2, "joint encoders (th = phi1, phi2 - phi1)"),
+        _macro("IVC_ENCODER_COUNTS_PER_REV", f"{s.encoder_counts_per_rev}u",
+               "ivc_sensors_t.enc: round(th / (2 pi) * IVC_ENCODER_COUNTS_PER_REV)"),
+        _macro("IVC_Z_Q_SHIFT", c.q_integrator, "integrator z [N m] = raw * 2^-IVC_Z_Q_SHIFT"),
+    ]
+    macros += [
         _macro("IVC_RATE_HZ", f"{int(o.rate_hz) if o.rate_hz == int(o.rate_hz) else o.rate_hz}", "ivc_ctrl_step rate"),
         _macro("IVC_MOVE_TICKS", f"{tab.move_ticks}u", f"ticks of MOVE (T = {s.duration:.9g} s)"),
         _macro("IVC_TORQUE_Q_SHIFT", c.q_torque, "torque [N m] = raw * 2^-IVC_TORQUE_Q_SHIFT"),
@@ -98,6 +149,11 @@ def render_all(c: Controller) -> dict[str, str]:
         _macro("IVC_REF_S_INC", f"UINT64_C({tab.s_inc})", "s increment per half tick, Q46"),
         _macro("IVC_REF_S_FRAC", 16),
     ]
+    if robust:
+        sv = s.servo
+        z0 = [int(v) for v in evaluate.quantize(np.asarray(sv.z0), c.q_integrator)]
+        internal += [_macro(f"IVC_Z_START_{j}", z0[j], f"integrator at init/enable: {sv.z0[j]:.9g} N m")
+                     for j in range(2)]
     if o.safe_torque == "zero":
         safe = [[0, 0], [0, 0]]
     else:
@@ -108,7 +164,8 @@ def render_all(c: Controller) -> dict[str, str]:
            "safe_torque_note": safe_note, "kp": f"{c.gains[0]:.9g}", "kd": f"{c.gains[1]:.9g}",
            "op_summary": printed.op_count_summary(), "n_samples": c.formats.n_samples,
            "io_notes": [x.replace("*/", "* /") for x in io_notes], "body": printed.lines, "prologue": prologue, "epilogue": epilogue,
-           "helpers": helpers, "extra_includes": incs, "nx": n, "firmware_sources": list(FIRMWARE_SOURCES)}
+           "helpers": helpers, "extra_includes": incs, "nx": n, "firmware_sources": list(FIRMWARE_SOURCES),
+           "robust": robust, "servo": _servo_notes(c) if robust else []}
     out = {}
     for name in ("ivc_ctrl.h", "ivc_internal.h", "ivc_tables.c", "ivc_ref.c", "ivc_law.c", "ivc_ctrl.c",
                  "ivc_hooks.c", "ivc_hooks.h", "ivc_cffi.h"):
@@ -120,6 +177,14 @@ def render_all(c: Controller) -> dict[str, str]:
         out[name] = (fw / name).read_text()
     c.info["op_counts"] = dict(sorted(printed.op_counts.items()))
     return out
+
+
+def _servo_notes(c: Controller) -> list[str]:
+    sv = c.spec.servo
+    g = lambda v: ", ".join(f"{x:.9g}" for x in v)  # noqa: E731
+    return [f"Kp = ({g(sv.kp)}) N m/rad, Kd = ({g(sv.kd)}) N m s/rad, Ki = ({g(sv.ki)}) N m/(rad s)",
+            f"integrator limit +-({g(sv.z_max)}) N m, start ({g(sv.z0)}) N m, Q{31 - c.q_integrator}.{c.q_integrator}",
+            f"encoder: {c.spec.encoder_counts_per_rev} counts/rev"]
 
 
 def write_output(files: dict[str, str], out_dir: Path) -> None:

@@ -75,6 +75,11 @@ class Controller:
     nominal_t: np.ndarray
     nominal_x: np.ndarray
     info: dict = field(default_factory=dict)
+    q_integrator: int = 0      # robust structure: fractional bits of the integrator state z
+
+    @property
+    def structure(self) -> str:
+        return self.spec.structure
 
     @property
     def sensor_q(self) -> list[int]:
@@ -97,6 +102,8 @@ def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) 
     opts.check()
     spec = load_spec(design_dir)
     opts = opts.resolve_rate(spec)
+    if spec.structure == "robust":
+        return build_robust_controller(spec, opts, say)
     gains = spec.gains
     tab = build_tables(spec.reference, opts.rate_hz)
     check_hold_reference(tab)
@@ -139,3 +146,24 @@ def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) 
     u_start = static_equilibrium(model, spec.params, spec.path.eval(0.0)[0], spec.q_start)[1]
     return Controller(spec, opts, gains, tab, prog, fmt, q_t, np.asarray(u_start), spec.u_end, t, x,
                       {"envelope_samples": N_RANGE_SAMPLES})
+
+
+def build_robust_controller(spec: DesignSpec, opts: Options, say=lambda s: None) -> Controller:
+    """control.structure = "robust": feedforward + joint PID on encoder counts (robust.py)."""
+    from . import robust
+    tab = build_tables(spec.reference, opts.rate_hz)
+    check_hold_reference(tab)
+    say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz (mid-tick), {len(tab.terms)} harmonic table terms")
+    say("law: lowering the robust structure (feedforward + joint PID) into the IR (cached after the first run)")
+    prog, ids = robust.build_robust_law(*spec.n_modes, spec.params, spec.servo, spec.encoder_counts_per_rev,
+                                        opts.rate_hz)
+    t, x = robust.nominal_trajectory(spec, opts.rate_hz, spec.hold_s)
+    smp = robust.samples(spec, tab, x, N_RANGE_SAMPLES, seed=1)
+    q_t, q_z = robust.attach(prog, ids, tab, spec, smp, TORQUE_HEADROOM)
+    say(f"ranges: analysing {len(prog.ops)} values over {N_RANGE_SAMPLES} envelope samples")
+    fmt = ranges.analyze(prog, smp, headroom=VALUE_HEADROOM)
+    from codegen.model import ArmModel
+    model = ArmModel.get(*spec.n_modes)
+    u_start = static_equilibrium(model, spec.params, spec.path.eval(0.0)[0], spec.q_start)[1]
+    return Controller(spec, opts, spec.gains, tab, prog, fmt, q_t, np.asarray(u_start), spec.u_end, t, x,
+                      {"envelope_samples": N_RANGE_SAMPLES}, q_integrator=q_z)

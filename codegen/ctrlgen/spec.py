@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from codegen.joint_servo import DEGREE, JointServo
 from codegen.path import ArcPath
 from codegen.trajectory import BASES, Harmonic, Quintic, Reference
 
@@ -40,6 +41,9 @@ class DesignSpec:
     n_modes: tuple[int, int]
     rate_hz: float = 0.0        # control.rate_hz: the sampled loop the harmonics were optimized for (0 = continuous)
     substeps: int = 0           # control.substeps: the design kernel's RK4 steps per control tick
+    structure: str = "exact"    # control.structure: "exact" (eq. 28, all states) or "robust" (joint servo)
+    servo: "JointServo | None" = None   # control.servo of a robust design
+    encoder_counts_per_rev: int = 0     # control.encoder_counts_per_rev of a robust design
 
     @property
     def reference(self) -> Reference:
@@ -140,5 +144,37 @@ def load_spec(design_dir: str | Path) -> DesignSpec:
         raise GenerateError(f"design.json: control.substeps must be 0 or a positive even integer, got {sub!r}")
     if rate < 0 or (rate > 0) != (sub > 0):
         raise GenerateError(f"design.json: control.rate_hz {rate!r} and control.substeps {sub!r} are inconsistent")
+    structure = ctl.get("structure", "exact")
+    servo, cpr = None, 0
+    if structure == "robust":
+        servo, cpr = _servo(ctl)
+    elif structure != "exact":
+        raise GenerateError(f"design.json: control.structure must be \"exact\" or \"robust\", got {structure!r}")
     return DesignSpec(d, digest, params, arc, gains, f_n, duration, tuple(hs), q_start, q_end, u_end, hold, peak,
-                      (n1, n2), rate, int(sub))
+                      (n1, n2), rate, int(sub), structure, servo, cpr)
+
+
+def _servo(ctl: dict) -> tuple[JointServo, int]:
+    """control.servo and control.encoder_counts_per_rev of a robust design, validated."""
+    sv = _get(ctl, "servo")
+    if not isinstance(sv, dict):
+        raise GenerateError("design.json: control.servo must be an object for control.structure = \"robust\"")
+    two = {k: _floats(_get(sv, k), f"control.servo.{k}", 2)
+           for k in ("kp", "kd", "ki", "integrator_limit_nm", "integrator_start_nm", "inertia_kgm2")}
+    for k in ("kp", "kd", "ki", "integrator_limit_nm"):
+        if np.any(two[k] <= 0):
+            raise GenerateError(f"design.json: control.servo.{k} must be positive")
+    try:
+        ik = np.asarray(_get(sv, "ik_polynomial"), dtype=float)
+    except (TypeError, ValueError):
+        ik = np.zeros(0)
+    if ik.shape != (2, DEGREE + 1) or not np.all(np.isfinite(ik)):
+        raise GenerateError(f"design.json: control.servo.ik_polynomial must be 2 lists of {DEGREE + 1} finite numbers")
+    bw = _num(_get(sv, "bandwidth_hz"), "control.servo.bandwidth_hz", positive=True)
+    cpr = _get(ctl, "encoder_counts_per_rev")
+    if isinstance(cpr, bool) or not isinstance(cpr, int) or not 16 <= cpr <= 2**28:
+        raise GenerateError(f"design.json: control.encoder_counts_per_rev must be an integer in [16, 2^28], got {cpr!r}")
+    t = lambda k: (float(two[k][0]), float(two[k][1]))  # noqa: E731
+    servo = JointServo(t("kp"), t("kd"), t("ki"), t("integrator_limit_nm"), t("integrator_start_nm"), ik, bw,
+                       t("inertia_kgm2"))
+    return servo, int(cpr)

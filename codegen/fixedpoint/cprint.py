@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .ir import Program
-from .ranges import Formats
+from .ranges import Formats, clamp_bounds
 
 
 @dataclass
@@ -144,6 +144,9 @@ def print_fixed(prog: Program, fmt: Formats, *, flags: str = "flags",
             rhs = f"ivc_rad_to_ba({args[0]}, {qa[0]})"
         elif k in ("sin", "cos"):
             rhs = f"ivc_{k}_ba({args[0]})"
+        elif k == "clamp":  # same format as the operand: two integer compares, no flag
+            lo, hi = (_int32_literal(b) for b in clamp_bounds(op.param, info.q))
+            rhs = f"({args[0]} < {lo}) ? {lo} : (({args[0]} > {hi}) ? {hi} : {args[0]})"
         else:
             raise ValueError(k)
         ctype = "uint32_t" if k == "angle" else "int32_t"
@@ -158,6 +161,11 @@ def print_fixed(prog: Program, fmt: Formats, *, flags: str = "flags",
         inputs=[(n, fmt.info[vid].describe()) for n, vid in prog.inputs.items()],
         outputs=[(n, fmt.info[vid].describe()) for n, vid in prog.outputs.items()],
     )
+
+
+def _int32_literal(v: int) -> str:
+    """C text of an int32 value (INT32_MIN has no literal of type int)."""
+    return "INT32_MIN" if v == -(1 << 31) else str(v)
 
 
 def float_literal(x: float) -> str:
@@ -200,6 +208,9 @@ def print_float(prog: Program, *, input_expr: Callable[[str, int], str] = _defau
             rhs = a[0]
         elif k in ("sin", "cos"):
             rhs = f"{k}f({a[0]})"
+        elif k == "clamp":
+            lo, hi = (float_literal(float(b)) for b in op.param)
+            rhs = f"({a[0]} < {lo}) ? {lo} : (({a[0]} > {hi}) ? {hi} : {a[0]})"
         else:
             raise ValueError(k)
         lines.append(f"const float t{i} = {rhs};")

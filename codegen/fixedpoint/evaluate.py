@@ -38,6 +38,9 @@ def float_op(op: Op, args: list[np.ndarray], dtype=np.float64):
         return args[0] * dtype(2.0 ** op.param)
     if k in ("angle", "rescale"):
         return args[0]
+    if k == "clamp":
+        lo, hi = op.param
+        return np.clip(args[0], dtype(float(lo)), dtype(float(hi)))
     if k == "sin":
         return np.sin(args[0])
     if k == "cos":
@@ -117,6 +120,10 @@ def eval_int(prog: Program, fmt: "Formats", inputs: Mapping[str, np.ndarray]
             v = fm.np_rescale_q(vals[a[0]], q(a[0]) - op.param, q(i), flags)
         elif k == "rescale":
             v = fm.np_rescale_q(vals[a[0]], q(a[0]), q(i), flags)
+        elif k == "clamp":
+            from .ranges import clamp_bounds
+            lo, hi = clamp_bounds(op.param, q(i))
+            v = np.clip(vals[a[0]], lo, hi)
         elif k == "angle":
             v = fm.np_rad_to_ba(vals[a[0]], q(a[0]))
         elif k == "sin":

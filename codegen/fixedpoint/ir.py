@@ -9,6 +9,8 @@ A Program is a list of Ops; op i defines value i.  Kinds:
   angle(a)            radians -> binary angle (uint32, 2^32 = one turn)
   sin(t) cos(t)       of an angle value, result Q30 in fixed point
   rescale(a)          identity whose format can be forced (outputs with a fixed Q)
+  clamp(a; lo, hi)    min(max(a, lo), hi) with constant bounds (Fractions, lo < hi); the result
+                      keeps a's format and never sets a flag (bounds rounded inwards to that format)
 
 Ops are hash-consed (an identical op returns the existing value) and cheap
 algebraic identities are applied on construction (x*1, x+0, x*0, const
@@ -22,7 +24,7 @@ from fractions import Fraction
 from numbers import Rational, Real
 from typing import Any, Union
 
-KINDS = ("input", "const", "add", "sub", "neg", "mul", "div", "mulp2", "angle", "sin", "cos", "rescale")
+KINDS = ("input", "const", "add", "sub", "neg", "mul", "div", "mulp2", "angle", "sin", "cos", "rescale", "clamp")
 _COMMUTATIVE = {"add", "mul"}
 
 
@@ -30,7 +32,7 @@ _COMMUTATIVE = {"add", "mul"}
 class Op:
     kind: str
     args: tuple[int, ...] = ()
-    param: Any = None  # input: name; const: Fraction; mulp2: int k
+    param: Any = None  # input: name; const: Fraction; mulp2: int k; clamp: (lo, hi) Fractions
 
 
 @dataclass
@@ -283,6 +285,16 @@ class Node:
             if n:
                 base = base * base
         return result
+
+    def clamp(self, lo: Operand, hi: Operand) -> "Node":
+        """min(max(self, lo), hi) for constant bounds lo < hi (an intended saturation: no flag)."""
+        lo_f, hi_f = to_fraction(lo), to_fraction(hi)
+        if not lo_f < hi_f:
+            raise ValueError(f"clamp bounds must satisfy lo < hi, got [{lo_f}, {hi_f}]")
+        c = self.const_value
+        if c is not None:
+            return self.prog.const(min(max(c, lo_f), hi_f))
+        return self._mk("clamp", self, param=(lo_f, hi_f))
 
     def angle(self) -> "Node":
         if self.kind == "angle":

@@ -85,6 +85,18 @@ def qformat_for(m: float, headroom: float = 1.0) -> int:
     return max(Q_MIN, min(Q_MAX, 31 - e))
 
 
+def clamp_bounds(bounds, q: int) -> tuple[int, int]:
+    """Integer bounds of a clamp in Q q, rounded inwards (the clamped value never leaves
+    [lo, hi]) and kept inside int32; the same numbers for the C printer and the integer model."""
+    lo, hi = bounds
+    s = Fraction(2) ** q
+    lo_i = -((-lo * s).__floor__())   # ceil
+    hi_i = (hi * s).__floor__()
+    lo_i = max(fm.INT32_MIN, min(fm.INT32_MAX, lo_i))
+    hi_i = max(fm.INT32_MIN, min(fm.INT32_MAX, hi_i))
+    return int(lo_i), int(hi_i)
+
+
 def const_format(c) -> tuple[int, int]:
     """Best (q, int) for an exact constant: most fractional bits that fit in int32."""
     if c == 0:
@@ -141,6 +153,9 @@ def analyze(prog: Program, samples: Mapping[str, np.ndarray], headroom: float = 
                     cap = g
                 elif k == "neg" or k == "rescale":
                     e0, cap = aerr[0], qa[0]
+                elif k == "clamp":   # 1-Lipschitz: the error does not grow; the format is the operand's
+                    e0, cap = aerr[0], qa[0]
+                    forced = qa[0]
                 elif k == "mulp2":
                     e0, cap = aerr[0] * 2.0 ** op.param, qa[0] - op.param
                 elif k == "mul":

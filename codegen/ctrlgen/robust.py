@@ -1,0 +1,237 @@
+"""The robust structure (control.structure = "robust") lowered into the fixed-point IR.
+
+Per tick of T = 1/rate (codegen/joint_servo.py, the kernel's joint_law and ivm_joint_ff):
+
+    th_j   = enc_j * lsb                        joint angle from encoder counts, lsb = 2 pi / counts_per_rev
+    v_j    = (enc_j - enc_prev_j) * lsb * rate  backward-difference velocity (first step: enc_prev = enc)
+    th_m   = th + (T/2) v = lsb (enc + (enc - enc_prev) / 2)
+    th_r   = c(p), thd_r = c'(p) pd, thdd_r = c''(p) pd^2 + c'(p) pdd    (Horner, degree 7)
+    u_ff   = B_a^-1 (M_aa a - F_a) at q = (th_r0, th_r0 + th_r1, modes 0), qd likewise,
+             a = (thdd_r0, thdd_r0 + thdd_r1): u1 = r1, u0 = r0 + r1
+    z'_j   = clamp(z_j + Ki_j T (th_r - th_m)_j, +-z_max_j)             (the IR's clamp op)
+    u_j    = u_ff_j + Kp_j (th_r - th_m)_j + Kd_j (thd_r - v)_j + z'_j
+
+IR inputs: enc0, enc1, enc_prev0, enc_prev1 (counts, Q0), z0, z1 (integrator, Q q_z), p, pd, pdd
+(the reference tables' formats); outputs u0, u1 (torque Q), z0_next, z1_next (Q q_z).  The sum
+z + Ki T e is held in Q q_z too, so the integrator is exact in its own format (q_z from the limit
+with INTEGRATOR_HEADROOM: a tick's increment may overshoot the limit that much before it saturates).
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import pickle
+from fractions import Fraction
+
+import numpy as np
+import sympy as sp
+
+from codegen.fixedpoint import evaluate, ranges
+from codegen.fixedpoint.builder import ProgramBuilder
+from codegen.fixedpoint.ir import Node, Program
+from codegen.fixedpoint.ranges import qformat_for
+from codegen.joint_servo import JointServo, feedforward
+from codegen.model import ArmModel, symbolic_arm
+from codegen.native import cache_dir, file_lock
+from codegen.sim import MODE_JOINT, Run, simulate
+
+from .reference import RefTables, eval_ref
+from .spec import DesignSpec
+
+#: part of the cache key of the built IR: bump when the lowering changes
+ROBUST_IR_VERSION = 1
+INPUTS = ("enc0", "enc1", "enc_prev0", "enc_prev1", "z0", "z1", "p", "pd", "pdd")
+OUTPUTS = ("u0", "u1", "z0_next", "z1_next")
+INTEGRATOR_HEADROOM = 4.0
+# envelope margins (the exact structure's envelope.py has the same role)
+JOINT_Q_MARGIN = 5e-3        # rad
+JOINT_QD_MARGIN = 0.05       # rad/s
+REF_REL_MARGIN = 0.02
+
+
+def encoder_lsb(counts_per_rev: int) -> float:
+    """Radians per count, the float the kernel's joint_law rounds to (and the IR's constant)."""
+    return 2 * math.pi / counts_per_rev
+
+
+def _rational(x: float) -> sp.Rational:
+    return sp.Rational(float(x))
+
+
+def _horner(coef, p: Node) -> Node:
+    acc = p.prog.const(Fraction(float(coef[-1])))
+    for c in reversed(coef[:-1]):
+        acc = acc * p + Fraction(float(c))
+    return acc
+
+
+def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_rev: int, rate_hz: float
+           ) -> tuple[Program, dict[str, int]]:
+    arm = symbolic_arm(n1, n2)
+    n = len(arm.q)
+    sub = {s: _rational(v) for s, v in zip(arm.params, params)}
+    sub.update({arm.q[i]: 0 for i in range(2, n)})
+    sub.update({arm.qd[i]: 0 for i in range(2, n)})
+    M = arm.M[:2, :2].xreplace(sub)
+    F = arm.F[:2, :].xreplace(sub)
+    b = ProgramBuilder()
+    enc = [b.add_input(f"enc{j}") for j in range(2)]
+    prev = [b.add_input(f"enc_prev{j}") for j in range(2)]
+    z = [b.add_input(f"z{j}") for j in range(2)]
+    p, pd, pdd = (b.add_input(nm) for nm in ("p", "pd", "pdd"))
+    lsb = Fraction(encoder_lsb(counts_per_rev))
+    rate = Fraction(rate_hz)
+    thr, thdr, thddr = [], [], []
+    for j in range(2):
+        c = [float(v) for v in servo.ik[j]]
+        c1 = [k * c[k] for k in range(1, len(c))]
+        c2 = [k * (k - 1) * c[k] for k in range(2, len(c))]
+        f, d1, d2 = _horner(c, p), _horner(c1, p), _horner(c2, p)
+        thr.append(f)
+        thdr.append(d1 * pd)
+        thddr.append(d2 * pd.square() + d1 * pdd)
+    # the feedforward's model symbols are bound to the joint reference
+    qs = [thr[0], thr[0] + thr[1]]
+    qds = [thdr[0], thdr[0] + thdr[1]]
+    for i in range(2):
+        b.bind(arm.q[i], qs[i])
+        b.bind(arm.qd[i], qds[i])
+    nodes = b.add_exprs({"M": M, "F": F})
+    Mn, Fn = nodes["M"], nodes["F"]
+    a = [thddr[0], thddr[0] + thddr[1]]
+    r = [Mn[i][0] * a[0] + Mn[i][1] * a[1] - Fn[i][0] for i in range(2)]
+    uff = [r[0] + r[1], r[1]]                 # B_a = [[1, -1], [0, 1]]
+    out: dict[str, int] = {}
+    for j in range(2):
+        d = enc[j] - prev[j]
+        v = d * (lsb * rate)
+        thm = (enc[j] + d.mul_pow2(-1)) * lsb
+        e = thr[j] - thm
+        zsum = z[j] + e * (Fraction(servo.ki[j]) / rate)
+        zmax = Fraction(servo.z_max[j])
+        zn = zsum.clamp(-zmax, zmax)
+        u = uff[j] + e * Fraction(servo.kp[j]) + (thdr[j] - v) * Fraction(servo.kd[j]) + zn
+        out[f"u{j}"] = u.id
+        out[f"z{j}_next"] = zn.id
+        out[f"_zsum{j}"] = zsum.id
+    return b.program, out
+
+
+def build_robust_law(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_rev: int,
+                     rate_hz: float) -> tuple[Program, dict[str, int]]:
+    """The robust law's IR and its value ids (cached on disk: sympy cse of M, F)."""
+    from codegen import derive
+    key = hashlib.sha256(pickle.dumps((ROBUST_IR_VERSION, derive.DERIVATION_VERSION, n1, n2,
+                                       [float(v) for v in params], pickle.dumps(servo.to_dict()),
+                                       int(counts_per_rev), float(rate_hz)))).hexdigest()[:20]
+    f = cache_dir() / f"robust-ir-{key}.pkl"
+    with file_lock(f.name):
+        if f.exists():
+            with open(f, "rb") as fh:
+                return pickle.load(fh)
+        res = _build(n1, n2, params, servo, counts_per_rev, rate_hz)
+        tmp = f.with_suffix(".tmp")
+        with open(tmp, "wb") as fh:
+            pickle.dump(res, fh)
+        tmp.replace(f)
+        return res
+
+
+def kernel_run(spec: DesignSpec, plant_params: np.ndarray, x0: np.ndarray, reference, lsb: float,
+               delay_ticks: int = 0) -> Run:
+    """The design kernel's robust loop (Problem.run of codegen.design) on a plant."""
+    return Run(plant_params, spec.params, spec.path, reference, x0, spec.gains, MODE_JOINT,
+               spec.servo.block(lsb, delay_ticks))
+
+
+def nominal_trajectory(spec: DesignSpec, rate_hz: float, hold_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t, x) at every tick of move + hold: the design's robust loop on the nominal plant."""
+    model = ArmModel.get(*spec.n_modes)
+    sub = spec.substeps
+    n_ticks = int(math.ceil(spec.duration * rate_hz - 1e-9)) + int(math.ceil(hold_s * rate_hz - 1e-9))
+    x0 = np.concatenate([spec.q_start, np.zeros(model.n)])
+    run = kernel_run(spec, spec.params, x0, spec.reference, encoder_lsb(spec.encoder_counts_per_rev))
+    res = simulate(model, [run], 1.0 / rate_hz / sub, n_ticks * sub, decimate=sub, ctrl_substeps=sub)
+    return res.t, res.x[0]
+
+
+def joint_counts(x: np.ndarray, counts_per_rev: int) -> np.ndarray:
+    """Encoder counts of th = (phi1, phi2 - phi1) of states ``x`` (..., 2n): round(th / lsb)."""
+    lsb = encoder_lsb(counts_per_rev)
+    th = np.stack([x[..., 0], x[..., 1] - x[..., 0]], axis=-1)
+    return np.floor(th / lsb + 0.5)
+
+
+def samples(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, seed: int) -> dict[str, np.ndarray]:
+    """n envelope samples of the IR inputs (floats; counts are integers): nominal tick states with
+    margins, the integrator anywhere in its bounds, the reference with margins."""
+    cpr = spec.encoder_counts_per_rev
+    lsb = encoder_lsb(cpr)
+    rate = tab.rate_hz
+    nq = spec.q_start.size
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(x), n)
+    k = np.minimum(idx, tab.move_ticks)
+    pr, pdr, pddr, _ = eval_ref(tab, k)
+    ref = [pr * 2.0**-tab.q_p, pdr * 2.0**-tab.q_pd, pddr * 2.0**-tab.q_pdd]
+    th = np.stack([x[idx, 0], x[idx, 1] - x[idx, 0]], axis=1)
+    thd = np.stack([x[idx, nq], x[idx, nq + 1] - x[idx, nq]], axis=1)
+    out = {}
+    for j in range(2):
+        th_j = th[:, j] + rng.uniform(-JOINT_Q_MARGIN, JOINT_Q_MARGIN, n)
+        v_j = thd[:, j] + rng.uniform(-JOINT_QD_MARGIN, JOINT_QD_MARGIN, n)
+        enc = np.floor(th_j / lsb + 0.5)
+        out[f"enc{j}"] = enc
+        out[f"enc_prev{j}"] = enc - np.floor(v_j / rate / lsb + 0.5)
+    for j in range(2):
+        zm = spec.servo.z_max[j]
+        out[f"z{j}"] = rng.uniform(-zm, zm, n)
+    for name, v in zip(("p", "pd", "pdd"), ref):
+        scale = REF_REL_MARGIN * np.max(np.abs(v))
+        out[name] = v + rng.uniform(-scale, scale, n)
+    return {nm: out[nm] for nm in INPUTS}
+
+
+def float_law(spec: DesignSpec, rate_hz: float, smp: dict[str, np.ndarray]) -> np.ndarray:
+    """float64 reference (n, 4): u0, u1, z0_next, z1_next from the kernel's feedforward
+    (codegen.joint_servo.feedforward) and the PID of joint_law, at the same inputs."""
+    model = ArmModel.get(*spec.n_modes)
+    sv = spec.servo
+    lsb = encoder_lsb(spec.encoder_counts_per_rev)
+    m = len(smp["p"])
+    out = np.empty((m, 4))
+    for i in range(m):
+        uff, thr, thdr = feedforward(model, sv, spec.params, (smp["p"][i], smp["pd"][i], smp["pdd"][i]))
+        for j in range(2):
+            meas = smp[f"enc{j}"][i] * lsb
+            v = (meas - smp[f"enc_prev{j}"][i] * lsb) * rate_hz
+            thm = meas + 0.5 * v / rate_hz
+            e, ev = thr[j] - thm, thdr[j] - v
+            zz = min(max(smp[f"z{j}"][i] + sv.ki[j] / rate_hz * e, -sv.z_max[j]), sv.z_max[j])
+            out[i, j] = uff[j] + sv.kp[j] * e + sv.kd[j] * ev + zz
+            out[i, 2 + j] = zz
+    return out
+
+
+def attach(prog: Program, ids: dict[str, int], tab: RefTables, spec: DesignSpec, smp: dict[str, np.ndarray],
+           torque_headroom: float) -> tuple[int, int]:
+    """Fix the interface formats (inputs, integrator, torque) and attach the outputs; (q_torque, q_z)."""
+    q_z = qformat_for(max(spec.servo.z_max), INTEGRATOR_HEADROOM)
+    fixed = {"p": tab.q_p, "pd": tab.q_pd, "pdd": tab.q_pdd, "z0": q_z, "z1": q_z,
+             "enc0": 0, "enc1": 0, "enc_prev0": 0, "enc_prev1": 0}
+    for nm, vid in prog.inputs.items():
+        prog.forced_q[vid] = fixed[nm]
+    for j in range(2):
+        prog.forced_q[ids[f"_zsum{j}"]] = q_z
+    prog.outputs.clear()
+    prog.outputs["u0"], prog.outputs["u1"] = ids["u0"], ids["u1"]
+    u = evaluate.eval_float(prog, smp)
+    q_t = qformat_for(max(float(np.max(np.abs(u["u0"]))), float(np.max(np.abs(u["u1"])))), torque_headroom)
+    prog.outputs.clear()
+    for nm in OUTPUTS:
+        prog.output(nm, prog.node(ids[nm]), q=q_t if nm.startswith("u") else q_z)
+    return q_t, q_z
+
+
+def analyze(prog: Program, smp: dict[str, np.ndarray], headroom: float) -> ranges.Formats:
+    return ranges.analyze(prog, smp, headroom=headroom)
