@@ -57,13 +57,28 @@ def cmd_generate(args) -> int:
 
 
 def cmd_verify(args) -> int:
-    from .ctrlgen.commands import verify
-    res = verify(args.design_dir, args.c_dir, _progress(args.quiet), sanitize=not args.no_sanitize)
+    from .ctrlgen.commands import verify, verify_plant
+    if args.plant is not None:
+        res = verify_plant(args.design_dir, args.c_dir, args.plant, _progress(args.quiet))
+        r = res["plant"]
+        print(f"plant {args.plant} ({res['structure']} structure): "
+              f"{'faulted at tick ' + str(r['first_fault_tick']) if r['faulted'] else 'unfaulted'}"
+              f"{', saturation flag' if r['saturation_flag'] else ''}{', diverged' if r['diverged'] else ''}; "
+              f"final position error {r['final_position_error_m']:.3g} m (bound 1e-4 m, from 1 s after arrival); "
+              f"peak residual deflection {r['peak_beam_deflection_m']:.3g} m; max path error {r['max_path_error_m']:.3g} m")
+        print(f"  {'ok  ' if res['ok'] else 'FAIL'} plant")
+        return 0 if res["ok"] else 1
+    mismatch = True if args.mismatch else (False if args.no_mismatch else None)
+    res = verify(args.design_dir, args.c_dir, _progress(args.quiet), sanitize=not args.no_sanitize, mismatch=mismatch)
     cl = res["closed_loop"]
     print(f"bit-exact mismatches {res['bit_exact_mismatches']}; torque error {res['max_abs_error_nm']:.3g} N m "
           f"({res['max_rel_error']:.3g} of range); closed loop path error {cl['max_path_error_m']:.3g} m, "
           f"peak residual deflection {cl['peak_beam_deflection_m']:.3g} m (design {cl['design_peak_beam_deflection_m']:.3g} m, "
           f"{cl['deflection_vs_design_db']:+.2f} dB; float sampled loop {cl['float_sampled_loop']['peak_beam_deflection_m']:.3g} m)")
+    if "mismatch_summary" in res:
+        ms = res["mismatch_summary"]
+        print(f"mismatch grid: {ms['plants']} plants, all stable {ms['all_stable']}, none faulted {ms['none_faulted']}, "
+              f"worst final position error {ms['worst_final_position_error_m']:.3g} m ({ms['seconds']:.0f} s)")
     for k, ok in res["checks"].items():
         print(f"  {'ok  ' if ok else 'FAIL'} {k}")
     return 0 if res["ok"] else 1
@@ -137,6 +152,15 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("design_dir")
     v.add_argument("--c-dir", help="generated sources (default DESIGN_DIR/c)")
     v.add_argument("--no-sanitize", action="store_true")
+    v.add_argument("--plant", metavar="KEY=VALUE,...",
+                   help="only run the C closed loop on a perturbed plant (keys: stiffness_scale, payload_scale, "
+                        "damping_scale, delay_ticks, encoder_counts_per_rev, seed); exit 0 when unfaulted, "
+                        "unsaturated and the final position error is <= 1e-4 m from 1 s after arrival; "
+                        "writes DESIGN_DIR/verify_plant.json")
+    mm = v.add_mutually_exclusive_group()
+    mm.add_argument("--mismatch", action="store_true",
+                    help="run the plant-mismatch grid (default for robust designs; opt-in for exact ones)")
+    mm.add_argument("--no-mismatch", action="store_true", help="skip the plant-mismatch grid")
     v.add_argument("--quiet", action="store_true")
     v.set_defaults(func=cmd_verify)
     f = sub.add_parser("frontier", help="residual ratio against arrival time for every method (move-time sweep)",

@@ -60,6 +60,9 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
     if fault:
         parse_spec(fault)   # a bad spec fails here, before anything is built or written
     spec = load_spec(d)
+    if spec.structure != "exact":
+        raise HilError(f"the HIL carries the exact controller's sensor frame (all states); this design has "
+                       f"control.structure = {spec.structure!r} (encoder counts): run 'invctl verify' instead")
     design = json.loads((d / "design.json").read_text())
     ci = read_interface(d / "c")
     rate = ci.rate_hz

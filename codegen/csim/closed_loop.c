@@ -309,6 +309,6 @@ static int simulate_one(const ivm_sim_t *s, int b)
 void ivm_simulate(const ivm_sim_t *s, int *status)
 {
     int b;
-#pragma omp parallel for schedule(dynamic)
+#pragma omp parallel for schedule(dynamic) if (s->batch > 1)
     for (b = 0; b < s->batch; ++b) status[b] = simulate_one(s, b);
 }

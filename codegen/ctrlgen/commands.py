@@ -23,11 +23,10 @@ def generate(design_dir: str, out: str | None, opts, say) -> tuple[Path, dict]:
     return out_dir, c.info["op_counts"], c.opts
 
 
-def verify(design_dir: str, c_dir: str | None, say, sanitize: bool = True) -> dict:
+def _fresh_controller(design_dir: str, c_dir: str | None, say):
+    """The controller of DESIGN_DIR/c's generate.json options, checked against the sources there."""
     from .emit import render_all
     from .generate import Options, build_controller
-    from . import verify as v
-    from codegen.atomic import atomic_directory  # noqa: F401  (verify.json written atomically below)
     cdir = Path(c_dir) if c_dir else Path(design_dir) / "c"
     of = cdir / OPTIONS_FILE
     if not of.is_file():
@@ -39,10 +38,49 @@ def verify(design_dir: str, c_dir: str | None, say, sanitize: bool = True) -> di
     stale = [n for n, t in files.items() if not (cdir / n).is_file() or (cdir / n).read_text() != t]
     if stale:
         raise GenerateError(f"generated sources in {cdir} differ from the design ({', '.join(stale)}): regenerate")
-    res = v.verify(c, files, say, sanitize=sanitize)
-    tmp = Path(design_dir) / ".verify.json.tmp"
+    return c, files
+
+
+def _write_json(path: Path, res: dict) -> None:
+    tmp = path.with_name("." + path.name + ".tmp")
     tmp.write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
-    tmp.replace(Path(design_dir) / "verify.json")
+    tmp.replace(path)
+
+
+def verify(design_dir: str, c_dir: str | None, say, sanitize: bool = True, mismatch: bool | None = None) -> dict:
+    """Full verification -> DESIGN_DIR/verify.json.  ``mismatch``: run the mismatch grid (default:
+    robust designs only; the exact law faults on any perturbed plant, see the README)."""
+    from . import verify as v
+    from . import verify_robust as vr
+    c, files = _fresh_controller(design_dir, c_dir, say)
+    if c.structure == "robust":
+        res = vr.verify(c, files, say, sanitize=sanitize, mismatch=True if mismatch is None else mismatch)
+    else:
+        res = v.verify(c, files, say, sanitize=sanitize)
+        if mismatch:
+            rows, summary = vr.mismatch_grid(c, v.build(files), say)
+            res["mismatch"], res["mismatch_summary"] = rows, summary
+            res["checks"].update({"mismatch_all_stable": summary["all_stable"],
+                                  "mismatch_none_faulted": summary["none_faulted"],
+                                  "mismatch_end_error_below_bound": summary["end_error_within_bound"]})
+            res["ok"] = all(res["checks"].values())
+    _write_json(Path(design_dir) / "verify.json", res)
+    return res
+
+
+def verify_plant(design_dir: str, c_dir: str | None, plant: str, say) -> dict:
+    """``invctl verify --plant``: the C closed loop on one perturbed plant -> DESIGN_DIR/verify_plant.json.
+    The plant string is parsed first: a bad one raises GenerateError and writes nothing."""
+    from . import verify as v
+    from . import verify_robust as vr
+    from .plants import parse_plant
+    ps = parse_plant(plant)
+    c, files = _fresh_controller(design_dir, c_dir, say)
+    say(f"closed loop on the plant {plant!r} ({c.structure} structure)")
+    res = {"structure": c.structure, "numeric": c.opts.numeric, "design_sha256": c.spec.design_hash,
+           "plant": vr.plant_result(c, v.build(files), ps)}
+    res["ok"] = res["plant"]["ok"]
+    _write_json(Path(design_dir) / "verify_plant.json", res)
     return res
 
 

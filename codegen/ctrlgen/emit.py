@@ -73,9 +73,11 @@ def law_printed_robust(c: Controller):
     prog = c.program
     names = list(prog.inputs)
 
+    arrays = {"enc0": "enc[0]", "enc1": "enc[1]", "enc_prev0": "enc_prev[0]", "enc_prev1": "enc_prev[1]",
+              "z0": "z[0]", "z1": "z[1]"}
+
     def src(name: str, i: int) -> str:
-        return (f"enc[{i}]", f"enc[{i - 1}]", f"enc_prev[{i - 2}]", f"enc_prev[{i - 3}]", f"z[{i - 4}]",
-                f"z[{i - 5}]", "p", "pd", "pdd")[i] if i < 9 else name
+        return arrays.get(name, name)
 
     def dest(j: int) -> str:
         return f"u[{j}]" if j < 2 else f"z_next[{j - 2}]"

@@ -43,9 +43,11 @@ ROBUST_IR_VERSION = 1
 INPUTS = ("enc0", "enc1", "enc_prev0", "enc_prev1", "z0", "z1", "p", "pd", "pdd")
 OUTPUTS = ("u0", "u1", "z0_next", "z1_next")
 INTEGRATOR_HEADROOM = 4.0
-# envelope margins (the exact structure's envelope.py has the same role)
-JOINT_Q_MARGIN = 5e-3        # rad
-JOINT_QD_MARGIN = 0.05       # rad/s
+# envelope margins (the exact structure's envelope.py has the same role), wide enough for the
+# transients of a mismatched plant (stiffness 0.8..1.2, payload 0.5..1.5, 2 ticks of delay start
+# away from the nominal holding torque): the servo must not fault where it is meant to be robust
+JOINT_Q_MARGIN = 0.05        # rad
+JOINT_QD_MARGIN = 1.0        # rad/s
 REF_REL_MARGIN = 0.02
 
 

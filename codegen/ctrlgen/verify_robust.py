@@ -1,0 +1,381 @@
+"""``invctl verify`` of a robust design (control.structure = "robust"), and the closed loop of
+either structure on a perturbed plant (``--plant``, the mismatch grid).
+
+Robust verification: the generated C through cffi against the Python integer model of the same
+IR (random envelope samples, every reference tick, every closed-loop step including the
+integrator state), the torques against the float64 reference (the kernel's feedforward
+``codegen.joint_servo.feedforward`` plus the PID of its joint_law), the closed loop (C on
+``ZohPlant`` at the design's rate and substeps, encoder counts from the plant state) against the
+design's residual, and the sanitizer build.
+"""
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from codegen import cbuild
+from codegen.model import ArmModel
+from codegen.sim import MODE_JOINT, Run, SimulationError, simulate
+from codegen.statics import static_equilibrium
+from codegen.trajectory import Quintic, Reference
+
+from . import robust
+from .generate import Controller
+from .plant import ZohPlant
+from .plants import END_ERROR_BOUND_M, SETTLE_S, PlantSpec, arm_params, grid
+from .reference import eval_ref
+from .verify import PREAMBLE, STATE_NAMES, CController, build, host_sources, loop_metrics, cdef_text
+
+N_RANDOM = 10_000
+FAULT = 3
+
+
+class RobustCController(CController):
+    """The generated robust C through cffi: sensors are two encoder counts."""
+
+    def step(self, enc, tick: int | None = None):
+        self.s.enc = [int(v) for v in enc]
+        self.s.tick = self.tick if tick is None else tick
+        self.tick += 1
+        self.lib.ivc_ctrl_step(self.c, self.s, self.o)
+        return (int(self.o.u[0]), int(self.o.u[1])), int(self.o.state), int(self.o.fault_reason), int(self.o.flags)
+
+    @property
+    def z(self) -> tuple[int, int]:
+        return int(self.c.z[0]), int(self.c.z[1])
+
+    def law_batch(self, x: np.ndarray):
+        """(n, 9) inputs -> (n, 4) outputs u0, u1, z0_next, z1_next and the flags."""
+        x = np.ascontiguousarray(x, dtype=np.int32)
+        n = len(x)
+        u = np.zeros((n, 4), np.int32)
+        fl = np.zeros(n, np.uint32)
+        ffi = self.ffi
+        self.lib.ivc_hook_law_batch(ffi.cast("int32_t *", ffi.from_buffer(x)), ffi.cast("int32_t *", ffi.from_buffer(u)),
+                                    ffi.cast("uint32_t *", ffi.from_buffer(fl)), n)
+        return u.astype(np.int64), fl
+
+
+def python_law(c: Controller, qi: dict[str, np.ndarray]):
+    from codegen.fixedpoint import evaluate
+    out, fl = evaluate.eval_int(c.program, c.formats, qi)
+    return np.stack([out[k] for k in robust.OUTPUTS], axis=1), fl
+
+
+# --- closed loop on a (perturbed) plant ------------------------------------------------------
+def _plant_setup(c: Controller, ps: PlantSpec):
+    spec = c.spec
+    model = ArmModel.get(*spec.n_modes)
+    if ps.stiffness_scale == ps.payload_scale == ps.damping_scale == 1.0:
+        pp, q0, q1 = spec.params, spec.q_start, spec.q_end
+    else:
+        pp = arm_params(spec).scaled(ps.stiffness_scale, ps.payload_scale, ps.damping_scale).vector()
+        q0 = static_equilibrium(model, pp, spec.path.eval(0.0)[0], spec.q_start)[0]
+        q1 = static_equilibrium(model, pp, spec.path.eval(spec.path.length)[0], spec.q_end)[0]
+    return model, pp, q0, q1
+
+
+def _measured_th(x: np.ndarray, ps: PlantSpec, offset: np.ndarray) -> np.ndarray:
+    """Joint angles th = (phi1, phi2 - phi1) as the plant's encoder reports them (float rad)."""
+    th = np.array([x[0], x[1] - x[0]])
+    if ps.encoder_counts_per_rev:
+        lsb = robust.encoder_lsb(ps.encoder_counts_per_rev)
+        th = lsb * np.floor((th - offset) / lsb + 0.5) + offset
+    return th
+
+
+def loop_ticks(c: Controller, ps: PlantSpec | None = None) -> int:
+    hold = c.spec.hold_s if ps is None or ps.nominal else max(c.spec.hold_s, SETTLE_S + 0.5)
+    return c.tables.move_ticks + int(math.ceil(hold * c.opts.rate_hz - 1e-9))
+
+
+def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None) -> dict:
+    """The C controller (either structure) on the plant ``ps``, ZOH at the design's rate, the
+    design's RK4 substeps, commands through a FIFO of ``delay_ticks``."""
+    ffi, lib = lib_ffi
+    spec, rate = c.spec, c.opts.rate_hz
+    model, pp, q0, q1 = _plant_setup(c, ps)
+    n = model.n
+    plant = ZohPlant(model, pp, rate, substeps=spec.substeps)
+    ticks = ticks or loop_ticks(c, ps)
+    rob = c.structure == "robust"
+    cc = RobustCController(ffi, lib) if rob else CController(ffi, lib)
+    rng = np.random.default_rng(ps.seed)
+    lsb_p = robust.encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else 0.0
+    offset = rng.uniform(0.0, lsb_p, 2) if ps.seed and lsb_p else np.zeros(2)
+    x = np.concatenate([q0, np.zeros(n)])
+    xs = np.full((ticks + 1, 2 * n), np.nan)
+    xs[0] = x
+    width = 2 if rob else 2 * n
+    raw_in = np.zeros((ticks, width), np.int64)
+    z_before = np.zeros((ticks, 2), np.int64)
+    z_after = np.zeros((ticks, 2), np.int64)
+    u_c = np.zeros((ticks, 2), np.int64)
+    states = np.zeros(ticks, np.int64)
+    flags = np.zeros(ticks, np.int64)
+    fifo: list = []
+    sq = None if rob else np.array(c.sensor_q)
+    assert lib.ivc_ctrl_start(cc.c) == 0
+    diverged = False
+    done = 0
+    for k in range(ticks):
+        th = _measured_th(x, ps, offset)
+        if rob:
+            raw = np.floor(th / robust.encoder_lsb(spec.encoder_counts_per_rev) + 0.5)
+            raw = np.clip(raw, -2**31, 2**31 - 1).astype(np.int64)
+            z_before[k] = cc.z
+            ui, st, _, fl = cc.step(raw)
+            z_after[k] = cc.z
+        else:
+            xm = x.copy()
+            xm[0], xm[1] = th[0], th[0] + th[1]
+            raw = np.clip(np.floor(xm * 2.0 ** sq + 0.5), -2**31, 2**31 - 1).astype(np.int64)
+            ui, st, _, fl = cc.step(raw[:n], raw[n:])
+        raw_in[k], u_c[k], states[k], flags[k] = raw, ui, st, fl
+        u_new = np.array(ui, float) * 2.0 ** -c.q_torque
+        if k == 0:
+            fifo = [u_new] * (ps.delay_ticks + 1)   # before the first command: the plant holds it
+        fifo.append(u_new)
+        u_apply = fifo.pop(0)
+        try:
+            x = plant.step(x, u_apply)
+        except RuntimeError:
+            diverged = True
+            break
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x[:2])) > 100:
+            diverged = True
+            break
+        xs[k + 1] = x
+        done = k + 1
+    return {"t": np.arange(done + 1) / rate, "x": xs[: done + 1], "raw": raw_in[:done], "u": u_c[:done],
+            "states": states[:done], "flags": flags[:done], "z_before": z_before[:done], "z_after": z_after[:done],
+            "diverged": diverged, "q_end_static": q1, "model": model, "plant_params": pp}
+
+
+def plant_metrics(c: Controller, run: dict) -> dict:
+    """Peak beam deflection after the move (against the plant's static deflection at the end),
+    max path error of the controlled point, final rigid-endpoint error after SETTLE_S."""
+    spec = c.spec
+    model = run["model"]
+    n = model.n
+    t, x = run["t"], run["x"]
+    T = c.tables.move_ticks / c.opts.rate_hz
+    p = np.array(spec.reference.eval(np.minimum(t, spec.duration))[0])
+    P = spec.path.eval(p)[0]
+    pp = run["plant_params"]
+    y = np.array([model.output(q, pp)[0] for q in x[::4, :n]])
+    L = np.array([pp[0], pp[1]])
+    d = model.tip_deflections(x[:, :n]) * L
+    d_static = model.tip_deflections(run["q_end_static"]) * L
+    after = t >= T
+    settled = t >= T + SETTLE_S
+    end = spec.path.eval(spec.path.length)[0]
+    rigid = np.array([model.points(q, pp)["rigid_tip"] for q in x[settled, :n]]) if settled.any() else np.zeros((0, 2))
+    fin = float(np.max(np.linalg.norm(rigid - end, axis=1))) if len(rigid) else math.inf
+    dev = np.abs(d[after] - d_static)
+    peak = float(np.max(dev)) if after.any() else math.inf
+    # not growing: the deflection envelope of the last 0.5 s is no larger than that of the first
+    # 0.5 s after arrival (plus a quantization floor)
+    w = int(0.5 * c.opts.rate_hz)
+    stable = (not run["diverged"]) and len(dev) > 2 * w and \
+        float(np.max(dev[-w:])) <= float(np.max(dev[:w])) + 1e-6
+    return {"peak_beam_deflection_m": peak if not run["diverged"] else math.inf,
+            "max_path_error_m": float(np.max(np.linalg.norm(y - P[::4], axis=1))),
+            "final_position_error_m": fin if not run["diverged"] else math.inf,
+            "stable": bool(stable)}
+
+
+def plant_result(c: Controller, lib_ffi, ps: PlantSpec) -> dict:
+    run = closed_loop(c, lib_ffi, ps)
+    m = plant_metrics(c, run)
+    faulted = bool(np.any(run["states"] == FAULT))
+    sat = bool(np.any(run["flags"] != 0))
+    first_fault = int(np.argmax(run["states"] == FAULT)) if faulted else None
+    ok = (not faulted) and (not sat) and (not run["diverged"]) and m["final_position_error_m"] <= END_ERROR_BOUND_M
+    return {**ps.to_dict(), **m, "faulted": faulted, "saturation_flag": sat, "diverged": run["diverged"],
+            "first_fault_tick": first_fault, "ticks": len(run["u"]), "ok": bool(ok)}
+
+
+def computed_torque_peaks(c: Controller, plants: list[PlantSpec]) -> list[float | None]:
+    """The kernel's float robust loop with the quintic-only reference on each plant, one batch."""
+    if c.structure != "robust":
+        return [None] * len(plants)
+    spec = c.spec
+    sub, rate = spec.substeps, c.opts.rate_hz
+    runs, ends = [], []
+    ref = Reference(Quintic(spec.path.length, spec.duration))
+    lsb_c = robust.encoder_lsb(spec.encoder_counts_per_rev)
+    model = None
+    for ps in plants:
+        model, pp, q0, q1 = _plant_setup(c, ps)
+        lsb = robust.encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else lsb_c
+        runs.append(Run(pp, spec.params, spec.path, ref, np.concatenate([q0, np.zeros(model.n)]), spec.gains,
+                        MODE_JOINT, spec.servo.block(lsb, ps.delay_ticks)))
+        ends.append((pp, q1))
+    ticks = max(loop_ticks(c, ps) for ps in plants)
+    try:
+        res = simulate(model, runs, 1.0 / rate / sub, ticks * sub, decimate=sub, ctrl_substeps=sub)
+    except SimulationError:
+        return [None] * len(plants)
+    after = res.t >= c.tables.move_ticks / rate
+    out = []
+    for i, (pp, q1) in enumerate(ends):
+        L = np.array([pp[0], pp[1]])
+        d = model.tip_deflections(res.x[i, after, :model.n]) * L
+        out.append(float(np.max(np.abs(d - model.tip_deflections(q1) * L))))
+    return out
+
+
+def mismatch_grid(c: Controller, lib_ffi, say=lambda s: None, full: bool = False) -> tuple[list[dict], dict]:
+    plants = grid(full=full)
+    say(f"mismatch grid: {len(plants)} plants (C closed loop each; computed-torque float loops in one batch)")
+    t0 = time.perf_counter()
+    ct = computed_torque_peaks(c, plants)
+    rows = []
+    for ps, ctp in zip(plants, ct):
+        r = plant_result(c, lib_ffi, ps)
+        rows.append({"stiffness_scale": ps.stiffness_scale, "payload_scale": ps.payload_scale,
+                     "damping_scale": ps.damping_scale, "delay_ticks": ps.delay_ticks, "stable": r["stable"],
+                     "faulted": r["faulted"], "peak_beam_deflection_m": r["peak_beam_deflection_m"],
+                     "computed_torque_peak_beam_deflection_m": ctp,
+                     "final_position_error_m": r["final_position_error_m"], "max_path_error_m": r["max_path_error_m"]})
+    worst = max(r["final_position_error_m"] for r in rows)
+    summary = {"plants": len(rows), "full_product": full, "all_stable": all(r["stable"] for r in rows),
+               "none_faulted": not any(r["faulted"] for r in rows),
+               "worst_final_position_error_m": worst, "end_error_bound_m": END_ERROR_BOUND_M,
+               "end_error_within_bound": worst <= END_ERROR_BOUND_M, "seconds": time.perf_counter() - t0}
+    return rows, summary
+
+
+# --- the verification of a robust controller ---------------------------------------------------
+def loop_inputs(c: Controller, run: dict) -> dict[str, np.ndarray]:
+    """Integer law inputs of every closed-loop step as the C state machine forms them."""
+    ticks = len(run["u"])
+    raw = run["raw"]
+    prev = np.concatenate([raw[:1], raw[:-1]])
+    pr = eval_ref(c.tables, np.minimum(np.arange(ticks), c.tables.move_ticks))
+    return {"enc0": raw[:, 0], "enc1": raw[:, 1], "enc_prev0": prev[:, 0], "enc_prev1": prev[:, 1],
+            "z0": run["z_before"][:, 0], "z1": run["z_before"][:, 1], "p": pr[0], "pd": pr[1], "pdd": pr[2]}
+
+
+SANITIZER_SCRIPT = """
+import json, numpy as np
+from codegen.cbuild import build_module
+from codegen.ctrlgen.verify import PREAMBLE
+from codegen.ctrlgen.verify_robust import RobustCController
+ffi, lib = build_module(json.load(open({src!r})), open({cdef!r}).read(), sanitize=True, preamble=PREAMBLE)
+d = np.load({vec!r})
+cc = RobustCController(ffi, lib)
+x = d["x"]
+x = np.concatenate([x, np.full_like(x[:50], 2**31 - 1), np.full_like(x[:50], -2**31)])
+u, fl = cc.law_batch(x)
+r, rf = cc.ref_batch(np.concatenate([d["k"], [0xFFFFFFFF, 2**20]]).astype(np.uint32))
+cc.lib.ivc_ctrl_start(cc.c)
+for i in range(200):
+    cc.step(x[i, :2])
+cc.step([2**31 - 1, 0])
+print("sanitized ok", len(x), int((fl != 0).sum()))
+"""
+
+
+def sanitizer_run(files: dict[str, str], x_in: np.ndarray, ticks: np.ndarray) -> str:
+    cbuild.compile_module(host_sources(files), cdef_text(files), sanitize=True, preamble=PREAMBLE)
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "src.json"
+        src.write_text(json.dumps(host_sources(files)))
+        cdef = Path(tmp) / "cdef.txt"
+        cdef.write_text(cdef_text(files))
+        vec = Path(tmp) / "vec.npz"
+        np.savez(vec, x=x_in, k=ticks)
+        script = SANITIZER_SCRIPT.format(src=str(src), cdef=str(cdef), vec=str(vec))
+        res = cbuild.run_sanitized(script, cwd=str(Path(__file__).resolve().parents[2]))
+        return res.stdout.strip()
+
+
+def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: bool = True,
+           mismatch: bool = True) -> dict:
+    from codegen.fixedpoint import evaluate
+    t_start = time.perf_counter()
+    spec = c.spec
+    lib_ffi = build(files)
+    ffi, lib = lib_ffi
+    cc = RobustCController(ffi, lib)
+    say("bit-exact: reference at every tick of the move")
+    k = np.arange(c.tables.move_ticks + 1)
+    r_c, rf_c = cc.ref_batch(k)
+    r_py = eval_ref(c.tables, k)
+    ref_mis = int(np.sum(np.any(r_c != np.stack(r_py[:3], axis=1), axis=1) | (rf_c != r_py[3])))
+    say(f"bit-exact: law on {N_RANDOM} random envelope states")
+    smp = robust.samples(spec, c.tables, c.nominal_x, N_RANDOM, seed=2)
+    qi = evaluate.quantize_inputs(c.program, c.formats, smp)
+    X = np.stack([qi[nm] for nm in robust.INPUTS], axis=1)
+    u_c, f_c = cc.law_batch(X)
+    u_py, f_py = python_law(c, qi)
+    rnd_mis = int(np.sum(np.any(u_c != u_py, axis=1) | (f_c != f_py)))
+    say("accuracy: against the float64 reference (kernel feedforward + PID)")
+    ref = robust.float_law(spec, c.opts.rate_hz, smp)
+    err = np.abs(u_c[:, :2] * 2.0 ** -c.q_torque - ref[:, :2])
+    z_err = np.abs(u_c[:, 2:] * 2.0 ** -c.q_integrator - ref[:, 2:])
+    u_range = float(np.max(np.abs(ref[:, :2])))
+    say(f"closed loop: C controller on the ZOH plant at {c.opts.rate_hz:g} Hz (move + {spec.hold_s:g} s hold)")
+    nominal = PlantSpec()
+    run_c = closed_loop(c, lib_ffi, nominal)
+    u_loop, fl_loop = python_law(c, loop_inputs(c, run_c))
+    run_ok = run_c["states"] != FAULT
+    loop_out = np.concatenate([run_c["u"], run_c["z_after"]], axis=1)
+    loop_mis = int(np.sum((np.any(u_loop != loop_out, axis=1) | (fl_loop != run_c["flags"])) & run_ok))
+    m_c = loop_metrics(c, run_c)
+    m_f = loop_metrics(c, {"t": c.nominal_t, "x": c.nominal_x})
+    pm = plant_metrics(c, run_c)
+    design_peak = spec.design_peak_beam_deflection_m
+    db = 20 * math.log10(max(m_c["peak_beam_deflection_m"], 1e-300) / max(design_peak, 1e-300))
+    db_f = 20 * math.log10(max(m_c["peak_beam_deflection_m"], 1e-300) / max(m_f["peak_beam_deflection_m"], 1e-300))
+    states = {STATE_NAMES[s]: int(np.sum(run_c["states"] == s)) for s in range(4)}
+    result = {
+        "structure": "robust", "numeric": c.opts.numeric, "rate_hz": c.opts.rate_hz, "design_sha256": spec.design_hash,
+        "random_states": N_RANDOM, "move_ticks": c.tables.move_ticks,
+        "bit_exact_mismatches": (rnd_mis + ref_mis + loop_mis) if c.opts.numeric == "q31" else None,
+        "bit_exact_detail": {"random_law": rnd_mis, "reference_ticks": ref_mis, "closed_loop_ticks": loop_mis,
+                             "closed_loop_steps_compared": int(np.sum(run_ok))},
+        "saturated_random_states": int(np.sum(f_c != 0)),
+        "max_abs_error_nm": float(np.max(err)), "max_rel_error": float(np.max(err) / u_range),
+        "max_abs_integrator_error_nm": float(np.max(z_err)),
+        "torque_range_nm": u_range,
+        "closed_loop": {**m_c, "design_peak_beam_deflection_m": design_peak, "deflection_vs_design_db": db,
+                        "float_sampled_loop": m_f, "deflection_vs_float_loop_db": db_f, "states": states,
+                        "final_position_error_m": pm["final_position_error_m"],
+                        "hold_s": spec.hold_s, "ticks": len(run_c["u"]), "plant_substeps": spec.substeps,
+                        "encoder_counts_per_rev": spec.encoder_counts_per_rev},
+    }
+    if sanitize:
+        say("sanitizer build (-fsanitize=undefined,address) over the same vectors")
+        result["sanitizer"] = sanitizer_run(files, X[:2000].astype(np.int64), k)
+    checks = {
+        "compiled_strict": True,
+        # the servo tracks the joints, not the controlled point: its path error is the design's
+        # own float loop's, so the C loop is held to that within 10 %
+        "closed_loop_path_error_within_10pct_of_float_loop":
+            m_c["max_path_error_m"] <= 1.1 * m_f["max_path_error_m"] + 1e-6,
+        "closed_loop_deflection_within_3db_of_design": db <= 3.0,
+        "in_envelope_no_saturation": result["saturated_random_states"] == 0,
+        "state_machine_reached_hold": states["HOLD"] > 0 and states["FAULT"] == 0,
+    }
+    if c.opts.numeric == "q31":
+        checks["bit_exact"] = result["bit_exact_mismatches"] == 0
+        checks["torque_error_below_1e-4_of_range"] = result["max_rel_error"] < 1e-4
+    if mismatch:
+        rows, summary = mismatch_grid(c, lib_ffi, say)
+        result["mismatch"] = rows
+        result["mismatch_summary"] = summary
+        checks["mismatch_all_stable"] = summary["all_stable"]
+        checks["mismatch_none_faulted"] = summary["none_faulted"]
+        checks["mismatch_end_error_below_bound"] = summary["end_error_within_bound"]
+    result["checks"] = checks
+    result["ok"] = all(checks.values())
+    result["seconds"] = time.perf_counter() - t_start
+    return result
