@@ -26,7 +26,7 @@ from fractions import Fraction
 import numpy as np
 import sympy as sp
 
-from codegen.fixedpoint import evaluate, ranges
+from codegen.fixedpoint import evaluate
 from codegen.fixedpoint.builder import ProgramBuilder
 from codegen.fixedpoint.ir import Node, Program
 from codegen.fixedpoint.ranges import qformat_for
@@ -233,7 +233,3 @@ def attach(prog: Program, ids: dict[str, int], tab: RefTables, spec: DesignSpec,
     for nm in OUTPUTS:
         prog.output(nm, prog.node(ids[nm]), q=q_t if nm.startswith("u") else q_z)
     return q_t, q_z
-
-
-def analyze(prog: Program, smp: dict[str, np.ndarray], headroom: float) -> ranges.Formats:
-    return ranges.analyze(prog, smp, headroom=headroom)

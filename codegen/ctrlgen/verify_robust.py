@@ -139,8 +139,8 @@ def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None)
         raw_in[k], u_c[k], states[k], flags[k] = raw, ui, st, fl
         u_new = np.array(ui, float) * 2.0 ** -c.q_torque
         if k == 0:
-            fifo = [u_new] * (ps.delay_ticks + 1)   # before the first command: the plant holds it
-        fifo.append(u_new)
+            fifo = [u_new] * ps.delay_ticks   # before the first command arrives the plant holds it
+        fifo.append(u_new)                    # (the kernel's FIFO: tick k applies command k - delay)
         u_apply = fifo.pop(0)
         try:
             x = plant.step(x, u_apply)

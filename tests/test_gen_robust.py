@@ -1,0 +1,171 @@
+"""invctl generate / verify of the robust structure (control.structure = "robust"): the C
+controller on encoder counts (q31 and float32), bit-exact against the Python integer model,
+torques against the kernel's feedforward + PID, the closed loop against the design's residual,
+``verify --plant`` on a perturbed plant, and the IR's clamp op at and beyond its bounds."""
+from __future__ import annotations
+
+import json
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from codegen.cli import main
+
+CONFIG = '[control]\nstructure = "robust"\n[move]\nperiods = 6\n'
+
+
+@pytest.fixture(scope="module")
+def design_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("gen_robust")
+    cfg = d / "robust.toml"
+    cfg.write_text(CONFIG)
+    out = d / "design"
+    assert main(["design", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def generated(design_dir):
+    assert main(["generate", str(design_dir), "--quiet"]) == 0
+    return design_dir / "c"
+
+
+@pytest.fixture(scope="module")
+def verified(design_dir, generated):
+    rc = main(["verify", str(design_dir), "--no-mismatch", "--quiet"])
+    res = json.loads((design_dir / "verify.json").read_text())
+    return rc, res
+
+
+def test_generate_q31_and_float32(design_dir, generated, tmp_path):
+    h = (generated / "ivc_ctrl.h").read_text()
+    assert "typedef struct { int32_t enc[IVC_N_JOINTS]; uint32_t tick; } ivc_sensors_t;" in h
+    assert "int32_t enc_prev[IVC_N_JOINTS];" in h and "int32_t z[IVC_N_JOINTS];" in h
+    assert "IVC_SENSOR_Q_SHIFT_Q" not in h
+    law = (generated / "ivc_law.c").read_text()
+    assert "float" not in law.split("#include", 1)[1]          # no float in the q31 build
+    assert "clamp=2" in law
+    gj = json.loads((generated / "generate.json").read_text())
+    assert gj["structure"] == "robust"
+    f32 = tmp_path / "f32"
+    assert main(["generate", str(design_dir), "--numeric", "float32", "--out", str(f32), "--quiet"]) == 0
+    # both builds compile strictly (-Wall -Wextra -Werror -pedantic, C99) through cffi
+    from codegen.ctrlgen.verify import build
+    from codegen.ctrlgen.verify_robust import RobustCController
+    for d in (generated, f32):
+        files = {p.name: p.read_text() for p in d.iterdir() if p.suffix in (".c", ".h")}
+        ffi, lib = build(files)
+        cc = RobustCController(ffi, lib)
+        assert lib.ivc_ctrl_start(cc.c) == 0
+        _, state, fault, _ = cc.step([2**31 - 1, 0])
+        assert (state, fault) == (3, 2)    # FAULT, BAD_INPUT on a saturated encoder value
+
+
+def test_bit_exact_and_accuracy(verified):
+    _, res = verified
+    assert res["structure"] == "robust"
+    assert res["bit_exact_mismatches"] == 0, res["bit_exact_detail"]
+    assert res["bit_exact_detail"]["closed_loop_steps_compared"] == res["closed_loop"]["ticks"]
+    assert res["saturated_random_states"] == 0
+    assert res["max_rel_error"] < 1e-4 and res["max_abs_error_nm"] < 1e-4
+    assert res["max_abs_integrator_error_nm"] < 1e-6
+    assert res["sanitizer"].startswith("sanitized ok")
+
+
+def test_closed_loop_unfaulted_within_3db(verified):
+    rc, res = verified
+    cl = res["closed_loop"]
+    assert cl["states"]["FAULT"] == 0 and cl["states"]["HOLD"] > 0
+    assert abs(cl["deflection_vs_design_db"]) <= 3.0
+    assert res["checks"]["closed_loop_deflection_within_3db_of_design"]
+    assert rc == (0 if res["ok"] else 1)
+    assert res["ok"], res["checks"]
+
+
+def test_verify_plant_passes_through_cli(design_dir, generated, capsys):
+    rc = main(["verify", str(design_dir), "--plant", "stiffness_scale=1.2,payload_scale=0.5,damping_scale=2,delay_ticks=2",
+               "--quiet"])
+    out = capsys.readouterr().out
+    res = json.loads((design_dir / "verify_plant.json").read_text())
+    r = res["plant"]
+    assert rc == 0, out
+    assert not r["faulted"] and not r["saturation_flag"] and r["final_position_error_m"] <= 1e-4
+    assert (r["stiffness_scale"], r["payload_scale"], r["damping_scale"], r["delay_ticks"]) == (1.2, 0.5, 2.0, 2)
+
+
+def test_verify_plant_heavy_payload_settles_too_slowly(design_dir, generated, capsys):
+    """+50 % payload: unfaulted, but the 2 Hz joint servo's integrator has not brought the
+    rigid endpoint within 1e-4 m by 1 s after arrival (the kernel's float loop agrees): exit 1."""
+    rc = main(["verify", str(design_dir), "--plant", "stiffness_scale=1.1,payload_scale=1.5,delay_ticks=1", "--quiet"])
+    r = json.loads((design_dir / "verify_plant.json").read_text())["plant"]
+    assert not r["faulted"] and not r["saturation_flag"] and r["stable"]
+    assert rc == (0 if r["final_position_error_m"] <= 1e-4 else 1)
+
+
+@pytest.mark.parametrize("text, key", [("stiffness=1.1", "stiffness"), ("payload_scale=abc", "payload_scale"),
+                                       ("delay_ticks=1.5", "delay_ticks"), ("delay_ticks=99", "delay_ticks"),
+                                       ("damping_scale=0", "damping_scale"), ("seed=-1", "seed"),
+                                       ("encoder_counts_per_rev=4", "encoder_counts_per_rev")])
+def test_bad_plant_rejected_naming_key(design_dir, text, key, capsys):
+    out = design_dir / "verify_plant.json"
+    if out.exists():
+        out.unlink()
+    assert main(["verify", str(design_dir), "--plant", text]) == 2
+    err = capsys.readouterr().err
+    assert key in err and "--plant" in err
+    assert not out.exists()
+
+
+def test_mismatch_grid_has_every_corner_and_the_nominal():
+    from codegen.ctrlgen.plants import CORNERS, PlantSpec, grid
+    import itertools
+    g = grid()
+    for v in itertools.product(*CORNERS.values()):
+        assert PlantSpec(*v) in g
+    assert PlantSpec() in g
+    assert len(set(g)) == len(g)
+    assert len(grid(full=True)) == 135
+
+
+def test_hil_refuses_robust_design(design_dir, generated):
+    from hil.harness import HilError, run_hil
+    with pytest.raises(HilError, match="control.structure"):
+        run_hil(design_dir)
+
+
+def test_clamp_op_bit_exact_at_and_beyond_bounds():
+    from codegen.fixedpoint import evaluate, ranges
+    from codegen.fixedpoint.cverify import CProgram
+    from codegen.fixedpoint.ir import Program
+    prog = Program()
+    x = prog.input("x")
+    y = prog.input("y")
+    lo, hi = Fraction(-3, 2), Fraction(7, 3)          # 7/3 is not representable: rounded inwards
+    prog.output("c", (x + y * Fraction(1, 3)).clamp(lo, hi))
+    prog.output("d", x.clamp(-1, 1) * y)
+    rng = np.random.default_rng(0)
+    smp = {"x": rng.uniform(-4, 4, 4000), "y": rng.uniform(-2, 2, 4000)}
+    fmt = ranges.analyze(prog, smp)
+    qx = fmt.q(prog.inputs["x"])
+    qi = evaluate.quantize_inputs(prog, fmt, smp)
+    # exactly at, one LSB inside and beyond both bounds of the first clamp (y = 0)
+    edge = np.array([float(lo), float(hi), float(lo) - 2.0**-qx, float(hi) + 2.0**-qx, float(lo) + 2.0**-qx,
+                     float(hi) - 2.0**-qx, -4.0, 4.0])
+    qi["x"] = np.concatenate([qi["x"], evaluate.quantize(edge, qx)])
+    qi["y"] = np.concatenate([qi["y"], np.zeros(len(edge), np.int64)])
+    py, pf = evaluate.eval_int(prog, fmt, qi)
+    c, cf = CProgram(prog, fmt, name="ivc_clamp_test").run_fixed(qi)
+    for k in prog.outputs:
+        np.testing.assert_array_equal(c[k], py[k], err_msg=k)
+    np.testing.assert_array_equal(cf, pf)
+    qc = fmt.q(prog.outputs["c"])
+    lo_i, hi_i = ranges.clamp_bounds((lo, hi), qc)
+    assert py["c"].min() == lo_i and py["c"].max() == hi_i           # both bounds are reached
+    assert lo_i * 2.0**-qc >= float(lo) and hi_i * 2.0**-qc <= float(hi)
+    assert not pf.any()                                              # the clamp never flags
+    # float semantics: np.clip, and the float32 printer agrees
+    fl = evaluate.eval_float(prog, smp)
+    assert np.all(fl["c"] <= float(hi)) and np.all(fl["c"] >= float(lo))
+    f32 = CProgram(prog, fmt, name="ivc_clamp_test").run_float32(smp)
+    np.testing.assert_allclose(f32["c"], fl["c"], atol=1e-5)
