@@ -138,8 +138,8 @@ STRUCTURES = ("robust", "exact")
 class ControlConfig:
     """``[control]``: the controller structure the C runs (codegen.joint_servo)."""
     # "robust": feedforward + collocated joint PID on encoders (codegen.joint_servo); "exact": eq. (28) on
-    # all 16 states (the paper's law; fragile on a plant that is not its model). The C generator,
-    # verify and HIL take exact designs only so far, hence the default.
+    # all 16 states (the paper's law; fragile on a plant that is not its model). generate and verify take
+    # both; the HIL's sensor frame carries the exact law's states only so far, hence the default.
     structure: str = "exact"
     joint_bandwidth_hz: float = 2.0           # each joint's PID on its locked-mode inertia (codegen.joint_servo)
     delay_margin_ticks: int = 2               # transport delay the derivative gain must tolerate
