@@ -4,30 +4,31 @@
 #include <string.h>
 
 static uint16_t inc16(uint16_t v) { return (uint16_t)(v == 0xFFFFu ? v : v + 1u); } /* saturate */
+static uint16_t add16(uint16_t v, unsigned d) { return (uint16_t)(v + d > 0xFFFFu ? 0xFFFFu : v + d); }
 
 static void send_group_command(ivc_node_t *n, const ivc_command_t *cmd, uint32_t tick)
 {
     ivc_bus_command_msg_t msg;
     uint8_t buf[IVC_BUS_MAX_LEN];
     unsigned i;
-    uint8_t ctr = n->tx_counter[IVC_BUS_GROUP_COMMAND];
+    uint16_t seq = n->tx_seq[IVC_BUS_GROUP_COMMAND];
     msg.cmd = *cmd;
     msg.tick = tick;
     for (i = 0; i < IVC_BUS_COMMAND_NPARTS; ++i) {
         const ivc_bus_part_desc_t *p = &ivc_bus_parts[IVC_BUS_COMMAND_FIRST_PART + i];
         memset(buf, 0, sizeof buf);
         ivc_bus_pack_command(i, &msg, buf);
-        ivc_e2e_protect(p->data_id, buf, p->len, ctr, p->index);
+        ivc_e2e_protect(p->profile, p->data_id, buf, p->len, seq);
         (void)n->send(n->send_ctx, p->id, buf, p->len);
     }
-    n->tx_counter[IVC_BUS_GROUP_COMMAND] = ivc_e2e_next_counter(ctr);
+    n->tx_seq[IVC_BUS_GROUP_COMMAND] = ivc_e2e_next_seq(IVC_BUS_COMMAND_PROFILE, seq);
 }
 
 static void send_status(ivc_node_t *n, uint64_t now_us)
 {
     uint8_t buf[IVC_BUS_MAX_LEN];
     unsigned i;
-    uint8_t ctr = n->tx_counter[IVC_BUS_GROUP_STATUS];
+    uint16_t seq = n->tx_seq[IVC_BUS_GROUP_STATUS];
     n->status.state = n->ctrl.state;
     n->status.fault_reason = n->ctrl.fault_reason;
     n->status.tick = n->last_sensors.tick;
@@ -35,60 +36,69 @@ static void send_status(ivc_node_t *n, uint64_t now_us)
         const ivc_bus_part_desc_t *p = &ivc_bus_parts[IVC_BUS_STATUS_FIRST_PART + i];
         memset(buf, 0, sizeof buf);
         ivc_bus_pack_status(i, &n->status, buf);
-        ivc_e2e_protect(p->data_id, buf, p->len, ctr, p->index);
+        ivc_e2e_protect(p->profile, p->data_id, buf, p->len, seq);
         (void)n->send(n->send_ctx, p->id, buf, p->len);
     }
-    n->tx_counter[IVC_BUS_GROUP_STATUS] = ivc_e2e_next_counter(ctr);
+    n->tx_seq[IVC_BUS_GROUP_STATUS] = ivc_e2e_next_seq(IVC_BUS_STATUS_PROFILE, seq);
     n->last_status_us = now_us;
     n->groups_since_status = 0;
     n->last_state = n->ctrl.state;
 }
 
-static void reset_receivers(ivc_node_t *n)
+/* Forget every accepted, not yet consumed part (they can never complete a later group). */
+static void drop_partial_groups(ivc_node_t *n)
 {
     unsigned i;
     for (i = 0; i < IVC_BUS_NPARTS; ++i) {
-        ivc_e2e_rx_reset(&n->rx[i]);
-        n->part_counter[i] = -1;
+        n->part_seq[i] = -1;
     }
 }
 
-void ivc_node_init(ivc_node_t *n, const ivc_node_config_t *cfg, ivc_node_send_fn send, void *ctx)
+int ivc_node_init(ivc_node_t *n, const ivc_node_config_t *cfg, ivc_node_send_fn send, void *ctx)
 {
     unsigned i;
+    int rc = 0;
     memset(n, 0, sizeof *n);
     n->cfg = *cfg;
     if (n->cfg.period_us == 0u) {
         n->cfg.period_us = 1000u;
+        rc = -1;
+    }
+    if (n->cfg.watchdog_ticks == 0u || n->cfg.watchdog_ticks > IVC_NODE_WATCHDOG_MAX_TICKS) {
+        n->cfg.watchdog_ticks = IVC_NODE_WATCHDOG_DEFAULT_TICKS; /* refused: never run without one */
+        rc = -1;
     }
     if (n->cfg.status_every == 0u) {
         n->cfg.status_every = 10u;
     }
-    if (n->cfg.max_delta == 0u || n->cfg.max_delta >= IVC_E2E_COUNTER_MOD) {
+    if (n->cfg.max_delta == 0u || n->cfg.max_delta > IVC_E2E_MAX_DELTA_LIMIT) {
         n->cfg.max_delta = 2u;
+        rc = -1;
     }
     n->send = send;
     n->send_ctx = ctx;
     ivc_ctrl_init(&n->ctrl);
     for (i = 0; i < IVC_BUS_NPARTS; ++i) {
-        ivc_e2e_rx_init(&n->rx[i], ivc_bus_parts[i].data_id, ivc_bus_parts[i].len, n->cfg.max_delta);
+        ivc_e2e_rx_init(&n->rx[i], ivc_bus_parts[i].data_id, ivc_bus_parts[i].len, ivc_bus_parts[i].profile,
+                        n->cfg.max_delta);
     }
-    reset_receivers(n);
+    drop_partial_groups(n);
     n->last_state = n->ctrl.state;
+    return rc;
 }
 
-/* All parts of a group accepted with the same counter as its last part? */
-static int group_complete(ivc_node_t *n, unsigned first, unsigned count, int16_t ctr)
+/* All parts of a group accepted (since the previous last part) with the sequence of its last part? */
+static int group_complete(ivc_node_t *n, unsigned first, unsigned count, int32_t seq)
 {
     unsigned i;
     int ok = 1;
     for (i = 0; i < count; ++i) {
-        if (n->part_counter[first + i] != ctr) {
+        if (n->part_seq[first + i] != seq) {
             ok = 0;
         }
     }
     for (i = 0; i < count; ++i) {
-        n->part_counter[first + i] = -1; /* consumed (or discarded) either way */
+        n->part_seq[first + i] = -1; /* consumed (or discarded) either way */
     }
     return ok;
 }
@@ -119,8 +129,9 @@ static void on_control(ivc_node_t *n, uint64_t now_us)
         break;
     case IVC_BUS_CMD_ENABLE:
         if (ivc_ctrl_enable(&n->ctrl) == 0) {
-            /* explicit recovery: resync E2E and re-arm the watchdog on the next valid group */
-            reset_receivers(n);
+            /* explicit recovery: re-arm the watchdog on the next valid group.  The E2E receivers
+             * are NOT reset: a reset would accept any counter next, i.e. a replayed frame. */
+            drop_partial_groups(n);
             n->armed = 0;
         }
         break;
@@ -128,6 +139,7 @@ static void on_control(ivc_node_t *n, uint64_t now_us)
         n->status.wd_trips = 0;
         n->status.rej_crc = n->status.rej_sequence = n->status.rej_repeated = 0;
         n->status.rej_dlc = n->status.rej_unknown_id = n->status.incomplete = 0;
+        n->status.rx_sync = 0;
         break;
     default:
         break;
@@ -160,8 +172,13 @@ ivc_e2e_status_t ivc_node_on_frame(ivc_node_t *n, uint32_t id, const uint8_t *da
     case IVC_E2E_OK_SOME_LOST:
         n->status.rx_ok = inc16(n->status.rx_ok);
         n->status.rx_some_lost = inc16(n->status.rx_some_lost);
-        n->status.rx_lost_frames = (uint16_t)(n->status.rx_lost_frames + lost);
+        n->status.rx_lost_frames = add16(n->status.rx_lost_frames, lost);
         break;
+    case IVC_E2E_INITIAL:
+    case IVC_E2E_SYNC:
+        /* valid frame, counter (re)synchronised, data not used */
+        n->status.rx_sync = inc16(n->status.rx_sync);
+        return st;
     case IVC_E2E_REPEATED:
         n->status.rej_repeated = inc16(n->status.rej_repeated);
         return st;
@@ -177,11 +194,11 @@ ivc_e2e_status_t ivc_node_on_frame(ivc_node_t *n, uint32_t id, const uint8_t *da
         return st;
     }
     /* accepted: unpack this part, act when the group is complete */
-    n->part_counter[idx] = (int16_t)(data[1] & 0x0Fu);
+    n->part_seq[idx] = (int32_t)ivc_e2e_seq(p->profile, data);
     if (p->group == IVC_BUS_GROUP_SENSOR) {
         ivc_bus_unpack_sensor(p->index, data, &n->sensors);
         if (p->is_last) {
-            if (group_complete(n, IVC_BUS_SENSOR_FIRST_PART, IVC_BUS_SENSOR_NPARTS, n->part_counter[idx])) {
+            if (group_complete(n, IVC_BUS_SENSOR_FIRST_PART, IVC_BUS_SENSOR_NPARTS, n->part_seq[idx])) {
                 on_sensor_group(n, now_us);
             } else {
                 n->status.incomplete = inc16(n->status.incomplete);
@@ -190,7 +207,7 @@ ivc_e2e_status_t ivc_node_on_frame(ivc_node_t *n, uint32_t id, const uint8_t *da
     } else {
         ivc_bus_unpack_control(p->index, data, &n->control);
         if (p->is_last) {
-            if (group_complete(n, IVC_BUS_CONTROL_FIRST_PART, IVC_BUS_CONTROL_NPARTS, n->part_counter[idx])) {
+            if (group_complete(n, IVC_BUS_CONTROL_FIRST_PART, IVC_BUS_CONTROL_NPARTS, n->part_seq[idx])) {
                 on_control(n, now_us);
             } else {
                 n->status.incomplete = inc16(n->status.incomplete);
@@ -207,8 +224,7 @@ static uint64_t watchdog_span_us(const ivc_node_t *n)
 
 void ivc_node_on_time(ivc_node_t *n, uint64_t now_us)
 {
-    if (n->armed && n->cfg.watchdog_ticks > 0u && n->ctrl.state != IVC_STATE_FAULT &&
-        now_us - n->last_valid_us >= watchdog_span_us(n)) {
+    if (n->armed && n->ctrl.state != IVC_STATE_FAULT && now_us - n->last_valid_us >= watchdog_span_us(n)) {
         ivc_command_t cmd;
         ivc_ctrl_fault(&n->ctrl, IVC_FAULT_WATCHDOG);
         n->status.wd_trips = inc16(n->status.wd_trips);
@@ -216,6 +232,7 @@ void ivc_node_on_time(ivc_node_t *n, uint64_t now_us)
         ivc_ctrl_step(&n->ctrl, &n->last_sensors, &cmd);
         send_group_command(n, &cmd, n->last_sensors.tick);
         send_status(n, now_us);
+        drop_partial_groups(n);
         n->armed = 0;
         return;
     }
@@ -228,7 +245,7 @@ void ivc_node_on_time(ivc_node_t *n, uint64_t now_us)
 uint32_t ivc_node_next_timeout_us(const ivc_node_t *n, uint64_t now_us)
 {
     uint64_t t = n->cfg.period_us;
-    if (n->armed && n->cfg.watchdog_ticks > 0u && n->ctrl.state != IVC_STATE_FAULT) {
+    if (n->armed && n->ctrl.state != IVC_STATE_FAULT) {
         uint64_t deadline = n->last_valid_us + watchdog_span_us(n);
         uint64_t left = deadline > now_us ? deadline - now_us : 0u;
         if (left < t) {

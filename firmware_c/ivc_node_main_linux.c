@@ -1,6 +1,6 @@
 /* Controller node executable for Linux/SocketCAN.
  *
- * usage: ivc_node [--iface NAME] [--fd|--classic] [--period-us N] [--watchdog-ticks N]
+ * usage: ivc_node [--iface NAME] [--fd|--classic] [--period-us N] [--watchdog-ticks N (1..200)]
  *                 [--status-every N] [--max-delta N] [--timeout-s S]
  * exit codes: 0 clean shutdown (SIGINT/SIGTERM or --timeout-s elapsed), 2 usage error,
  *             3 CAN interface error, 4 I/O error while running. */
@@ -75,7 +75,7 @@ int main(int argc, char **argv)
     int i, rc = 0;
 
     cfg.period_us = 1000u;
-    cfg.watchdog_ticks = 20u;
+    cfg.watchdog_ticks = IVC_NODE_WATCHDOG_DEFAULT_TICKS;
     cfg.status_every = 10u;
     for (i = 1; i < argc; ++i) {
         const char *a = argv[i];
@@ -101,11 +101,16 @@ int main(int argc, char **argv)
         } else if (strcmp(a, "--period-us") == 0) {
             bad = parse_u32(v, 10000000ul, &cfg.period_us) || cfg.period_us == 0u;
         } else if (strcmp(a, "--watchdog-ticks") == 0) {
-            bad = parse_u32(v, 1000000ul, &cfg.watchdog_ticks);
+            if (parse_u32(v, IVC_NODE_WATCHDOG_MAX_TICKS, &cfg.watchdog_ticks) != 0 || cfg.watchdog_ticks == 0u) {
+                fprintf(stderr, "ivc_node: bad value '%s' for --watchdog-ticks: must be a whole number of control "
+                                "periods in 1..%u (the watchdog cannot be disabled)\n", v,
+                        (unsigned)IVC_NODE_WATCHDOG_MAX_TICKS);
+                return EXIT_USAGE;
+            }
         } else if (strcmp(a, "--status-every") == 0) {
             bad = parse_u32(v, 1000000ul, &cfg.status_every) || cfg.status_every == 0u;
         } else if (strcmp(a, "--max-delta") == 0) {
-            bad = parse_u32(v, IVC_E2E_COUNTER_MOD - 1u, &max_delta) || max_delta == 0u;
+            bad = parse_u32(v, IVC_E2E_MAX_DELTA_LIMIT, &max_delta) || max_delta == 0u;
         } else if (strcmp(a, "--timeout-s") == 0) {
             bad = parse_u32(v, 86400ul, &timeout_s);
         } else {
@@ -138,7 +143,12 @@ int main(int argc, char **argv)
         fprintf(stderr, "ivc_node: %s\n", err);
         return EXIT_IFACE;
     }
-    ivc_node_init(&node, &cfg, send_cb, &hal);
+    if (ivc_node_init(&node, &cfg, send_cb, &hal) != 0) {
+        fprintf(stderr, "ivc_node: node configuration out of range (period %u us, watchdog %u ticks, max delta %u)\n",
+                (unsigned)cfg.period_us, (unsigned)cfg.watchdog_ticks, (unsigned)cfg.max_delta);
+        ivc_can_close(&hal);
+        return EXIT_USAGE;
+    }
     fprintf(stderr, "ivc_node: running on %s (%s, layout 0x%08X), period %u us, watchdog %u ticks\n", iface,
             fd_mode ? "CAN FD" : "classic CAN", (unsigned)IVC_BUS_LAYOUT_HASH, (unsigned)cfg.period_us,
             (unsigned)cfg.watchdog_ticks);

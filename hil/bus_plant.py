@@ -23,7 +23,7 @@ from typing import Callable, Mapping, Protocol, Sequence
 import can
 
 from .busload import check_bus_load
-from .e2e import E2EReceiver, E2EStatus, next_counter
+from .e2e import E2EReceiver, E2EStatus, next_seq, seq_of
 from .faults import FaultInjector, OutFrame
 from .protocol import (CONTROL_COMMANDS, FAULT_REASONS, NX, STATES, BusProtocol, pack_group, sensor_values, unpack_part)
 
@@ -89,7 +89,7 @@ class NodeLink:
             self.tx_counter[g.name] = 0
             if g.direction == "from_node":
                 for p in g.parts:
-                    self.rx[p.can_id] = E2EReceiver(p.data_id, p.length, self.max_delta)
+                    self.rx[p.can_id] = E2EReceiver(p.data_id, p.length, self.max_delta, p.profile)
         self.rx_class = {s.name: 0 for s in E2EStatus}
 
     def send_raw(self, can_id: int, data: bytes) -> None:
@@ -102,9 +102,20 @@ class NodeLink:
             self.log(msg)
 
     def pack(self, group: str, values: Mapping[str, float]) -> list[tuple[int, bytes]]:
-        frames = pack_group(self.proto.group(group), values, self.tx_counter[group])
-        self.tx_counter[group] = next_counter(self.tx_counter[group])
+        g = self.proto.group(group)
+        frames = pack_group(g, values, self.tx_counter[group])
+        self.tx_counter[group] = next_seq(g.profile, self.tx_counter[group])
         return frames
+
+    def sync_sensor_receivers(self) -> None:
+        """One sensor group (all zero, tick -1) for the node's E2E receivers to synchronise on.
+
+        A receiver never uses the data of its first frame (status INITIAL, see hil.e2e), so
+        without this the node would skip tick 0.  The node never hands this group to its
+        controller, and the next group (tick 0) is in sequence with it.
+        """
+        for cid, data in self.pack("sensor", {"tick": 0xFFFFFFFF}):
+            self.send_raw(cid, data)
 
     def send_control(self, command: str, arg: int = 0) -> None:
         if command not in CONTROL_COMMANDS:
@@ -123,6 +134,7 @@ class NodeLink:
         A fixed sleep after starting the node is a race (a lost first tick skews every count).
         """
         deadline = time.monotonic() + timeout
+        self.sync_sensor_receivers()
         while time.monotonic() < deadline:
             self.request_status()
             got = self.recv(min(0.05, max(0.0, deadline - time.monotonic())))
@@ -148,10 +160,12 @@ class NodeLink:
                 continue
             st, _ = rx.check(bytes(msg.data))
             self.rx_class[st.name] += 1
-            if not st.accepted:
+            # the plant side is a test harness, not a safety receiver: it uses the first frame
+            # of a receiver too (INITIAL), so the node's first reply is not lost
+            if not (st.accepted or st == E2EStatus.INITIAL):
                 continue
             acc = self._parts.setdefault(part.group, {})
-            acc[part.index] = (msg.data[1] & 0x0F, unpack_part(part, bytes(msg.data)))
+            acc[part.index] = (seq_of(part.profile, bytes(msg.data)), unpack_part(part, bytes(msg.data)))
             if part.is_last:
                 group = self.proto.group(part.group)
                 ctrs = {acc.get(i, (None, None))[0] for i in range(len(group.parts))}
@@ -215,8 +229,10 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
         st = STATES.get(int(vals.get("state", -1)), "?")
         if st != last_state:
             state_changes.append((k, st))
-            if st == "FAULT" and "after_last_sensor_s" not in fault_wall and t_last_sensor is not None:
-                fault_wall.update(tick=k, after_last_sensor_s=vals["rx_time"] - t_last_sensor)
+            if st == "FAULT" and "tick" not in fault_wall:
+                fault_wall.update(tick=k, reason=FAULT_REASONS.get(int(vals.get("fault_reason", -1)), "?"))
+                if t_last_sensor is not None:
+                    fault_wall["after_last_sensor_s"] = vals["rx_time"] - t_last_sensor
             last_state = st
         if grp == "status":
             statuses.append({"tick": k, **{kk: vv for kk, vv in vals.items() if kk != "rx_time"}})

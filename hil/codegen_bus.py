@@ -21,7 +21,7 @@ _C_TYPES = {8: "uint8_t", 16: "uint16_t", 32: "uint32_t"}
 
 def layout_hash(proto: BusProtocol) -> str:
     """Short fingerprint of the layout, so a node and a harness built from different descriptions can be told apart."""
-    desc = repr([(p.can_id, p.data_id, p.length, [(s.offset, s.signal.name, s.signal.bits, s.signal.shift)
+    desc = repr([(p.can_id, p.data_id, p.length, p.profile, [(s.offset, s.signal.name, s.signal.bits, s.signal.shift)
                                                  for s in p.signals]) for p in proto.parts])
     return hashlib.sha256(desc.encode()).hexdigest()[:8].upper()
 
@@ -40,11 +40,11 @@ def template_context(proto: BusProtocol) -> dict:
                                  c_field=s.c_field, c_type=_C_TYPES.get(s.bits, "uint32_t"),
                                  to_bus_shift=s.shift - ctrl, to_ctrl_shift=ctrl - s.shift,
                                  raw_min=s.raw_min, raw_max=s.raw_max, mask=f"{(1 << s.bits) - 1:X}"))
-            pd = dict(NAME=p.name.upper(), GROUP=g.name.upper(), can_id=p.can_id, data_id=p.data_id,
+            pd = dict(NAME=p.name.upper(), GROUP=g.name.upper(), can_id=p.can_id, data_id=p.data_id, profile=p.profile,
                       length=p.length, index=p.index, is_last=p.is_last, signals=sigs)
             gparts.append(pd)
             parts.append(pd)
-        groups.append(dict(name=g.name, NAME=g.name.upper(), c_type=g.c_type, parts=gparts,
+        groups.append(dict(name=g.name, NAME=g.name.upper(), c_type=g.c_type, parts=gparts, profile=g.profile,
                            nparts=len(gparts), first_part=first))
         first += len(gparts)
     return dict(banner=BANNER, fd=proto.fd, max_len=max(p.length for p in proto.parts), groups=groups,

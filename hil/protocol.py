@@ -10,12 +10,15 @@ Layout rules (identical for classic CAN and CAN FD, only the payload budget diff
 
 * A logical *message group* (sensor, command, control, status) is split into one or
   more *parts*; each part is one CAN frame with its own 11-bit id and E2E data id.
-* Byte 0 of every part is the E2E CRC, byte 1 bits 0..3 the alive counter (0..14),
-  bits 4..7 the part index.  Payload signals follow from byte 2, byte aligned,
-  little endian, greedily filled in declaration order.  All parts of one group
-  sent for the same tick carry the same alive counter, which is how a receiver
-  knows the parts belong together (a group is complete when its last part
-  arrives and every part accepted since carries that counter).
+* Every part starts with an E2E header (:mod:`hil.e2e`): on CAN FD AUTOSAR Profile 5
+  (CRC-16 in bytes 0..1, 8-bit counter in byte 2; 3 bytes), on classic CAN Profile 1
+  (CRC-8 in byte 0, 4-bit counter and a 4-bit sequence extension in byte 1; 2 bytes).  Payload signals follow the header, byte
+  aligned, little endian, greedily filled in declaration order.
+* All parts of one group sent for the same tick carry the same group sequence number
+  (Profile 5: the counter; Profile 1: counter + 15 * extension, period 240), which is how a
+  receiver knows the parts belong together and rejects a stale part of an earlier tick
+  (a group is complete when its last part arrives and every part accepted since carries
+  that sequence number).
 * Fixed-point signals carry two power-of-two scales: ``shift`` (bus: value =
   raw_bus * 2**-shift) and ``ctrl_shift`` (the controller's raw int format).
   The generated C converts between them with a shift and saturation, so the
@@ -39,7 +42,6 @@ NX = 8
 COORD_NAMES: tuple[str, ...] = ("phi1", "phi2", "d11", "d12", "d13", "d21", "d22", "d23")
 
 FD_LENGTHS: tuple[int, ...] = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
-HEADER_BYTES = 2  # CRC + (counter | part index << 4)
 
 # Control commands (control group, signal "cmd").
 CMD_NONE, CMD_START, CMD_STOP, CMD_ENABLE, CMD_FAULT_RESET = 0, 1, 2, 3, 4
@@ -52,7 +54,7 @@ FAULT_REASONS: dict[int, str] = {0: "NONE", 1: "WATCHDOG", 2: "BAD_INPUT", 3: "C
 # Status counters reported by the node (status group), in this order.
 STATUS_COUNTERS: tuple[str, ...] = (
     "rx_ok", "rx_some_lost", "rx_lost_frames", "rej_crc", "rej_sequence", "rej_repeated",
-    "rej_dlc", "rej_unknown_id", "wd_trips", "incomplete",
+    "rej_dlc", "rej_unknown_id", "wd_trips", "incomplete", "rx_sync",
 )
 
 
@@ -99,6 +101,7 @@ class Part:
     length: int              # frame length in bytes (a valid DLC length)
     signals: tuple[PlacedSignal, ...]
     is_last: bool
+    profile: int = e2e.P01   # AUTOSAR E2E profile of the header (hil.e2e.P01 / P05)
 
 
 @dataclass(frozen=True)
@@ -107,6 +110,10 @@ class Group:
     direction: str           # "to_node" or "from_node"
     c_type: str              # C struct the signals live in
     parts: tuple[Part, ...]
+
+    @property
+    def profile(self) -> int:
+        return self.parts[0].profile
 
     @property
     def signals(self) -> list[Signal]:
@@ -157,10 +164,7 @@ def valid_length(n: int, fd: bool) -> int:
     raise ValueError(f"{n} bytes do not fit a CAN FD frame (max 64)")
 
 
-def _split(group: str, direction: str, c_type: str, signals: Sequence[Signal], base_id: int,
-           data_id_base: int, fd: bool) -> Group:
-    """Greedy split of signals into parts of at most the bus's payload budget."""
-    budget = (64 if fd else 8) - HEADER_BYTES
+def _chunks(group: str, signals: Sequence[Signal], budget: int) -> list[list[Signal]]:
     chunks: list[list[Signal]] = [[]]
     used = 0
     for s in signals:
@@ -173,16 +177,29 @@ def _split(group: str, direction: str, c_type: str, signals: Sequence[Signal], b
         used += s.nbytes
     if len(chunks) > 16:
         raise ValueError(f"group {group} needs {len(chunks)} frames; the part index has 4 bits")
+    return chunks
+
+
+def _split(group: str, direction: str, c_type: str, signals: Sequence[Signal], base_id: int,
+           data_id_base: int, fd: bool) -> Group:
+    """Greedy split of signals into parts of at most the bus's payload budget.
+
+    E2E profile: 5 (CRC-16) on CAN FD, 1 (CRC-8) on classic CAN (see hil/e2e.py for why).
+    """
+    frame = 64 if fd else 8
+    profile = e2e.P05 if fd else e2e.P01
+    chunks = _chunks(group, signals, frame - e2e.header_bytes(profile))
     parts = []
     for i, chunk in enumerate(chunks):
-        off = HEADER_BYTES
+        off = e2e.header_bytes(profile)
         placed = []
         for s in chunk:
             placed.append(PlacedSignal(s, off))
             off += s.nbytes
         name = group if len(chunks) == 1 else f"{group}_p{i}"
         parts.append(Part(name=name, group=group, index=i, can_id=base_id + i, data_id=data_id_base + i,
-                          length=valid_length(off, fd), signals=tuple(placed), is_last=i == len(chunks) - 1))
+                          length=valid_length(off, fd), signals=tuple(placed), is_last=i == len(chunks) - 1,
+                          profile=profile))
     return Group(group, direction, c_type, tuple(parts))
 
 
@@ -242,21 +259,20 @@ def from_raw(sig: Signal, raw: int) -> float:
     return raw / (1 << sig.shift) if sig.shift >= 0 else raw * float(1 << -sig.shift)
 
 
-def pack_part(part: Part, values: Mapping[str, float | int], counter: int) -> bytes:
-    """Pack one frame (physical values by signal name; missing signals are 0)."""
+def pack_part(part: Part, values: Mapping[str, float | int], seq: int) -> bytes:
+    """Pack one frame for group sequence number `seq` (physical values by signal name; missing signals are 0)."""
     buf = bytearray(part.length)
     for ps in part.signals:
         raw = to_raw(ps.signal, values.get(ps.signal.name, 0))
         buf[ps.offset:ps.offset + ps.signal.nbytes] = (raw & ((1 << ps.signal.bits) - 1)).to_bytes(
             ps.signal.nbytes, "little")
-    buf[1] = (counter & 0x0F) | ((part.index & 0x0F) << 4)
-    buf[0] = e2e.crc8_p01(part.data_id, bytes(buf[1:]))
+    e2e.protect(part.profile, part.data_id, buf, seq)
     return bytes(buf)
 
 
-def pack_group(group: Group, values: Mapping[str, float | int], counter: int) -> list[tuple[int, bytes]]:
-    """All frames of one group for one tick, as (can_id, data)."""
-    return [(p.can_id, pack_part(p, values, counter)) for p in group.parts]
+def pack_group(group: Group, values: Mapping[str, float | int], seq: int) -> list[tuple[int, bytes]]:
+    """All frames of one group for one tick (group sequence number `seq`), as (can_id, data)."""
+    return [(p.can_id, pack_part(p, values, seq)) for p in group.parts]
 
 
 def unpack_part(part: Part, data: bytes) -> dict[str, float]:

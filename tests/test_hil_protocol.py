@@ -24,11 +24,14 @@ def test_dbc_decodes_python_packed_frames(fd, tmp_path):
     q = [rng.uniform(-3, 3) for _ in range(8)]
     qd = [rng.uniform(-50, 50) for _ in range(8)]
     vals = protocol.sensor_values(q, qd, 123456)
-    for cid, data in protocol.pack_group(proto.group("sensor"), vals, counter=7):
+    for cid, data in protocol.pack_group(proto.group("sensor"), vals, seq=37):
         part = proto.part_by_id(cid)
         dec = db.decode_message(cid, data)
         mine = protocol.unpack_part(part, data)
-        assert dec["Counter"] == 7 and dec["Part"] == part.index
+        if part.profile == e2e.P01:
+            assert dec["Counter"] == 37 % 15 and dec["Counter"] + 15 * dec["SeqHi"] == 37
+        else:
+            assert dec["Counter"] == 37 and dec["CRC"] == data[0] | data[1] << 8
         for name, v in mine.items():
             assert dec[name] == pytest.approx(v, abs=0, rel=0), name  # powers of two: exact
             assert v == pytest.approx(vals[name], abs=2.0 ** -part.signals[0].signal.shift if name != "tick" else 0)
@@ -42,10 +45,20 @@ def test_classic_int32_and_fd_layouts():
         protocol.build_protocol(fd=False, sensor_bits=32)
 
 
-def test_crc_profile1_conventions():
+def test_crc_profile1_and_profile5_conventions():
     # init 0x00, no final xor: CRC of the data id bytes alone equals the raw J1850 register
     assert e2e.crc8_j1850(b"123456789") == 0x37  # CRC-8/0x1D, init 0, xorout 0 check value
     assert e2e.crc8_p01(0x1234, b"") == e2e.crc8_j1850(bytes([0x34, 0x12]))
+    assert e2e.crc16_ccitt_false(b"123456789") == 0x29B1  # CRC-16/CCITT-FALSE check value
+
+
+def test_profile_per_bus():
+    # CAN FD frames (up to 64 bytes) carry Profile 5 CRC-16; classic 8-byte frames Profile 1
+    for fd, bits in ((True, 24), (True, 32), (False, 24)):
+        proto = protocol.build_protocol(fd=fd, sensor_bits=bits)
+        for g in proto.groups:
+            assert {p.profile for p in g.parts} == {g.profile} == {e2e.P05 if fd else e2e.P01}
+            assert all(p.length <= e2e.P01_MAX_LEN for p in g.parts if p.profile == e2e.P01)
 
 
 def test_busload_figures_and_refusal():
@@ -82,13 +95,16 @@ CDEF = """
 typedef struct { int32_t q[8]; int32_t qd[8]; uint32_t tick; } ivc_sensors_t;
 typedef struct { int32_t u[2]; uint8_t state; uint8_t fault_reason; uint32_t flags; } ivc_command_t;
 typedef struct { ivc_command_t cmd; uint32_t tick; } ivc_bus_command_msg_t;
-typedef struct { uint16_t data_id; uint8_t length; uint8_t max_delta; int16_t last; } ivc_e2e_rx_t;
-void ivc_e2e_rx_init(ivc_e2e_rx_t *rx, uint16_t data_id, uint8_t length, uint8_t max_delta);
+typedef struct { uint16_t data_id; uint8_t length; uint8_t profile; uint8_t max_delta; uint8_t sync_init;
+                 uint8_t sync; int16_t last; } ivc_e2e_rx_t;
+void ivc_e2e_rx_init(ivc_e2e_rx_t *rx, uint16_t data_id, uint8_t length, uint8_t profile, uint8_t max_delta);
 int ivc_e2e_check(ivc_e2e_rx_t *rx, const uint8_t *data, size_t len, uint8_t *lost);
 uint8_t ivc_crc8_p01(uint16_t data_id, const uint8_t *data_after_crc, size_t n);
+uint16_t ivc_crc16_p05(uint16_t data_id, const uint8_t *data_after_crc, size_t n);
 void ivc_bus_unpack_sensor(unsigned part, const uint8_t *data, ivc_sensors_t *dst);
 void ivc_bus_pack_command(unsigned part, const ivc_bus_command_msg_t *src, uint8_t *data);
-void ivc_e2e_protect(uint16_t data_id, uint8_t *data, size_t len, uint8_t counter, uint8_t part_index);
+void ivc_e2e_protect(uint8_t profile, uint16_t data_id, uint8_t *data, size_t len, uint16_t seq);
+uint16_t ivc_e2e_seq(uint8_t profile, const uint8_t *data);
 """
 
 
@@ -112,32 +128,45 @@ def clib(request, tmp_path_factory):
     return mod.ffi, mod.lib, proto
 
 
-def test_c_and_python_e2e_classify_identically(clib):
+@pytest.mark.parametrize("profile,length", [(e2e.P01, 8), (e2e.P01, 4), (e2e.P05, 64), (e2e.P05, 16)])
+def test_c_and_python_e2e_classify_identically(clib, profile, length):
+    """Random sequences (in order, repeats, jumps, bad CRC, bad length, no data): same status, lost
+    count and state in C and Python."""
     ffi, lib, _ = clib
-    rng = random.Random(42)
+    rng = random.Random(42 + profile + length)
+    mod = e2e.SEQ_MOD[profile]
+    seen = set()
     for max_delta in (1, 2, 4):
         for trial in range(20):
-            length = 16
-            py = e2e.E2EReceiver(0x1100, length, max_delta)
+            py = e2e.E2EReceiver(0x1100, length, max_delta, profile)
             c = ffi.new("ivc_e2e_rx_t *")
-            lib.ivc_e2e_rx_init(c, 0x1100, length, max_delta)
-            ctr = 0
+            lib.ivc_e2e_rx_init(c, 0x1100, length, profile, max_delta)
+            seq = rng.randrange(mod)
             for _ in range(200):
                 r = rng.random()
-                ctr = (ctr + (1 if r < 0.6 else rng.randrange(0, 15))) % 15
+                seq = (seq + (1 if r < 0.6 else rng.randrange(0, mod))) % mod
                 data = bytearray(rng.randbytes(length))
-                data[1] = ctr | (rng.randrange(16) << 4 if rng.random() < 0.05 else 0)
-                data[0] = e2e.crc8_p01(0x1100, bytes(data[1:]))
+                e2e.protect(profile, 0x1100, data, seq)
+                if profile == e2e.P01 and rng.random() < 0.03:   # invalid counter 0xF, valid CRC
+                    data[1] |= 0x0F
+                    data[0] = e2e.crc8_p01(0x1100, bytes(data[1:]))
                 if rng.random() < 0.1:
                     data[rng.randrange(length)] ^= 1 << rng.randrange(8)
                 if rng.random() < 0.05:
                     data = data[:-1]
                 lost = ffi.new("uint8_t *")
-                cs = lib.ivc_e2e_check(c, bytes(data), len(data), lost)
-                ps, plost = py.check(bytes(data))
-                assert (cs, lost[0]) == (int(ps), plost)
-                assert c.last == py.last
-            assert lib.ivc_crc8_p01(0x1234, b"abc", 3) == e2e.crc8_p01(0x1234, b"abc")
+                if rng.random() < 0.02:
+                    cs, ps = lib.ivc_e2e_check(c, ffi.NULL, 0, lost), py.check(None)
+                else:
+                    cs, ps = lib.ivc_e2e_check(c, bytes(data), len(data), lost), py.check(bytes(data))
+                assert (cs, lost[0]) == (int(ps[0]), ps[1])
+                assert (c.last, c.sync) == (py.last, py.sync)
+                seen.add(ps[0])
+    assert lib.ivc_crc8_p01(0x1234, b"abc", 3) == e2e.crc8_p01(0x1234, b"abc")
+    assert lib.ivc_crc16_p05(0x1234, b"abc", 3) == e2e.crc16_p05(0x1234, b"abc")
+    assert seen >= {e2e.E2EStatus.OK, e2e.E2EStatus.OK_SOME_LOST, e2e.E2EStatus.REPEATED, e2e.E2EStatus.SYNC,
+                    e2e.E2EStatus.WRONG_SEQUENCE, e2e.E2EStatus.WRONG_CRC, e2e.E2EStatus.MALFORMED_DLC,
+                    e2e.E2EStatus.INITIAL, e2e.E2EStatus.NO_NEW_DATA}
 
 
 def test_c_unpacks_python_sensor_frames_into_controller_raw(clib):
@@ -166,9 +195,9 @@ def test_c_command_pack_decodes_with_cantools(clib, tmp_path):
     for p in proto.group("command").parts:
         buf = ffi.new(f"uint8_t[{p.length}]")
         lib.ivc_bus_pack_command(p.index, m, buf)
-        lib.ivc_e2e_protect(p.data_id, buf, p.length, 9, p.index)
+        lib.ivc_e2e_protect(p.profile, p.data_id, buf, p.length, 9)
         data = bytes(ffi.buffer(buf))
-        rx = e2e.E2EReceiver(p.data_id, p.length)
-        assert rx.check(data)[0] == e2e.E2EStatus.OK
+        rx = e2e.E2EReceiver(p.data_id, p.length, profile=p.profile)
+        assert rx.check(data)[0] == e2e.E2EStatus.INITIAL and e2e.seq_of(p.profile, data) == 9
         got.update(db.decode_message(p.can_id, data))
     assert got["u0"] == -1.75 and got["u1"] == 3.5 and got["tick"] == 4242 and got["state"] == 1

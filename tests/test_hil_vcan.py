@@ -51,7 +51,9 @@ def _no_fault(res):
 def test_nominal_lockstep(hil, name):
     r = hil[name]
     assert r["missing_replies"] == 0 and r["stale_replies"] == 0
-    assert r["rx_class"]["OK"] == r["frames_received"]
+    # each of the harness's receivers starts with one INITIAL frame (E2E: counter adopted)
+    assert r["rx_class"]["OK"] + r["rx_class"]["INITIAL"] == r["frames_received"]
+    assert r["rx_class"]["INITIAL"] <= len(protocol.build_protocol(fd=name == "nominal").parts)
     st = _status(r)
     for k in ("rx_some_lost", "rej_crc", "rej_sequence", "rej_repeated", "rej_dlc", "rej_unknown_id", "wd_trips"):
         assert st[k] == 0, k
