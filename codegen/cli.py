@@ -91,9 +91,13 @@ def cmd_hil(args) -> int:
                   say=_progress(args.quiet))
     cl = res["closed_loop"] or {}
     fr = res["frames"]
+
+    def m(key: str) -> str:
+        v = cl.get(key)
+        return "n/a" if v is None else f"{v:.3g} m"
     print(f"HIL {res['mode']} via {res['vcan']}: frames sent {fr['sent']}, received {fr['received']}, "
-          f"classes {fr['rx_class']}; path error {cl.get('max_path_error_m', float('nan')):.3g} m, "
-          f"peak residual deflection {cl.get('peak_beam_deflection_m', float('nan')):.3g} m "
+          f"classes {fr['rx_class']}; path error {m('max_path_error_m')}, "
+          f"peak residual deflection {m('peak_beam_deflection_m')} "
           f"(design {res['closed_loop_reference']['design_peak_beam_deflection_m']:.3g} m); "
           f"results in {args.design_dir}/hil/")
     if res["mode"] == "realtime":

@@ -27,7 +27,7 @@ from .ctrl_header import read_interface
 from .dbc import write_dbc
 from .faults import parse_spec
 from .logs import check_log
-from .protocol import build_protocol
+from .protocol import FAULT_REASONS, build_protocol
 from .vcan import run_in_vcan
 
 START_TICK = 10          # IDLE ticks (holding the start) before the start command
@@ -37,6 +37,54 @@ NOMINAL_BITRATE, DATA_BITRATE = 1e6, 5e6
 
 class HilError(RuntimeError):
     pass
+
+
+def expected_fault(fault: str | None, rate_hz: float, watchdog_ticks: int = WATCHDOG_TICKS) -> dict | None:
+    """The fault a scenario is meant to cause: a sensor silence of at least the watchdog span trips
+    the watchdog (reason WATCHDOG), no earlier than the silence starts.  Anything else: none."""
+    if not fault:
+        return None
+    for t0, t1 in parse_spec(fault).silences:
+        if (t1 - t0) * rate_hz >= watchdog_ticks:
+            return {"reason": "WATCHDOG", "not_before_tick": int(math.floor(t0 * rate_hz))}
+    return None
+
+
+def outcome_error(result: dict, fault: str | None, rate_hz: float, watchdog_ticks: int = WATCHDOG_TICKS) -> str | None:
+    """Why a finished HIL run failed (None: it did what the scenario asks).
+
+    Fails when the controller faulted and the scenario did not expect that fault (reason and
+    not before the silence that causes it), when an expected fault did not happen, when the move
+    never started, or when the controller faulted before finishing the move (HOLD) unexpectedly.
+    """
+    changes = [(int(k), s) for k, s in (result.get("state_changes") or [])]
+    ff = result.get("first_fault") or {}
+    fault_at = next((k for k, s in changes if s == "FAULT"), None)
+    reason = ff.get("reason") or FAULT_REASONS.get(int((result.get("node_status") or {}).get("fault_reason", -1)), "?")
+    if fault_at is not None and ff.get("tick") is not None:
+        fault_at = int(ff["tick"])
+    hold_at = next((k for k, s in changes if s == "HOLD"), None)
+    move_at = next((k for k, s in changes if s == "MOVE"), None)
+    want = expected_fault(fault, rate_hz, watchdog_ticks)
+    spec = f" (fault spec {fault!r})" if fault else ""
+    if fault_at is not None:
+        where = ("before finishing the move" if hold_at is None or fault_at < hold_at
+                 else f"after the move finished (HOLD at tick {hold_at})")
+        if want is None or reason != want["reason"] or fault_at < want["not_before_tick"]:
+            exp = (f"; the scenario expected {want['reason']} not before tick {want['not_before_tick']}"
+                   if want else "; the scenario expected no fault")
+            return f"controller FAULT ({reason}) at tick {fault_at}, {where}{spec}{exp}"
+        return None
+    if want is not None:
+        return (f"the scenario expected a {want['reason']} fault not before tick {want['not_before_tick']}{spec}, "
+                f"but the controller never faulted")
+    if move_at is None:
+        return f"the controller never entered MOVE{spec} (states {changes})"
+    return None
+
+
+def _finite_or_none(d: dict) -> dict:
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
 def _design_float_run(spec, design: dict, n_ticks: int, k0: int) -> dict:
@@ -123,7 +171,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             m = run_metrics(model, spec.params, lengths, spec.path, spec.reference, spec.q_end, plant["x"],
                             float(plant["dt"]), k0, spec.hold_s)
             series = m.pop("_series")
-            result["closed_loop"] = m
+            result["closed_loop"] = _finite_or_none(m)   # a metric the run cannot give is None, never NaN
         else:
             series = None
             result["closed_loop"] = None
@@ -131,11 +179,13 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             "design_peak_beam_deflection_m": spec.design_peak_beam_deflection_m,
             "cffi_peak_beam_deflection_m": _verify_peak(d),
         }
-        if result["closed_loop"] and math.isfinite(result["closed_loop"]["peak_beam_deflection_m"]):
+        if result["closed_loop"] and result["closed_loop"]["peak_beam_deflection_m"] is not None:
             result["closed_loop"]["db_vs_design"] = 20 * math.log10(
                 result["closed_loop"]["peak_beam_deflection_m"] / max(spec.design_peak_beam_deflection_m, 1e-300))
         logs = sess["log_files"]
         result["log_check"] = check_log(logs[0], dbc_path)
+        result["expected_fault"] = expected_fault(fault, rate)
+        result["error"] = outcome_error(result, fault, rate)
         say("writing results")
         with atomic_directory(d / "hil") as out:
             for p in logs:
@@ -146,6 +196,8 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
                 _plot(out / "hil.png", series, _design_float_run(spec, design, n_ticks, k0), model, lengths, spec, k0, rate)
         # the DBC also sits next to the generated C
         shutil.copy(dbc_path, d / "c" / "bus.dbc")
+    if result["error"]:
+        raise HilError(f"HIL run failed: {result['error']}; results in {d / 'hil'}")
     return result
 
 
