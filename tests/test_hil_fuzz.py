@@ -1,0 +1,54 @@
+"""Short libFuzzer run (<= 60 s) of the node harness linked with a generated q31 controller.
+
+`make fuzz` runs the same harness for long.  INVCTL_TEST_DESIGN_DIR may name an existing
+design directory with DESIGN_DIR/c generated (saves the design run when iterating locally).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from codegen.cli import main
+from hil import fuzz
+
+SHORT_S = 40
+
+
+@pytest.fixture(scope="module")
+def design_dir(tmp_path_factory, request):
+    given = os.environ.get("INVCTL_TEST_DESIGN_DIR")
+    if given:
+        return Path(given)
+    from codegen.report import write_design
+    d = tmp_path_factory.mktemp("fuzz_design") / "design"
+    write_design(request.getfixturevalue("design_result"), d)
+    assert main(["generate", str(d), "--quiet"]) == 0
+    return d
+
+
+@pytest.fixture(scope="module")
+def clang():
+    try:
+        return fuzz.find_clang()
+    except fuzz.FuzzBuildError as e:
+        pytest.fail(str(e))
+
+
+def test_short_fuzz_run_finds_nothing(design_dir, clang, tmp_path):
+    fb = fuzz.build_fuzzer(design_dir, tmp_path / "build", cc=clang)
+    res = fuzz.run_fuzzer(fb, SHORT_S, tmp_path / "run", seed=1)
+    print(f"\nfuzz {SHORT_S} s: {res['stats']}")
+    assert res["rc"] == 0 and res["findings"] == [], res["log_tail"]
+    assert int(res["stats"]["number_of_executed_units"]) > 500
+
+
+def test_harness_catches_a_planted_violation(design_dir, clang, tmp_path):
+    """The invariants are live: with the allowed torque range made empty the fuzzer must report the
+    first command outside FAULT (a harness that checks nothing would pass the run above)."""
+    fb = fuzz.build_fuzzer(design_dir, tmp_path / "build", cc=clang,
+                           extra_cflags=("-DIVC_FUZZ_U_MIN=1", "-DIVC_FUZZ_U_MAX=0"))
+    res = fuzz.run_fuzzer(fb, 15, tmp_path / "run", seed=1)
+    assert res["rc"] != 0 and res["findings"], res["log_tail"]
+    assert any("outside the controller's output range" in v for v in res["violations"]), res["violations"]
