@@ -6,6 +6,7 @@ A HIL run that cannot run fails (it is never skipped).
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -13,10 +14,17 @@ from codegen.cli import main
 
 
 @pytest.fixture(scope="module")
-def design_dir(tmp_path_factory, design_result):
-    from codegen.report import write_design
+def design_dir(tmp_path_factory, request):
+    # INVCTL_TEST_DESIGN_DIR: an existing design directory to copy (saves the design run locally)
+    import os
+    import shutil
     d = tmp_path_factory.mktemp("hil_design") / "design"
-    write_design(design_result, d)
+    given = os.environ.get("INVCTL_TEST_DESIGN_DIR")
+    if given:
+        shutil.copytree(given, d, ignore=shutil.ignore_patterns("hil", "c"))
+    else:
+        from codegen.report import write_design
+        write_design(request.getfixturevalue("design_result"), d)
     assert main(["generate", str(d), "--quiet"]) == 0
     return d
 
@@ -31,7 +39,9 @@ def test_nominal_lockstep(nominal, design_dir):
     r = nominal
     fr = r["frames"]
     assert fr["missing_replies"] == 0 and fr["stale_replies"] == 0
-    assert fr["rx_class"]["OK"] == fr["received"] > 0
+    # each harness receiver starts with one INITIAL frame (E2E: counter adopted, see hil/e2e.py)
+    assert fr["rx_class"]["OK"] + fr["rx_class"]["INITIAL"] == fr["received"] > 0
+    assert fr["rx_class"]["INITIAL"] <= 4
     st = r["node_status"]
     for k in ("rej_crc", "rej_sequence", "rej_repeated", "rej_dlc", "rej_unknown_id", "rx_some_lost", "wd_trips"):
         assert st[k] == 0, k
@@ -56,6 +66,22 @@ def test_silence_gives_watchdog_fault_with_safe_torque(design_dir, tmp_path):
     assert r["node_status"]["wd_trips"] == 1 and r["node_status"]["fault_reason"] == 1   # WATCHDOG
     assert r["state_changes"][-1][1] == "FAULT"   # recovery only through an explicit enable
     assert r["node_exit"]["rc"] == 0
+
+
+def test_unexpected_fault_fails_loudly(design_dir, capsys):
+    """Audit: `invctl hil --fault drop:0.02` faulted and still exited 0 printing "path error nan m".
+
+    The generated controller faults (reason WATCHDOG) on a sensor tick that does not advance by
+    one, so a lost sensor group during the move is a fault; the run must say so and fail."""
+    rc = main(["hil", str(design_dir), "--fault", "drop:0.02", "--quiet"])
+    captured = capsys.readouterr()
+    r = json.loads((design_dir / "hil" / "hil.json").read_text())
+    assert r["first_fault"] is not None, "no fault with 2 % of the sensor frames dropped"
+    assert rc != 0
+    assert f"controller FAULT ({r['first_fault']['reason']}) at tick {r['first_fault']['tick']}" in captured.err
+    assert "nan" not in captured.out.lower()
+    assert r["error"] and all(v is None or math.isfinite(v) for v in (r["closed_loop"] or {}).values()
+                              if isinstance(v, float))
 
 
 def test_bad_inputs_give_clear_errors(design_dir, tmp_path, capsys):
