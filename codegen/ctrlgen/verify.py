@@ -53,9 +53,16 @@ class CController:
         lib.ivc_ctrl_init(self.c)
         self.tick = 0
 
+    #: outputs of the law per sample in ivc_hook_law_batch (u0, u1)
+    N_OUT = 2
+
     def step(self, q_raw, qd_raw, tick: int | None = None):
         self.s.q = [int(v) for v in q_raw]
         self.s.qd = [int(v) for v in qd_raw]
+        return self._step(tick)
+
+    def _step(self, tick: int | None):
+        """One ivc_ctrl_step on the sensors already in ``self.s``."""
         self.s.tick = self.tick if tick is None else tick
         self.tick += 1
         self.lib.ivc_ctrl_step(self.c, self.s, self.o)
@@ -64,7 +71,7 @@ class CController:
     def law_batch(self, x: np.ndarray):
         x = np.ascontiguousarray(x, dtype=np.int32)
         n = len(x)
-        u = np.zeros((n, 2), np.int32)
+        u = np.zeros((n, self.N_OUT), np.int32)
         fl = np.zeros(n, np.uint32)
         ffi = self.ffi
         self.lib.ivc_hook_law_batch(ffi.cast("int32_t *", ffi.from_buffer(x)), ffi.cast("int32_t *", ffi.from_buffer(u)),

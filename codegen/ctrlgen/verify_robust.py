@@ -38,27 +38,16 @@ FAULT = 3
 class RobustCController(CController):
     """The generated robust C through cffi: sensors are two encoder counts."""
 
+    #: law_batch: (n, 9) inputs -> (n, 4) outputs u0, u1, z0_next, z1_next
+    N_OUT = 4
+
     def step(self, enc, tick: int | None = None):
         self.s.enc = [int(v) for v in enc]
-        self.s.tick = self.tick if tick is None else tick
-        self.tick += 1
-        self.lib.ivc_ctrl_step(self.c, self.s, self.o)
-        return (int(self.o.u[0]), int(self.o.u[1])), int(self.o.state), int(self.o.fault_reason), int(self.o.flags)
+        return self._step(tick)
 
     @property
     def z(self) -> tuple[int, int]:
         return int(self.c.z[0]), int(self.c.z[1])
-
-    def law_batch(self, x: np.ndarray):
-        """(n, 9) inputs -> (n, 4) outputs u0, u1, z0_next, z1_next and the flags."""
-        x = np.ascontiguousarray(x, dtype=np.int32)
-        n = len(x)
-        u = np.zeros((n, 4), np.int32)
-        fl = np.zeros(n, np.uint32)
-        ffi = self.ffi
-        self.lib.ivc_hook_law_batch(ffi.cast("int32_t *", ffi.from_buffer(x)), ffi.cast("int32_t *", ffi.from_buffer(u)),
-                                    ffi.cast("uint32_t *", ffi.from_buffer(fl)), n)
-        return u.astype(np.int64), fl
 
 
 def python_law(c: Controller, qi: dict[str, np.ndarray]):
