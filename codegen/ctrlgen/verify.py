@@ -181,34 +181,8 @@ def loop_metrics(c: Controller, run: dict) -> dict:
             "peak_beam_deflection_m": float(np.max(np.abs(d[after] - d_static)))}
 
 
-#: the sanitized child process: the law over the vectors and extremes, the reference, and a
-#: state-machine run ending on a saturated sensor; {ctrl_import}/{ctrl_class} and {steps} are the structure's
-SANITIZER_SCRIPT = """
-import json, numpy as np
-from codegen.cbuild import build_module
-from codegen.ctrlgen.verify import PREAMBLE
-{ctrl_import}
-ffi, lib = build_module(json.load(open({src!r})), open({cdef!r}).read(), sanitize=True, preamble=PREAMBLE)
-d = np.load({vec!r})
-cc = {ctrl_class}(ffi, lib)
-x = d["x"]
-x = np.concatenate([x, np.full_like(x[:50], 2**31 - 1), np.full_like(x[:50], -2**31)])
-u, fl = cc.law_batch(x)
-r, rf = cc.ref_batch(np.concatenate([d["k"], [0xFFFFFFFF, 2**20]]).astype(np.uint32))
-cc.lib.ivc_ctrl_start(cc.c)
-{steps}
-print("sanitized ok", len(x), int((fl != 0).sum()))
-"""
-
-EXACT_STEPS = """for i in range(200):
-    cc.step(x[i, :8], x[i, 8:16])  # q, qd (the controller keeps qd_prev)
-cc.step(np.full(8, 2**31 - 1), np.zeros(8))"""
-
-
-def sanitizer_run(files: dict[str, str], x_in: np.ndarray, ticks: np.ndarray,
-                  ctrl: tuple[str, str] = ("codegen.ctrlgen.verify", "CController"), steps: str = EXACT_STEPS) -> str:
-    """Sanitized build over the same vectors + extremes + a state-machine run, in a child process;
-    ``ctrl`` (module, class) drives the controller, ``steps`` is its state-machine run."""
+def sanitizer_run(files: dict[str, str], x_in: np.ndarray, ticks: np.ndarray) -> str:
+    """Sanitized build over the same vectors + extremes + a state-machine run, in a child process."""
     cbuild.compile_module(host_sources(files), cdef_text(files), sanitize=True, preamble=PREAMBLE)
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "src.json"
@@ -217,8 +191,23 @@ def sanitizer_run(files: dict[str, str], x_in: np.ndarray, ticks: np.ndarray,
         cdef.write_text(cdef_text(files))
         vec = Path(tmp) / "vec.npz"
         np.savez(vec, x=x_in, k=ticks)
-        script = SANITIZER_SCRIPT.format(src=str(src), cdef=str(cdef), vec=str(vec), steps=steps,
-                                         ctrl_import=f"from {ctrl[0]} import {ctrl[1]}", ctrl_class=ctrl[1])
+        script = f"""
+import json, numpy as np
+from codegen.cbuild import build_module
+from codegen.ctrlgen.verify import CController, PREAMBLE
+ffi, lib = build_module(json.load(open({str(src)!r})), open({str(cdef)!r}).read(), sanitize=True, preamble=PREAMBLE)
+d = np.load({str(vec)!r})
+cc = CController(ffi, lib)
+x = d["x"]
+x = np.concatenate([x, np.full_like(x[:50], 2**31 - 1), np.full_like(x[:50], -2**31)])
+u, fl = cc.law_batch(x)
+r, rf = cc.ref_batch(np.concatenate([d["k"], [0xFFFFFFFF, 2**20]]).astype(np.uint32))
+cc.lib.ivc_ctrl_start(cc.c)
+for i in range(200):
+    cc.step(x[i, :8], x[i, 8:16])  # q, qd (the controller keeps qd_prev)
+cc.step(np.full(8, 2**31 - 1), np.zeros(8))
+print("sanitized ok", len(x), int((fl != 0).sum()))
+"""
         res = cbuild.run_sanitized(script, cwd=str(Path(__file__).resolve().parents[2]))
         return res.stdout.strip()
 

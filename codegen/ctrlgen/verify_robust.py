@@ -10,11 +10,15 @@ design's residual, and the sanitizer build.
 """
 from __future__ import annotations
 
+import json
 import math
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
+from codegen import cbuild
 from codegen.model import ArmModel
 from codegen.sim import MODE_JOINT, Run, SimulationError, simulate
 from codegen.statics import static_equilibrium
@@ -25,8 +29,7 @@ from .generate import Controller
 from .plant import ZohPlant
 from .plants import END_ERROR_BOUND_M, SETTLE_S, PlantSpec, arm_params, grid
 from .reference import eval_ref
-from . import verify as verify_exact
-from .verify import STATE_NAMES, CController, build, loop_metrics
+from .verify import PREAMBLE, STATE_NAMES, CController, build, host_sources, loop_metrics, cdef_text
 
 N_RANDOM = 10_000
 FAULT = 3
@@ -249,14 +252,38 @@ def loop_inputs(c: Controller, run: dict) -> dict[str, np.ndarray]:
             "z0": run["z_before"][:, 0], "z1": run["z_before"][:, 1], "p": pr[0], "pd": pr[1], "pdd": pr[2]}
 
 
-ROBUST_STEPS = """for i in range(200):
+SANITIZER_SCRIPT = """
+import json, numpy as np
+from codegen.cbuild import build_module
+from codegen.ctrlgen.verify import PREAMBLE
+from codegen.ctrlgen.verify_robust import RobustCController
+ffi, lib = build_module(json.load(open({src!r})), open({cdef!r}).read(), sanitize=True, preamble=PREAMBLE)
+d = np.load({vec!r})
+cc = RobustCController(ffi, lib)
+x = d["x"]
+x = np.concatenate([x, np.full_like(x[:50], 2**31 - 1), np.full_like(x[:50], -2**31)])
+u, fl = cc.law_batch(x)
+r, rf = cc.ref_batch(np.concatenate([d["k"], [0xFFFFFFFF, 2**20]]).astype(np.uint32))
+cc.lib.ivc_ctrl_start(cc.c)
+for i in range(200):
     cc.step(x[i, :2])
-cc.step([2**31 - 1, 0])"""
+cc.step([2**31 - 1, 0])
+print("sanitized ok", len(x), int((fl != 0).sum()))
+"""
 
 
 def sanitizer_run(files: dict[str, str], x_in: np.ndarray, ticks: np.ndarray) -> str:
-    return verify_exact.sanitizer_run(files, x_in, ticks, ("codegen.ctrlgen.verify_robust", "RobustCController"),
-                                      ROBUST_STEPS)
+    cbuild.compile_module(host_sources(files), cdef_text(files), sanitize=True, preamble=PREAMBLE)
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "src.json"
+        src.write_text(json.dumps(host_sources(files)))
+        cdef = Path(tmp) / "cdef.txt"
+        cdef.write_text(cdef_text(files))
+        vec = Path(tmp) / "vec.npz"
+        np.savez(vec, x=x_in, k=ticks)
+        script = SANITIZER_SCRIPT.format(src=str(src), cdef=str(cdef), vec=str(vec))
+        res = cbuild.run_sanitized(script, cwd=str(Path(__file__).resolve().parents[2]))
+        return res.stdout.strip()
 
 
 def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: bool = True,
