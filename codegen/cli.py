@@ -49,10 +49,10 @@ def cmd_design(args) -> int:
 def cmd_generate(args) -> int:
     from .ctrlgen.commands import generate, print_ops
     from .ctrlgen.generate import Options
-    opts = Options(args.numeric, args.rate_hz, args.target, args.safe_torque, args.specialize)
+    opts = Options(args.numeric, args.rate_hz, args.target, args.safe_torque, args.specialize, args.harmonics)
     out, ops, used = generate(args.design_dir, args.out, opts, _progress(args.quiet))
     print_ops(ops)
-    print(f"controller ({args.numeric}, {used.rate_hz:g} Hz, {args.target}) written to {out}")
+    print(f"controller ({args.numeric}, {used.rate_hz:g} Hz, {args.target}, {used.harmonics} harmonics) written to {out}")
     return 0
 
 
@@ -149,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--specialize", action="store_true",
                    help="q31: constant-shift straight-line code instead of generic primitive calls "
                         "(fewer instructions per step, much slower to compile)")
+    g.add_argument("--harmonics", default="auto", choices=["auto", "nominal", "robust"],
+                   help="amplitude set for the tables: robust (from 'invctl design --robust'), nominal, or auto "
+                        "(robust where the design has it; default); generate.json records the choice")
     g.add_argument("--out", help="output directory (default DESIGN_DIR/c)")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=cmd_generate)

@@ -84,6 +84,10 @@ class OptimizerConfig:
     max_iterations: int = 10
     tolerance: float = 1e-13                  # relative to the computed-torque residual
     step: float = 1e-3                        # finite-difference amplitude step [rad/s^2]
+    # relative singular-value cut of the sensitivity's pseudo-inverse; 0: the structure's default
+    # (design.RCOND_DEFAULT: 1e-6 exact, 1e-2 robust, where the weak directions only buy
+    # mismatch sensitivity)
+    rcond: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -252,6 +256,8 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be 'lsq' or 'l1'")
     if key == "l1_weights" and (len(v) != 4 or any(not x >= 0 for x in v)):
         bad("must be 4 non-negative weights a1..a4")
+    if key == "rcond" and not 0 <= v < 1:
+        bad("must be in [0, 1) (0: the controller structure's default)")
     if key == "max_iterations" and not 1 <= v <= 100:
         bad("must be in [1, 100]")
     if key == "stiffness_scales" and any(not 0.1 <= s <= 10 for s in v):

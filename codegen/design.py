@@ -499,6 +499,19 @@ def end_residual(problem: Problem, x_end: np.ndarray, plant: Plant, objective: s
     return np.concatenate([a[0] * dq[..., :2], a[1] * dq[..., 2:], a3 * dv[..., :2], a4 * dv[..., 2:]], axis=-1)
 
 
+#: the sensitivity's singular-value cut per structure (optimizer.rcond = 0). Robust structure:
+#: the servo already damps the modes, so computed torque leaves little residual; the sensitivity
+#: then has a few strong directions and a cliff of weak ones (preset: 5.8e-5, 1.6e-5, 1.2e-5, then
+#: 7.6e-8 ...), and the amplitudes along the weak ones are large (max |dp| 0.03 rad against 4e-4)
+#: for a few dB on the model itself while they multiply the residual of every mismatched plant
+#: (payload x1.5: 30x computed torque's). Measured in tests/test_design.py.
+RCOND_DEFAULT = {"exact": 1e-6, "robust": 1e-2}
+
+
+def optimizer_rcond(problem: Problem) -> float:
+    return problem.config.optimizer.rcond or RCOND_DEFAULT[problem.structure]
+
+
 def optimize_harmonics(problem: Problem, progress: Progress | None = None) -> tuple[Reference, OptimizerResult]:
     cfg = problem.config.optimizer
     base = invariant_reference(problem)
@@ -510,7 +523,8 @@ def optimize_harmonics(problem: Problem, progress: Progress | None = None) -> tu
     def evaluate(amps: list[np.ndarray]) -> np.ndarray:
         return problem.residuals([(base.with_amplitudes(a), plant) for a in amps], cfg.objective)
 
-    opt = optimize(evaluate, n_amp, cfg.objective, cfg.step, cfg.max_iterations, cfg.tolerance, progress=progress)
+    opt = optimize(evaluate, n_amp, cfg.objective, cfg.step, cfg.max_iterations, cfg.tolerance,
+                   rcond=optimizer_rcond(problem), progress=progress)
     return base.with_amplitudes(opt.amplitudes), opt
 
 
@@ -663,7 +677,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
         "largest_torque_step_nm": largest_step,
         "path_error": {k: {a: b for a, b in v.items() if not a.startswith("_")} for k, v in errs.items()},
         "robustness": robustness,
-        "optimizer": {"objective": cfg.optimizer.objective, "wall_s": opt.wall_s, "simulations": opt.simulations,
+        "optimizer": {"objective": cfg.optimizer.objective, "rcond": optimizer_rcond(problem), "wall_s": opt.wall_s, "simulations": opt.simulations,
                       "iterations": opt.iterations, "initial_residual": opt.initial_residual_norm,
                       "final_residual": opt.residual_norm, "history": opt.history},
     }

@@ -94,9 +94,11 @@ def test_verify_plant_passes_through_cli(design_dir, generated, capsys):
     assert (r["stiffness_scale"], r["payload_scale"], r["damping_scale"], r["delay_ticks"]) == (1.2, 0.5, 2.0, 2)
 
 
-def test_verify_plant_heavy_payload_settles_too_slowly(design_dir, generated, capsys):
-    """+50 % payload: unfaulted, but the 2 Hz joint servo's integrator has not brought the
-    rigid endpoint within 1e-4 m by 1 s after arrival (the kernel's float loop agrees): exit 1."""
+def test_verify_plant_heavy_payload_exit_code_follows_the_end_error(design_dir, generated, capsys):
+    """+50 % payload, 10 % stiffer, a tick of delay (the issue's HIL plant) on this 6-period move:
+    unfaulted; the exit code is 0 exactly when the rigid endpoint is within 1e-4 m from 1 s after
+    arrival (measured 2.6e-4 m: computed torque leaves the same, the PID's integrator lags the
+    payload's gravity along a 5 s move)."""
     rc = main(["verify", str(design_dir), "--plant", "stiffness_scale=1.1,payload_scale=1.5,delay_ticks=1", "--quiet"])
     r = json.loads((design_dir / "verify_plant.json").read_text())["plant"]
     assert not r["faulted"] and not r["saturation_flag"] and r["stable"]
@@ -169,3 +171,37 @@ def test_clamp_op_bit_exact_at_and_beyond_bounds():
     assert np.all(fl["c"] <= float(hi)) and np.all(fl["c"] >= float(lo))
     f32 = CProgram(prog, fmt, name="ivc_clamp_test").run_float32(smp)
     np.testing.assert_allclose(f32["c"], fl["c"], atol=1e-5)
+
+
+def test_generate_harmonic_sets(design_dir, generated, tmp_path, capsys):
+    """--harmonics: auto takes robust.harmonics where the design has them (design --robust), the
+    tables then carry those amplitudes and generate.json records the set; asking for a robust
+    set that is not there is refused before anything is written."""
+    import shutil
+    from codegen.ctrlgen.spec import load_spec
+    d = json.loads((design_dir / "design.json").read_text())
+    no_robust = tmp_path / "c_missing"
+    assert main(["generate", str(design_dir), "--harmonics", "robust", "--out", str(no_robust), "--quiet"]) == 2
+    assert "robust.harmonics" in capsys.readouterr().err and not no_robust.exists()
+    # a design with a robust set: the nominal amplitudes, halved and with one sign flipped
+    rob = [dict(h, amplitudes=[-0.5 * a for a in h["amplitudes"]]) for h in d["harmonics"]]
+    d["robust"] = {"harmonics": rob, "nominal_peak_beam_deflection_m": 1.25e-7}
+    alt = tmp_path / "design"
+    alt.mkdir()
+    (alt / "design.json").write_text(json.dumps(d))
+    s = load_spec(alt, "auto")
+    assert s.harmonic_set == "robust" and s.design_peak_beam_deflection_m == 1.25e-7
+    assert [h.amplitudes for h in s.harmonics] == [tuple(h["amplitudes"]) for h in rob]
+    assert load_spec(alt, "nominal").harmonics == load_spec(design_dir).harmonics
+    tables = {}
+    for which in ("auto", "nominal"):
+        out = tmp_path / f"c_{which}"
+        assert main(["generate", str(alt), "--harmonics", which, "--out", str(out), "--quiet"]) == 0
+        tables[which] = (out / "ivc_tables.c").read_text()
+        opts = json.loads((out / "generate.json").read_text())["options"]
+        assert opts["harmonics"] == ("robust" if which == "auto" else "nominal")
+    assert tables["auto"] != tables["nominal"]
+    def body(text: str) -> str:         # the banner names the design's hash, which differs
+        return text[text.index("*/"):]
+    assert body(tables["nominal"]) == body((generated / "ivc_tables.c").read_text())
+    shutil.rmtree(alt)

@@ -212,6 +212,33 @@ def test_preset_robust_design_beats_computed_torque_and_arrives_on_corner_plants
         m = D.metrics(pr, r, 3.0)
         assert np.all(np.isfinite(r.x)), r.plant.label
         assert m["final_position_error_m"] < 1e-4, (r.plant.label, m["final_position_error_m"])
+    _harmonics_do_not_cost_robustness(pr, res.reference, 3.0)
+
+
+def _harmonics_do_not_cost_robustness(pr: D.Problem, inv: D.Reference, hold: float, delay: int = 2) -> None:
+    """The optimizer's singular-value cut (design.RCOND_DEFAULT): the harmonics stay a small correction
+    (max |dp| far below the 0.03 rad of the uncut pseudo-inverse) and, on the heavy-payload corners where
+    the uncut amplitudes left 30x computed torque's residual and 6e-4 m end error, the invariant
+    reference is no worse than computed torque and arrives."""
+    assert D.optimizer_rcond(pr) == D.RCOND_DEFAULT["robust"]
+    plants = [pr.plant(k, 1.5, c, d) for k in (0.8, 1.2) for c, d in ((0.5, delay), (2.0, 0))]
+    runs = D.run_methods(pr, {"computed_torque": D.Reference(pr.quintic()), "invariant": inv}, plants, hold)
+    by = {(r.plant.label, r.name): D.metrics(pr, r, hold) for r in runs}
+    for pl in plants:
+        ct, iv = by[(pl.label, "computed_torque")], by[(pl.label, "invariant")]
+        assert iv["peak_beam_deflection_m"] <= 1.2 * ct["peak_beam_deflection_m"], pl.label
+        # (the 1 kHz design's slower servo is still settling there with either reference: no worse than CT)
+        assert iv["final_position_error_m"] < max(1e-4, 1.2 * ct["final_position_error_m"]), \
+            (pl.label, iv["final_position_error_m"], ct["final_position_error_m"])
+        assert iv["max_abs_delta_p_rad"] < 3e-3, pl.label
+
+
+def test_harmonics_of_a_non_preset_robust_design_keep_mismatched_plants_near_computed_torque(short_problem):
+    """The same on the non-preset design (1.5 kg payload, 1 rad arc, 8 periods, 1 kHz), optimized here."""
+    inv, opt = D.optimize_harmonics(short_problem)
+    assert opt.residual_norm < opt.initial_residual_norm
+    # (2 ticks at 1 kHz with 2.25 kg rings: see test_every_corner_plant_stays_stable_and_arrives)
+    _harmonics_do_not_cost_robustness(short_problem, inv, 2.0, delay=1)
 
 
 def test_plant_section_is_validated_and_needs_the_robust_structure_for_delay():

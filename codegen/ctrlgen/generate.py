@@ -15,7 +15,7 @@ from codegen.statics import static_equilibrium
 from . import envelope
 from .law import build_law
 from .reference import RefTables, build_tables
-from .spec import DesignSpec, GenerateError, load_spec
+from .spec import HARMONIC_SETS, DesignSpec, GenerateError, load_spec
 
 NUMERICS = ("q31", "float32")
 TARGETS = ("host", "cortex-m4")
@@ -36,6 +36,9 @@ class Options:
     # (~2.3x fewer instructions per step) instead of the generic ivc_*_q calls; slow to compile
     # at -O3 -g (minutes for the cffi verification build), hence opt-in
     specialize: bool = False
+    # which amplitudes the tables carry: "auto" = robust.harmonics where the design has them
+    # (invctl design --robust), else the nominal ones; resolved (and recorded) by build_controller
+    harmonics: str = "auto"
 
     def check(self) -> None:
         if self.numeric not in NUMERICS:
@@ -46,6 +49,8 @@ class Options:
             raise GenerateError(f"--safe-torque must be one of {', '.join(SAFE_TORQUES)}")
         if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and 50 <= self.rate_hz <= 100_000):
             raise GenerateError("--rate-hz must be in [50, 100000]")
+        if self.harmonics not in HARMONIC_SETS:
+            raise GenerateError(f"--harmonics must be one of {', '.join(HARMONIC_SETS)}")
 
     def resolve_rate(self, spec: DesignSpec) -> "Options":
         """The design's control rate; a different --rate-hz or a continuous-time design is refused."""
@@ -100,8 +105,9 @@ def check_hold_reference(tab: RefTables) -> None:
 
 def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) -> Controller:
     opts.check()
-    spec = load_spec(design_dir)
-    opts = opts.resolve_rate(spec)
+    spec = load_spec(design_dir, opts.harmonics)
+    opts = replace(opts.resolve_rate(spec), harmonics=spec.harmonic_set)
+    say(f"harmonics: {spec.harmonic_set}")
     if spec.structure == "robust":
         return build_robust_controller(spec, opts, say)
     gains = spec.gains

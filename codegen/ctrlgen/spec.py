@@ -44,6 +44,7 @@ class DesignSpec:
     structure: str = "exact"    # control.structure: "exact" (eq. 28, all states) or "robust" (joint servo)
     servo: "JointServo | None" = None   # control.servo of a robust design
     encoder_counts_per_rev: int = 0     # control.encoder_counts_per_rev of a robust design
+    harmonic_set: str = "nominal"       # which amplitudes: "nominal" (harmonics) or "robust" (robust.harmonics)
 
     @property
     def reference(self) -> Reference:
@@ -77,8 +78,20 @@ def _num(v, name: str, positive: bool = False) -> float:
     return float(v)
 
 
-def load_spec(design_dir: str | Path) -> DesignSpec:
-    """Read DESIGN_DIR/design.json; every problem is a GenerateError naming the field."""
+HARMONIC_SETS = ("auto", "nominal", "robust")
+
+
+def has_robust_harmonics(d: dict) -> bool:
+    return isinstance(d.get("robust"), dict) and "harmonics" in d["robust"]
+
+
+def load_spec(design_dir: str | Path, harmonics: str = "nominal") -> DesignSpec:
+    """Read DESIGN_DIR/design.json; every problem is a GenerateError naming the field.
+
+    ``harmonics``: "nominal" (the design's ``harmonics``), "robust" (``robust.harmonics`` of
+    ``invctl design --robust``) or "auto" (robust where present)."""
+    if harmonics not in HARMONIC_SETS:
+        raise GenerateError(f"--harmonics must be one of {', '.join(HARMONIC_SETS)}, got {harmonics!r}")
     path = Path(design_dir) / "design.json"
     if not Path(design_dir).is_dir():
         raise GenerateError(f"design directory {design_dir} does not exist (run 'invctl design --out DIR' first)")
@@ -123,20 +136,30 @@ def load_spec(design_dir: str | Path) -> DesignSpec:
     gains = (_num(_get(ctl, "tracking_kp"), "control.tracking_kp"), _num(_get(ctl, "tracking_kd"), "control.tracking_kd"))
     f_n = _num(_get(d, "natural_frequency_hz", "psd"), "natural_frequency_hz.psd", positive=True)
     duration = _num(_get(mv, "duration_s"), "move.duration_s", positive=True)
+    if harmonics == "auto":
+        harmonics = "robust" if has_robust_harmonics(d) else "nominal"
+    if harmonics == "robust" and not has_robust_harmonics(d):
+        raise GenerateError(f"--harmonics robust: {path} has no robust.harmonics (design with "
+                            "'invctl design --robust' or [robust] enabled = true)")
+    where = "robust.harmonics" if harmonics == "robust" else "harmonics"
     hs = []
-    harm = _get(d, "harmonics")
+    harm = _get(d, *where.split("."))
     if not isinstance(harm, list):
-        raise GenerateError("design.json: harmonics must be a list")
+        raise GenerateError(f"design.json: {where} must be a list")
     for i, h in enumerate(harm):
-        k = _num(_get(h, "k"), f"harmonics[{i}].k", positive=True)
+        k = _num(_get(h, "k"), f"{where}[{i}].k", positive=True)
         basis = _get(h, "basis")
         if basis not in BASES:
-            raise GenerateError(f"design.json: harmonics[{i}].basis must be one of {', '.join(BASES)}")
-        amps = _floats(_get(h, "amplitudes"), f"harmonics[{i}].amplitudes")
-        phase = _num(_get(h, "phase_rad"), f"harmonics[{i}].phase_rad")
+            raise GenerateError(f"design.json: {where}[{i}].basis must be one of {', '.join(BASES)}")
+        amps = _floats(_get(h, "amplitudes"), f"{where}[{i}].amplitudes")
+        phase = _num(_get(h, "phase_rad"), f"{where}[{i}].phase_rad")
         hs.append(Harmonic(k, f_n, tuple(float(a) for a in amps), phase, basis))
     hold = _num(_get(d, "config", "move", "hold_s"), "config.move.hold_s", positive=True)
-    peak = _num(_get(d, "residual", "invariant", "peak_beam_deflection_m"), "residual.invariant.peak_beam_deflection_m")
+    if harmonics == "robust":
+        peak = _num(_get(d, "robust", "nominal_peak_beam_deflection_m"), "robust.nominal_peak_beam_deflection_m")
+    else:
+        peak = _num(_get(d, "residual", "invariant", "peak_beam_deflection_m"),
+                    "residual.invariant.peak_beam_deflection_m")
     # the digital controller the design was made for (absent in designs older than the sampled loop)
     rate = _num(ctl.get("rate_hz", 0.0), "control.rate_hz")
     sub = ctl.get("substeps", 0)
@@ -151,7 +174,7 @@ def load_spec(design_dir: str | Path) -> DesignSpec:
     elif structure != "exact":
         raise GenerateError(f"design.json: control.structure must be \"exact\" or \"robust\", got {structure!r}")
     return DesignSpec(d, digest, params, arc, gains, f_n, duration, tuple(hs), q_start, q_end, u_end, hold, peak,
-                      (n1, n2), rate, int(sub), structure, servo, cpr)
+                      (n1, n2), rate, int(sub), structure, servo, cpr, harmonics)
 
 
 def _servo(ctl: dict) -> tuple[JointServo, int]:
