@@ -148,6 +148,10 @@ class ControlConfig:
     joint_bandwidth_hz: float = 2.0           # each joint's PID on its locked-mode inertia (codegen.joint_servo)
     delay_margin_ticks: int = 2               # transport delay the derivative gain must tolerate
     integrator_limit_nm: float = 0.0          # anti-windup bound of each joint's integrator; 0: half the largest design torque
+    # payload transfer (codegen.joint_servo): time constant with which the integrator's payload component
+    # becomes a payload estimate whose torque follows the pose [s]; 0: plain PID
+    payload_transfer_s: float = 0.25
+    payload_limit_kg: float = 0.0             # bound of the payload estimate's deviation; 0: the model's payload mass
 
 
 @dataclass(frozen=True)
@@ -256,6 +260,8 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be 'lsq' or 'l1'")
     if key == "l1_weights" and (len(v) != 4 or any(not x >= 0 for x in v)):
         bad("must be 4 non-negative weights a1..a4")
+    if key in ("payload_transfer_s", "payload_limit_kg") and not 0 <= v <= 1000:
+        bad("must be in [0, 1000] (0: off / the model's payload mass)")
     if key == "rcond" and not 0 <= v < 1:
         bad("must be in [0, 1) (0: the controller structure's default)")
     if key == "max_iterations" and not 1 <= v <= 100:

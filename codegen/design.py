@@ -392,7 +392,7 @@ def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_s
         servo = build_servo(model, p, path, m.link1.length_m, m.link2.length_m, cfg.path.elbow_sign, q_start,
                             u_start, q_end, ctl.joint_bandwidth_hz, cfg.move.control_rate_hz,
                             ctl.integrator_limit_nm, float(max(np.max(np.abs(u_start)), np.max(np.abs(u_end)))),
-                            ctl.delay_margin_ticks)
+                            ctl.delay_margin_ticks, ctl.payload_transfer_s, ctl.payload_limit_kg)
     except ServoError as e:
         raise DesignError(str(e)) from None
     return servo, 2 * math.pi / cfg.sensors.encoder_counts_per_rev

@@ -12,8 +12,17 @@ Per control tick of period ``T`` (the digital controller the C runs):
     v_k       = (th_k - th_{k-1}) / T                       backward-difference velocity
     th_m      = th_k + (T/2) v_k                                predicted to mid-tick
     th_r      = c(p_m),  thd_r = c'(p_m) pd_m                  joint reference at mid-tick
-    z_k       = clamp(z_{k-1} + Ki T (th_r - th_m), +-z_max)    integrator (anti-windup)
-    u         = u_ff(p_m, pd_m, pdd_m) + Kp (th_r - th_m) + Kd (thd_r - v_k) + z_k
+    z         = clamp(z_{k-1} + Ki T (th_r - th_m), +-z_max)    integrator (anti-windup)
+    Y         = du_ff/dm_p (p_m, pd_m, pdd_m)                    payload regressor (u_ff is affine in m_p)
+    u         = u_ff(p_m, pd_m, pdd_m) + Kp (th_r - th_m) + Kd (thd_r - v_k) + z + m_{k-1} Y
+    m_k       = clamp(m_{k-1} + g Y.z, +-m_max);  z_k = z - (m_k - m_{k-1}) Y     payload transfer
+
+The payload transfer leaves this tick's torque unchanged (z + m Y is conserved); it moves the
+part of the held torque that a payload error explains into the estimate ``m``, whose torque
+``m Y`` then follows the pose. A plain integrator holds a constant: along a move with the wrong
+payload it lags the changing gravity torque, and the lag is what excites the modes (6-period
+preset, payload x1.5, computed torque: residual 2.0e-5 -> 4.8e-6 m, end error 2.2e-4 -> 4.8e-5 m
+with the transfer; tests/test_joint_servo.py).
 
 ``c(p)`` is the rigid inverse kinematics of the controlled point's path ``P(p)`` as a polynomial
 (exact to 1e-10 rad on the arc), so ``p(t)`` from the harmonic tables gives the joint reference.
@@ -28,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .derive import SCALAR_PARAMS
 from .model import ArmModel
 from .path import ArcPath, rigid_ik
 
@@ -35,6 +45,15 @@ from .path import ArcPath, rigid_ik
 DEGREE = 7
 #: largest accepted error of the joint-reference polynomial against the exact inverse kinematics [rad]
 IK_FIT_TOL = 1e-9
+#: phase the derivative loop's crossover may lose to half a tick of ZOH plus the delay margin [rad].
+#: 0.5 capped the preset's joint-1 Kd at 20 against 26 wanted, which left the first flexible mode at
+#: zeta 0.11 with a 1.5x payload and its end error 2e-4 m on a 6-period move; 0.75 gives 26 (uncapped),
+#: every corner plant (delay 2 ticks included) stays stable and within 8e-5 m (tests/test_joint_servo.py)
+DELAY_PHASE_BUDGET_RAD = 0.75
+#: derivative gain against the PID's own damping: Kd = KD_FACTOR J w (unless the delay caps it)
+KD_FACTOR = 1.4
+#: position of the payload mass in the model's parameter vector (the kernel's jc[30])
+PAYLOAD_INDEX = SCALAR_PARAMS.index("m_p")
 
 
 class ServoError(ValueError):
@@ -51,18 +70,22 @@ class JointServo:
     ik: np.ndarray                  # (2, DEGREE + 1): c_j(p) = sum ik[j, k] p^k
     bandwidth_hz: float
     inertia: tuple[float, float]    # locked-mode joint inertias the gains were placed on [kg m^2]
+    payload_gain: float = 0.0       # g of the payload transfer [kg / (N m)^2 per tick]; 0: none
+    payload_limit_kg: float = 0.0   # bound of the payload estimate m (relative to the model's payload)
 
     def block(self, encoder_lsb_rad: float = 0.0, delay_ticks: int = 0) -> np.ndarray:
         """The kernel's IVM_JC parameter block for one run (sensing and delay are the plant's)."""
         if not 0 <= delay_ticks <= 16:
             raise ServoError(f"delay_ticks must be in [0, 16], got {delay_ticks}")
         head = [*self.kp, *self.kd, *self.ki, *self.z_max, *self.z0, float(encoder_lsb_rad), float(delay_ticks)]
-        return np.concatenate([head, self.ik.ravel()])
+        tail = [self.payload_gain, self.payload_limit_kg, float(PAYLOAD_INDEX)]
+        return np.concatenate([head, self.ik.ravel(), tail])
 
     def to_dict(self) -> dict:
         return {"kp": list(self.kp), "kd": list(self.kd), "ki": list(self.ki), "integrator_limit_nm": list(self.z_max),
                 "integrator_start_nm": list(self.z0), "bandwidth_hz": self.bandwidth_hz,
-                "inertia_kgm2": list(self.inertia), "ik_polynomial": self.ik.tolist()}
+                "inertia_kgm2": list(self.inertia), "ik_polynomial": self.ik.tolist(),
+                "payload_transfer_gain": self.payload_gain, "payload_limit_kg": self.payload_limit_kg}
 
 
 def joint_angles(phi: np.ndarray) -> np.ndarray:
@@ -123,18 +146,31 @@ def feedforward(model: ArmModel, servo: JointServo, params: np.ndarray, ref) -> 
     return u, phi, phid
 
 
+def payload_regressor(model: ArmModel, servo: JointServo, params: np.ndarray, ref) -> np.ndarray:
+    """``Y = du_ff/dm_p`` at one reference ``(p, pd, pdd)`` (exact: u_ff is affine in the payload mass)."""
+    p1 = np.array(params, float)
+    p1[PAYLOAD_INDEX] += 1.0
+    return feedforward(model, servo, p1, ref)[0] - feedforward(model, servo, params, ref)[0]
+
+
 def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l2: float, elbow_sign: float,
                 q_start: np.ndarray, u_start: np.ndarray, q_end: np.ndarray, bandwidth_hz: float, rate_hz: float,
-                integrator_limit_nm: float, u_scale_nm: float, delay_margin_ticks: int = 2) -> JointServo:
+                integrator_limit_nm: float, u_scale_nm: float, delay_margin_ticks: int = 2,
+                payload_transfer_s: float = 0.0, payload_limit_kg: float = 0.0) -> JointServo:
     """Gains, joint reference and integrator start for the design's nominal model.
 
     Low frequencies: each joint's PID on the locked-mode inertia ``J``: ``Kp = J w^2``,
     ``Kd = 1.4 J w``, ``Ki = Kp w / 4``. High frequencies: the joints' inertia with the modes free
     (``J_fast``: rotor plus the fast part, far below ``J``) meets the derivative gain alone, a loop
     that crosses over at ``Kd / J_fast``. Sampling (half a tick of ZOH) and ``delay_margin_ticks``
-    of transport delay must cost at most 0.5 rad of phase there, which caps
-    ``Kd <= 0.5 J_fast / ((delay_margin_ticks + 1/2) T)``; this is what limits low control rates.
+    of transport delay must cost at most DELAY_PHASE_BUDGET_RAD (0.75 rad: the damper-on-inertia
+    loop keeps >= 47 deg of its 90 deg phase margin) there, which caps
+    ``Kd <= 0.75 J_fast / ((delay_margin_ticks + 1/2) T)``; this is what limits low control rates.
     The capped ``Kd`` must still satisfy the Routh condition ``Kd Kp > J Ki`` of the PID.
+
+    Payload transfer: ``g = T / (payload_transfer_s max|Y|^2)`` over the path at rest, so the
+    integrator's payload component moves into ``m`` with that time constant (at most); 0 turns it off.
+    ``payload_limit_kg`` bounds ``m`` (0: the model's payload mass, at least 0.1 kg).
     """
     ik = fit_joint_reference(path, l1, l2, elbow_sign)
     J = locked_inertia(model, params, q_end)
@@ -147,10 +183,10 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
     j_fast = np.diag(joint_inertia(S, model.B[:2]))
     kp, kd, ki = [], [], []
     for i in range(2):
-        kd_max = 0.5 * j_fast[i] / ((delay_margin_ticks + 0.5) * T)
+        kd_max = DELAY_PHASE_BUDGET_RAD * j_fast[i] / ((delay_margin_ticks + 0.5) * T)
         kpi = J[i] * w * w
         kii = kpi * w / 4
-        kdi = min(1.4 * J[i] * w, kd_max)
+        kdi = min(KD_FACTOR * J[i] * w, kd_max)
         if kdi * kpi <= 2.0 * J[i] * kii:
             raise ServoError(
                 f"control.joint_bandwidth_hz = {bandwidth_hz:g} Hz: joint {i + 1} needs Kd >= {2 * J[i] * kii / kpi:.3g} "
@@ -167,8 +203,15 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
     # (bumpless: the controller was holding at rest before the move)
     uff0, _, _ = feedforward(model, servo, params, (0.0, 0.0, 0.0))
     z0 = np.asarray(u_start) - uff0
+    gain = 0.0
+    if payload_transfer_s > 0:
+        y2 = max(float(np.sum(payload_regressor(model, servo, params, (v, 0.0, 0.0)) ** 2))
+                 for v in np.linspace(0.0, path.length, 9))
+        if y2 > 0:
+            gain = T / (payload_transfer_s * y2)
+    m_lim = payload_limit_kg if payload_limit_kg > 0 else max(float(params[PAYLOAD_INDEX]), 0.1)
     return JointServo(tuple(kp), tuple(kd), tuple(ki), (zmax, zmax), (float(z0[0]), float(z0[1])), ik,
-                      bandwidth_hz, inertia)
+                      bandwidth_hz, inertia, gain, m_lim if gain > 0 else 0.0)
 
 
 def loop_frequencies(model: ArmModel, params: np.ndarray, q_end: np.ndarray, servo: JointServo) -> tuple[np.ndarray, np.ndarray]:

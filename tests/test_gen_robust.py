@@ -41,11 +41,12 @@ def verified(design_dir, generated):
 def test_generate_q31_and_float32(design_dir, generated, tmp_path):
     h = (generated / "ivc_ctrl.h").read_text()
     assert "typedef struct { int32_t enc[IVC_N_JOINTS]; uint32_t tick; } ivc_sensors_t;" in h
-    assert "int32_t enc_prev[IVC_N_JOINTS];" in h and "int32_t z[IVC_N_JOINTS];" in h
+    assert "int32_t enc_prev[IVC_N_JOINTS];" in h and "int32_t z[IVC_N_Z];" in h
+    assert "#define IVC_N_Z 3" in h and "IVC_M_Q_SHIFT" in h
     assert "IVC_SENSOR_Q_SHIFT_Q" not in h
     law = (generated / "ivc_law.c").read_text()
     assert "float" not in law.split("#include", 1)[1]          # no float in the q31 build
-    assert "clamp=2" in law
+    assert "clamp=3" in law                                      # two integrators and the payload estimate
     gj = json.loads((generated / "generate.json").read_text())
     assert gj["structure"] == "robust"
     f32 = tmp_path / "f32"
@@ -70,6 +71,7 @@ def test_bit_exact_and_accuracy(verified):
     assert res["saturated_random_states"] == 0
     assert res["max_rel_error"] < 1e-4 and res["max_abs_error_nm"] < 1e-4
     assert res["max_abs_integrator_error_nm"] < 1e-6
+    assert res["max_abs_payload_estimate_error_kg"] < 1e-6
     assert res["sanitizer"].startswith("sanitized ok")
 
 
@@ -94,15 +96,16 @@ def test_verify_plant_passes_through_cli(design_dir, generated, capsys):
     assert (r["stiffness_scale"], r["payload_scale"], r["damping_scale"], r["delay_ticks"]) == (1.2, 0.5, 2.0, 2)
 
 
-def test_verify_plant_heavy_payload_exit_code_follows_the_end_error(design_dir, generated, capsys):
+def test_verify_plant_heavy_payload_arrives(design_dir, generated, capsys):
     """+50 % payload, 10 % stiffer, a tick of delay (the issue's HIL plant) on this 6-period move:
-    unfaulted; the exit code is 0 exactly when the rigid endpoint is within 1e-4 m from 1 s after
-    arrival (measured 2.6e-4 m: computed torque leaves the same, the PID's integrator lags the
-    payload's gravity along a 5 s move)."""
+    unfaulted, the rigid endpoint within 1e-4 m from 1 s after arrival, exit 0. (A plain PID left
+    2.6e-4 m: its integrator lags the payload's gravity along a 5 s move; the payload transfer
+    follows it.)"""
     rc = main(["verify", str(design_dir), "--plant", "stiffness_scale=1.1,payload_scale=1.5,delay_ticks=1", "--quiet"])
     r = json.loads((design_dir / "verify_plant.json").read_text())["plant"]
     assert not r["faulted"] and not r["saturation_flag"] and r["stable"]
-    assert rc == (0 if r["final_position_error_m"] <= 1e-4 else 1)
+    assert r["final_position_error_m"] <= 1e-4
+    assert rc == 0
 
 
 @pytest.mark.parametrize("text, key", [("stiffness=1.1", "stiffness"), ("payload_scale=abc", "payload_scale"),

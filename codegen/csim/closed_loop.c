@@ -155,10 +155,14 @@ int ivm_joint_ff(const double *jc, const double *pc, const double *ref, double *
 
 /* Robust structure, one control tick: joint encoders (rounded to the LSB), velocity by backward
  * difference, joint angle predicted to mid-tick, PID about the joint reference at mid-tick,
- * integrator clamped (anti-windup). */
+ * integrator clamped (anti-windup), then the payload transfer: the integrator's component along
+ * the payload regressor Y = du_ff/dm_p moves into the payload estimate m (the torque of this
+ * tick is unchanged), so that part of the held torque follows the pose as the arm moves instead
+ * of lagging behind it as a constant integrator would. */
 typedef struct {
     double th_prev[2];
     double z[2];
+    double m;                   /* payload mass estimate, relative to the model's [kg] */
     int started;
 } joint_state_t;
 
@@ -185,6 +189,20 @@ static int joint_law(const double *jc, const double *pc, const double *x, const 
         if (z < -zmax) z = -zmax;
         js->z[j] = z;
         u[j] = uff[j] + jc[j] * e + jc[2 + j] * ev + z;
+    }
+    if (jc[28] > 0.0) {
+        double pc1[IVM_NP], u1[2], th1[2], thd1[2], Y[2];
+        memcpy(pc1, pc, sizeof pc1);
+        pc1[(int)jc[30]] += 1.0;                 /* u_ff is affine in the payload mass: Y exactly */
+        if (!ivm_joint_ff(jc, pc1, rm, u1, th1, thd1)) return 0;
+        Y[0] = u1[0] - uff[0];
+        Y[1] = u1[1] - uff[1];
+        for (int j = 0; j < 2; ++j) u[j] += js->m * Y[j];
+        double m = js->m + jc[28] * (Y[0] * js->z[0] + Y[1] * js->z[1]);
+        if (m > jc[29]) m = jc[29];
+        if (m < -jc[29]) m = -jc[29];
+        for (int j = 0; j < 2; ++j) js->z[j] -= (m - js->m) * Y[j];
+        js->m = m;
     }
     return isfinite(u[0]) && isfinite(u[1]);
 }
@@ -243,7 +261,7 @@ static int simulate_one(const ivm_sim_t *s, int b)
     const double *uf = s->u_fixed ? s->u_fixed + (size_t)b * 2 : 0;
     const double *jc = s->joint ? s->joint + (size_t)b * IVM_JC : 0;
     const int joint = (s->mode == IVM_MODE_JOINT);
-    joint_state_t js = {{0.0, 0.0}, {0.0, 0.0}, 0};
+    joint_state_t js = {{0.0, 0.0}, {0.0, 0.0}, 0.0, 0};
     double fifo[IVM_MAX_DELAY + 1][2];
     int delay = 0;
     double *out = s->out + (size_t)b * (size_t)s->n_rec * (NS + 2);

@@ -7,9 +7,11 @@
 /* Joint-servo parameters (IVM_MODE_JOINT), batch x IVM_JC doubles:
  *   [0..1] kp [N m/rad], [2..3] kd [N m s/rad], [4..5] ki [N m/(rad s)], [6..7] integrator bound [N m],
  *   [8..9] integrator start value [N m], [10] encoder LSB [rad] (0: exact), [11] delay [ticks],
- *   [12 .. 12 + 2 * (IVM_JC_DEG + 1)) joint reference polynomials phi_i(p) = sum c_ij p^j (c_i0 first). */
+ *   [12 .. 12 + 2 * (IVM_JC_DEG + 1)) joint reference polynomials phi_i(p) = sum c_ij p^j (c_i0 first),
+ *   [28] payload transfer gain [kg/(N m)^2 per tick] (0: none), [29] payload estimate bound [kg],
+ *   [30] index of the payload mass in the parameter vector. */
 #define IVM_JC_DEG 7
-#define IVM_JC 28               /* 12 + 2 * (IVM_JC_DEG + 1) */
+#define IVM_JC 31               /* 12 + 2 * (IVM_JC_DEG + 1) + 3 */
 #define IVM_MAX_DELAY 16
 
 typedef struct {

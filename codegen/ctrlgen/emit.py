@@ -69,12 +69,12 @@ def law_printed(c: Controller):
 
 
 def law_printed_robust(c: Controller):
-    """The robust law's body: inputs enc[2], enc_prev[2], z[2], p, pd, pdd; outputs u[2], z_next[2]."""
+    """The robust law's body: inputs enc[2], enc_prev[2], z[3], p, pd, pdd; outputs u[2], z_next[3]."""
     prog = c.program
     names = list(prog.inputs)
 
     arrays = {"enc0": "enc[0]", "enc1": "enc[1]", "enc_prev0": "enc_prev[0]", "enc_prev1": "enc_prev[1]",
-              "z0": "z[0]", "z1": "z[1]"}
+              "z0": "z[0]", "z1": "z[1]", "z2": "z[2]"}
 
     def src(name: str, i: int) -> str:
         return arrays.get(name, name)
@@ -87,7 +87,7 @@ def law_printed_robust(c: Controller):
                               output_stmt=lambda nm, j, v: f"{dest(j)} = {v};")
         return printed, [], [], ["uint32_t fl = 0u;"], ["*flags |= fl;"]
     qs = {nm: c.formats.q(vid) for nm, vid in prog.inputs.items()}
-    out_q = [c.q_torque, c.q_torque, c.q_integrator, c.q_integrator]
+    out_q = [c.q_torque, c.q_torque, c.q_integrator, c.q_integrator, c.q_payload]
     printed = print_float(prog, input_expr=lambda nm, i: f"((float){src(nm, i)} * {_pow2_float(qs[names[i]])})",
                           output_stmt=lambda nm, j, v: f"{dest(j)} = ivc_f32_to_fixed({v} * "
                                                        f"{float_literal(2.0 ** out_q[j])}, flags);")
@@ -127,7 +127,9 @@ def render_all(c: Controller) -> dict[str, str]:
         _macro("IVC_N_JOINTS", 2, "joint encoders (th = phi1, phi2 - phi1)"),
         _macro("IVC_ENCODER_COUNTS_PER_REV", f"{s.encoder_counts_per_rev}u",
                "ivc_sensors_t.enc: round(th / (2 pi) * IVC_ENCODER_COUNTS_PER_REV)"),
-        _macro("IVC_Z_Q_SHIFT", c.q_integrator, "integrator z [N m] = raw * 2^-IVC_Z_Q_SHIFT"),
+        _macro("IVC_N_Z", 3, "law states between ticks: z[0..1] joint integrators, z[2] payload estimate"),
+        _macro("IVC_Z_Q_SHIFT", c.q_integrator, "integrators z[0..1] [N m] = raw * 2^-IVC_Z_Q_SHIFT"),
+        _macro("IVC_M_Q_SHIFT", c.q_payload, "payload estimate z[2] [kg, relative to the model's] = raw * 2^-IVC_M_Q_SHIFT"),
     ]
     macros += [
         _macro("IVC_RATE_HZ", f"{int(o.rate_hz) if o.rate_hz == int(o.rate_hz) else o.rate_hz}", "ivc_ctrl_step rate"),
@@ -156,6 +158,7 @@ def render_all(c: Controller) -> dict[str, str]:
         z0 = [int(v) for v in evaluate.quantize(np.asarray(sv.z0), c.q_integrator)]
         internal += [_macro(f"IVC_Z_START_{j}", z0[j], f"integrator at init/enable: {sv.z0[j]:.9g} N m")
                      for j in range(2)]
+        internal += [_macro("IVC_Z_START_2", 0, "payload estimate at init/enable: the model's payload")]
     if o.safe_torque == "zero":
         safe = [[0, 0], [0, 0]]
     else:
@@ -186,6 +189,8 @@ def _servo_notes(c: Controller) -> list[str]:
     g = lambda v: ", ".join(f"{x:.9g}" for x in v)  # noqa: E731
     return [f"Kp = ({g(sv.kp)}) N m/rad, Kd = ({g(sv.kd)}) N m s/rad, Ki = ({g(sv.ki)}) N m/(rad s)",
             f"integrator limit +-({g(sv.z_max)}) N m, start ({g(sv.z0)}) N m, Q{31 - c.q_integrator}.{c.q_integrator}",
+            f"payload transfer gain {sv.payload_gain:.9g} kg/(N m)^2 per tick, estimate within +-{sv.payload_limit_kg:.9g} kg, "
+            f"Q{31 - c.q_payload}.{c.q_payload}",
             f"encoder: {c.spec.encoder_counts_per_rev} counts/rev"]
 
 

@@ -9,12 +9,16 @@ Per tick of T = 1/rate (codegen/joint_servo.py, the kernel's joint_law and ivm_j
     u_ff   = B_a^-1 (M_aa a - F_a) at q = (th_r0, th_r0 + th_r1, modes 0), qd likewise,
              a = (thdd_r0, thdd_r0 + thdd_r1): u1 = r1, u0 = r0 + r1
     z'_j   = clamp(z_j + Ki_j T (th_r - th_m)_j, +-z_max_j)             (the IR's clamp op)
-    u_j    = u_ff_j + Kp_j (th_r - th_m)_j + Kd_j (thd_r - v)_j + z'_j
+    Y      = du_ff/dm_p: the same law with dM/dm_p, dF/dm_p (u_ff is affine in the payload mass)
+    u_j    = u_ff_j + Kp_j (th_r - th_m)_j + Kd_j (thd_r - v)_j + z'_j + m Y_j
+    m'     = clamp(m + g (Y . z'), +-m_max);   z''_j = z'_j - (m' - m) Y_j    (payload transfer)
 
-IR inputs: enc0, enc1, enc_prev0, enc_prev1 (counts, Q0), z0, z1 (integrator, Q q_z), p, pd, pdd
-(the reference tables' formats); outputs u0, u1 (torque Q), z0_next, z1_next (Q q_z).  The sum
-z + Ki T e is held in Q q_z too, so the integrator is exact in its own format (q_z from the limit
-with INTEGRATOR_HEADROOM: a tick's increment may overshoot the limit that much before it saturates).
+IR inputs: enc0, enc1, enc_prev0, enc_prev1 (counts, Q0), z0, z1 (integrator, Q q_z), z2 (the
+payload estimate m [kg], Q q_m), p, pd, pdd (the reference tables' formats); outputs u0, u1
+(torque Q), z0_next, z1_next (z'', Q q_z), z2_next (m', Q q_m).  The sums z + Ki T e and
+m + g Y.z' are held in the state's own format, so each state is exact in it (q_z, q_m from the
+limits with INTEGRATOR_HEADROOM: a tick's increment may overshoot a limit that much before it
+saturates).  Without the payload transfer (g = 0) z2 passes through unchanged.
 """
 from __future__ import annotations
 
@@ -30,7 +34,7 @@ from codegen.fixedpoint import evaluate
 from codegen.fixedpoint.builder import ProgramBuilder
 from codegen.fixedpoint.ir import Node, Program
 from codegen.fixedpoint.ranges import qformat_for
-from codegen.joint_servo import JointServo, feedforward
+from codegen.joint_servo import PAYLOAD_INDEX, JointServo, feedforward, payload_regressor
 from codegen.model import ArmModel, symbolic_arm
 from codegen.native import cache_dir, file_lock
 from codegen.sim import MODE_JOINT, Run, simulate
@@ -39,9 +43,11 @@ from .reference import RefTables, eval_ref
 from .spec import DesignSpec
 
 #: part of the cache key of the built IR: bump when the lowering changes
-ROBUST_IR_VERSION = 1
-INPUTS = ("enc0", "enc1", "enc_prev0", "enc_prev1", "z0", "z1", "p", "pd", "pdd")
-OUTPUTS = ("u0", "u1", "z0_next", "z1_next")
+ROBUST_IR_VERSION = 2
+INPUTS = ("enc0", "enc1", "enc_prev0", "enc_prev1", "z0", "z1", "z2", "p", "pd", "pdd")
+OUTPUTS = ("u0", "u1", "z0_next", "z1_next", "z2_next")
+#: number of integrator-like states carried between ticks: two joint integrators and the payload estimate
+N_Z = 3
 INTEGRATOR_HEADROOM = 4.0
 # envelope margins (the exact structure's envelope.py has the same role), wide enough for the
 # transients of a mismatched plant (stiffness 0.8..1.2, payload 0.5..1.5, 2 ticks of delay start
@@ -76,10 +82,16 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
     sub.update({arm.qd[i]: 0 for i in range(2, n)})
     M = arm.M[:2, :2].xreplace(sub)
     F = arm.F[:2, :].xreplace(sub)
+    transfer = servo.payload_gain > 0
+    if transfer:
+        mp = arm.params[PAYLOAD_INDEX]
+        dM = sp.diff(arm.M[:2, :2], mp).xreplace(sub)
+        dF = sp.diff(arm.F[:2, :], mp).xreplace(sub)
     b = ProgramBuilder()
     enc = [b.add_input(f"enc{j}") for j in range(2)]
     prev = [b.add_input(f"enc_prev{j}") for j in range(2)]
     z = [b.add_input(f"z{j}") for j in range(2)]
+    m_in = b.add_input("z2")
     p, pd, pdd = (b.add_input(nm) for nm in ("p", "pd", "pdd"))
     lsb = Fraction(encoder_lsb(counts_per_rev))
     rate = Fraction(rate_hz)
@@ -98,12 +110,18 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
     for i in range(2):
         b.bind(arm.q[i], qs[i])
         b.bind(arm.qd[i], qds[i])
-    nodes = b.add_exprs({"M": M, "F": F})
+    nodes = b.add_exprs({"M": M, "F": F, **({"dM": dM, "dF": dF} if transfer else {})})
     Mn, Fn = nodes["M"], nodes["F"]
     a = [thddr[0], thddr[0] + thddr[1]]
-    r = [Mn[i][0] * a[0] + Mn[i][1] * a[1] - Fn[i][0] for i in range(2)]
-    uff = [r[0] + r[1], r[1]]                 # B_a = [[1, -1], [0, 1]]
+
+    def joint_torques(Mx, Fx):
+        r = [Mx[i][0] * a[0] + Mx[i][1] * a[1] - Fx[i][0] for i in range(2)]
+        return [r[0] + r[1], r[1]]            # B_a = [[1, -1], [0, 1]]
+
+    uff = joint_torques(Mn, Fn)
+    Y = joint_torques(nodes["dM"], nodes["dF"]) if transfer else None
     out: dict[str, int] = {}
+    zn, u = [], []
     for j in range(2):
         d = enc[j] - prev[j]
         v = d * (lsb * rate)
@@ -111,11 +129,23 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
         e = thr[j] - thm
         zsum = z[j] + e * (Fraction(servo.ki[j]) / rate)
         zmax = Fraction(servo.z_max[j])
-        zn = zsum.clamp(-zmax, zmax)
-        u = uff[j] + e * Fraction(servo.kp[j]) + (thdr[j] - v) * Fraction(servo.kd[j]) + zn
-        out[f"u{j}"] = u.id
-        out[f"z{j}_next"] = zn.id
+        zn.append(zsum.clamp(-zmax, zmax))
+        uj = uff[j] + e * Fraction(servo.kp[j]) + (thdr[j] - v) * Fraction(servo.kd[j]) + zn[j]
+        u.append(uj + m_in * Y[j] if transfer else uj)
         out[f"_zsum{j}"] = zsum.id
+    if transfer:
+        msum = m_in + (Y[0] * zn[0] + Y[1] * zn[1]) * Fraction(servo.payload_gain)
+        mlim = Fraction(servo.payload_limit_kg)
+        mn = msum.clamp(-mlim, mlim)
+        dm = mn - m_in
+        z_out = [zn[j] - dm * Y[j] for j in range(2)]
+        out["_msum"] = msum.id
+    else:
+        mn, z_out = m_in, zn
+    for j in range(2):
+        out[f"u{j}"] = u[j].id
+        out[f"z{j}_next"] = z_out[j].id
+    out["z2_next"] = mn.id
     return b.program, out
 
 
@@ -188,6 +218,8 @@ def samples(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, seed: int) 
     for j in range(2):
         zm = spec.servo.z_max[j]
         out[f"z{j}"] = rng.uniform(-zm, zm, n)
+    ml = spec.servo.payload_limit_kg
+    out["z2"] = rng.uniform(-ml, ml, n) if ml > 0 else np.zeros(n)
     for name, v in zip(("p", "pd", "pdd"), ref):
         scale = REF_REL_MARGIN * np.max(np.abs(v))
         out[name] = v + rng.uniform(-scale, scale, n)
@@ -195,41 +227,55 @@ def samples(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, seed: int) 
 
 
 def float_law(spec: DesignSpec, rate_hz: float, smp: dict[str, np.ndarray]) -> np.ndarray:
-    """float64 reference (n, 4): u0, u1, z0_next, z1_next from the kernel's feedforward
-    (codegen.joint_servo.feedforward) and the PID of joint_law, at the same inputs."""
+    """float64 reference (n, 5): u0, u1, z0_next, z1_next, z2_next from the kernel's feedforward
+    (codegen.joint_servo.feedforward, payload_regressor) and the PID and payload transfer of its
+    joint_law, at the same inputs."""
     model = ArmModel.get(*spec.n_modes)
     sv = spec.servo
     lsb = encoder_lsb(spec.encoder_counts_per_rev)
     m = len(smp["p"])
-    out = np.empty((m, 4))
+    out = np.empty((m, 5))
     for i in range(m):
-        uff, thr, thdr = feedforward(model, sv, spec.params, (smp["p"][i], smp["pd"][i], smp["pdd"][i]))
+        ref = (smp["p"][i], smp["pd"][i], smp["pdd"][i])
+        uff, thr, thdr = feedforward(model, sv, spec.params, ref)
+        Y = payload_regressor(model, sv, spec.params, ref) if sv.payload_gain > 0 else np.zeros(2)
+        mh = smp["z2"][i]
+        zz = np.empty(2)
         for j in range(2):
             meas = smp[f"enc{j}"][i] * lsb
             v = (meas - smp[f"enc_prev{j}"][i] * lsb) * rate_hz
             thm = meas + 0.5 * v / rate_hz
             e, ev = thr[j] - thm, thdr[j] - v
-            zz = min(max(smp[f"z{j}"][i] + sv.ki[j] / rate_hz * e, -sv.z_max[j]), sv.z_max[j])
-            out[i, j] = uff[j] + sv.kp[j] * e + sv.kd[j] * ev + zz
-            out[i, 2 + j] = zz
+            zz[j] = min(max(smp[f"z{j}"][i] + sv.ki[j] / rate_hz * e, -sv.z_max[j]), sv.z_max[j])
+            out[i, j] = uff[j] + sv.kp[j] * e + sv.kd[j] * ev + zz[j] + mh * Y[j]
+        if sv.payload_gain > 0:
+            mn = min(max(mh + sv.payload_gain * float(Y @ zz), -sv.payload_limit_kg), sv.payload_limit_kg)
+        else:
+            mn = mh
+        out[i, 2:4] = zz - (mn - mh) * Y
+        out[i, 4] = mn
     return out
 
 
 def attach(prog: Program, ids: dict[str, int], tab: RefTables, spec: DesignSpec, smp: dict[str, np.ndarray],
-           torque_headroom: float) -> tuple[int, int]:
-    """Fix the interface formats (inputs, integrator, torque) and attach the outputs; (q_torque, q_z)."""
+           torque_headroom: float) -> tuple[int, int, int]:
+    """Fix the interface formats (inputs, integrator, payload estimate, torque) and attach the
+    outputs; (q_torque, q_z, q_m)."""
     q_z = qformat_for(max(spec.servo.z_max), INTEGRATOR_HEADROOM)
-    fixed = {"p": tab.q_p, "pd": tab.q_pd, "pdd": tab.q_pdd, "z0": q_z, "z1": q_z,
+    q_m = qformat_for(max(spec.servo.payload_limit_kg, 0.1), INTEGRATOR_HEADROOM)
+    fixed = {"p": tab.q_p, "pd": tab.q_pd, "pdd": tab.q_pdd, "z0": q_z, "z1": q_z, "z2": q_m,
              "enc0": 0, "enc1": 0, "enc_prev0": 0, "enc_prev1": 0}
     for nm, vid in prog.inputs.items():
         prog.forced_q[vid] = fixed[nm]
     for j in range(2):
         prog.forced_q[ids[f"_zsum{j}"]] = q_z
+    if "_msum" in ids:
+        prog.forced_q[ids["_msum"]] = q_m
     prog.outputs.clear()
     prog.outputs["u0"], prog.outputs["u1"] = ids["u0"], ids["u1"]
     u = evaluate.eval_float(prog, smp)
     q_t = qformat_for(max(float(np.max(np.abs(u["u0"]))), float(np.max(np.abs(u["u1"])))), torque_headroom)
     prog.outputs.clear()
     for nm in OUTPUTS:
-        prog.output(nm, prog.node(ids[nm]), q=q_t if nm.startswith("u") else q_z)
-    return q_t, q_z
+        prog.output(nm, prog.node(ids[nm]), q=q_t if nm.startswith("u") else q_m if nm == "z2_next" else q_z)
+    return q_t, q_z, q_m

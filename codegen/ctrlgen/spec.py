@@ -197,7 +197,13 @@ def _servo(ctl: dict) -> tuple[JointServo, int]:
     cpr = _get(ctl, "encoder_counts_per_rev")
     if isinstance(cpr, bool) or not isinstance(cpr, int) or not 16 <= cpr <= 2**28:
         raise GenerateError(f"design.json: control.encoder_counts_per_rev must be an integer in [16, 2^28], got {cpr!r}")
+    # payload transfer (absent in designs before it: off)
+    gain = _num(sv.get("payload_transfer_gain", 0.0), "control.servo.payload_transfer_gain")
+    m_lim = _num(sv.get("payload_limit_kg", 0.0), "control.servo.payload_limit_kg")
+    if gain < 0 or m_lim < 0 or (gain > 0) != (m_lim > 0):
+        raise GenerateError("design.json: control.servo.payload_transfer_gain and payload_limit_kg must both be "
+                            f"positive (transfer on) or both 0 (off), got {gain!r}, {m_lim!r}")
     t = lambda k: (float(two[k][0]), float(two[k][1]))  # noqa: E731
     servo = JointServo(t("kp"), t("kd"), t("ki"), t("integrator_limit_nm"), t("integrator_start_nm"), ik, bw,
-                       t("inertia_kgm2"))
+                       t("inertia_kgm2"), gain, m_lim)
     return servo, int(cpr)

@@ -38,16 +38,16 @@ FAULT = 3
 class RobustCController(CController):
     """The generated robust C through cffi: sensors are two encoder counts."""
 
-    #: law_batch: (n, 9) inputs -> (n, 4) outputs u0, u1, z0_next, z1_next
-    N_OUT = 4
+    #: law_batch: (n, 10) inputs -> (n, 5) outputs u0, u1, z0_next, z1_next, z2_next
+    N_OUT = len(robust.OUTPUTS)
 
     def step(self, enc, tick: int | None = None):
         self.s.enc = [int(v) for v in enc]
         return self._step(tick)
 
     @property
-    def z(self) -> tuple[int, int]:
-        return int(self.c.z[0]), int(self.c.z[1])
+    def z(self) -> tuple[int, ...]:
+        return tuple(int(self.c.z[i]) for i in range(robust.N_Z))
 
 
 def python_law(c: Controller, qi: dict[str, np.ndarray]):
@@ -102,8 +102,8 @@ def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None)
     xs[0] = x
     width = 2 if rob else 2 * n
     raw_in = np.zeros((ticks, width), np.int64)
-    z_before = np.zeros((ticks, 2), np.int64)
-    z_after = np.zeros((ticks, 2), np.int64)
+    z_before = np.zeros((ticks, robust.N_Z), np.int64)
+    z_after = np.zeros((ticks, robust.N_Z), np.int64)
     u_c = np.zeros((ticks, 2), np.int64)
     states = np.zeros(ticks, np.int64)
     flags = np.zeros(ticks, np.int64)
@@ -249,7 +249,8 @@ def loop_inputs(c: Controller, run: dict) -> dict[str, np.ndarray]:
     prev = np.concatenate([raw[:1], raw[:-1]])
     pr = eval_ref(c.tables, np.minimum(np.arange(ticks), c.tables.move_ticks))
     return {"enc0": raw[:, 0], "enc1": raw[:, 1], "enc_prev0": prev[:, 0], "enc_prev1": prev[:, 1],
-            "z0": run["z_before"][:, 0], "z1": run["z_before"][:, 1], "p": pr[0], "pd": pr[1], "pdd": pr[2]}
+            "z0": run["z_before"][:, 0], "z1": run["z_before"][:, 1], "z2": run["z_before"][:, 2],
+            "p": pr[0], "pd": pr[1], "pdd": pr[2]}
 
 
 SANITIZER_SCRIPT = """
@@ -309,7 +310,8 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
     say("accuracy: against the float64 reference (kernel feedforward + PID)")
     ref = robust.float_law(spec, c.opts.rate_hz, smp)
     err = np.abs(u_c[:, :2] * 2.0 ** -c.q_torque - ref[:, :2])
-    z_err = np.abs(u_c[:, 2:] * 2.0 ** -c.q_integrator - ref[:, 2:])
+    z_err = np.abs(u_c[:, 2:4] * 2.0 ** -c.q_integrator - ref[:, 2:4])
+    m_err = np.abs(u_c[:, 4] * 2.0 ** -c.q_payload - ref[:, 4])
     u_range = float(np.max(np.abs(ref[:, :2])))
     say(f"closed loop: C controller on the ZOH plant at {c.opts.rate_hz:g} Hz (move + {spec.hold_s:g} s hold)")
     nominal = PlantSpec()
@@ -334,6 +336,7 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
         "saturated_random_states": int(np.sum(f_c != 0)),
         "max_abs_error_nm": float(np.max(err)), "max_rel_error": float(np.max(err) / u_range),
         "max_abs_integrator_error_nm": float(np.max(z_err)),
+        "max_abs_payload_estimate_error_kg": float(np.max(m_err)),
         "torque_range_nm": u_range,
         "closed_loop": {**m_c, "design_peak_beam_deflection_m": design_peak, "deflection_vs_design_db": db,
                         "float_sampled_loop": m_f, "deflection_vs_float_loop_db": db_f, "states": states,
