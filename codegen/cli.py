@@ -49,7 +49,8 @@ def cmd_design(args) -> int:
 def cmd_generate(args) -> int:
     from .ctrlgen.commands import generate, print_ops
     from .ctrlgen.generate import Options
-    opts = Options(args.numeric, args.rate_hz, args.target, args.safe_torque, args.specialize, args.harmonics)
+    opts = Options(args.numeric, args.rate_hz, args.target, args.safe_torque, args.specialize, args.harmonics,
+                   args.max_gap_ticks)
     out, ops, used = generate(args.design_dir, args.out, opts, _progress(args.quiet))
     print_ops(ops)
     print(f"controller ({args.numeric}, {used.rate_hz:g} Hz, {args.target}, {used.harmonics} harmonics) written to {out}")
@@ -152,6 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--harmonics", default="auto", choices=["auto", "nominal", "robust"],
                    help="amplitude set for the tables: robust (from 'invctl design --robust'), nominal, or auto "
                         "(robust where the design has it; default); generate.json records the choice")
+    g.add_argument("--max-gap-ticks", type=int, default=2,
+                   help="largest sensor-tick advance the controller bridges (lost ticks + 1, 1..16; default 2, "
+                        "the node's E2E max_delta); beyond it: WATCHDOG fault")
     g.add_argument("--out", help="output directory (default DESIGN_DIR/c)")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=cmd_generate)

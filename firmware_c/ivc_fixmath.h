@@ -268,4 +268,16 @@ static inline int32_t ivc_div_q(int32_t a, int fa, int32_t b, int fb, int fr, ui
     return (int32_t)q;
 }
 
+/* The previous sample a one-tick backward difference needs, when `gap` >= 1 ticks passed since
+ * `prev` was measured: now - round((now - prev) / gap), halves away from zero, saturated to int32.
+ * The controller's lost-tick tolerance; codegen.ctrlgen.verify.prev_over_gap is its Python twin. */
+static inline int32_t ivc_prev_over_gap(int32_t now, int32_t prev, uint32_t gap)
+{
+    const int64_t d = (int64_t)now - (int64_t)prev;
+    const int64_t g = (int64_t)gap;
+    const int64_t q = (d >= 0) ? (d + g / 2) / g : -((-d + g / 2) / g);
+    const int64_t r = (int64_t)now - q;
+    return (r > INT32_MAX) ? INT32_MAX : (r < INT32_MIN) ? INT32_MIN : (int32_t)r;
+}
+
 #endif /* IVC_FIXMATH_H */

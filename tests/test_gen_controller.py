@@ -253,3 +253,46 @@ def test_cortex_m4_no_float(design_dir, tmp_path):
     cbuild.check_no_float(build)
     print("cortex-m4 q31 controller text/data/bss:", build.text, build.data, build.bss)
     assert build.text > 0
+
+
+@pytest.mark.parametrize("skip_at", [5, 400])
+def test_lost_sensor_ticks_are_bridged_up_to_the_gap_limit(ctrl, cc, skip_at):
+    """One lost sensor tick (the E2E receiver's default tolerance) is bridged: no fault, the move clock
+    keeps time, the backward difference spans the gap (ivc_prev_over_gap, whose Python twin gives the
+    same law inputs bit for bit) and the torque stays next to the gap-free run's; two lost ticks or a
+    repeated tick are WATCHDOG faults."""
+    from codegen.ctrlgen.verify import CController, prev_over_gap
+    c, _ = ctrl
+    n = len(c.spec.q_start)
+    traj = np.floor(c.nominal_x * 2.0 ** np.array(c.sensor_q) + 0.5).astype(np.int64)
+    a, b = CController(*cc), CController(*cc)
+    for x in (a, b):
+        assert x.lib.ivc_ctrl_start(x.c) == 0
+    for k in range(skip_at):
+        ua = a.step(traj[k, :n], traj[k, n:], tick=k)
+        ub = b.step(traj[k, :n], traj[k, n:], tick=k)
+        assert ua == ub
+    b.step(traj[skip_at, :n], traj[skip_at, n:], tick=skip_at)     # a sees nothing at tick skip_at
+    k = skip_at + 1
+    qd_prev = [prev_over_gap(traj[k, n + i], traj[k - 2, n + i], 2) for i in range(n)]
+    u_gap, st, fr, fl = a.step(traj[k, :n], traj[k, n:], tick=k)
+    u_ref, *_ = b.step(traj[k, :n], traj[k, n:], tick=k)
+    assert (st, fr, fl) == (1, 0, 0) and int(a.c.lost_ticks) == 1 and int(a.c.k) == int(b.c.k)
+    r, _ = a.ref_batch(np.array([k]))
+    row = np.concatenate([traj[k, :n], traj[k, n:], qd_prev, r[0]])[None, :]
+    u_law, _ = a.law_batch(row)
+    assert tuple(u_law[0]) == u_gap
+    assert np.max(np.abs(np.subtract(u_gap, u_ref))) * 2.0 ** -c.q_torque < 0.01
+    k += 3                                                           # ticks k+1, k+2 lost: too long
+    assert a.step(traj[k, :n], traj[k, n:], tick=k)[1:3] == (3, 1)
+    b.step(traj[k, :n], traj[k, n:], tick=skip_at + 1)               # repeated tick
+    assert (int(b.c.state), int(b.c.fault_reason)) == (3, 1)
+
+
+def test_max_gap_ticks_option(design_dir, tmp_path, capsys):
+    out = tmp_path / "c"
+    assert main(["generate", str(design_dir), "--max-gap-ticks", "0", "--out", str(out)]) == 2
+    assert "--max-gap-ticks" in capsys.readouterr().err and not out.exists()
+    assert main(["generate", str(design_dir), "--max-gap-ticks", "4", "--out", str(out), "--quiet"]) == 0
+    assert "#define IVC_MAX_GAP_TICKS 4u" in (out / "ivc_ctrl.h").read_text()
+    assert json.loads((out / "generate.json").read_text())["options"]["max_gap_ticks"] == 4

@@ -208,3 +208,38 @@ def test_generate_harmonic_sets(design_dir, generated, tmp_path, capsys):
         return text[text.index("*/"):]
     assert body(tables["nominal"]) == body((generated / "ivc_tables.c").read_text())
     shutil.rmtree(alt)
+
+
+def test_lost_sensor_tick_bridged_bit_exact(design_dir, generated):
+    """The robust controller over one lost encoder tick: no fault, the velocity's backward difference spans
+    the gap (the law inputs from verify.prev_over_gap reproduce the C's torque and states bit for bit),
+    the torque stays next to the gap-free run's; two lost ticks: WATCHDOG."""
+    from codegen.ctrlgen import robust
+    from codegen.ctrlgen.verify import build, prev_over_gap
+    from codegen.ctrlgen.verify_robust import RobustCController
+    files = {p.name: p.read_text() for p in generated.iterdir() if p.suffix in (".c", ".h")}
+    ffi, lib = build(files)
+    spec = json.loads((design_dir / "design.json").read_text())
+    cpr = spec["control"]["encoder_counts_per_rev"]
+    from codegen.ctrlgen.generate import Options, build_controller
+    c = build_controller(design_dir, Options())
+    enc = robust.joint_counts(c.nominal_x, cpr).astype(np.int64)
+    a, b = RobustCController(ffi, lib), RobustCController(ffi, lib)
+    for x in (a, b):
+        assert lib.ivc_ctrl_start(x.c) == 0
+    skip = 300
+    for k in range(skip):
+        assert a.step(enc[k], tick=k) == b.step(enc[k], tick=k)
+    b.step(enc[skip], tick=skip)
+    k = skip + 1
+    z_before = a.z
+    prev = [prev_over_gap(enc[k, j], enc[k - 2, j], 2) for j in range(2)]
+    u_gap, st, fr, fl = a.step(enc[k], tick=k)
+    u_ref, *_ = b.step(enc[k], tick=k)
+    assert (st, fr, fl) == (1, 0, 0) and int(a.c.lost_ticks) == 1
+    r, _ = a.ref_batch(np.array([k]))
+    row = np.concatenate([enc[k], prev, z_before, r[0]])[None, :]
+    out, _ = a.law_batch(row)
+    assert tuple(out[0, :2]) == u_gap and tuple(out[0, 2:]) == a.z
+    assert np.max(np.abs(np.subtract(u_gap, u_ref))) * 2.0 ** -c.q_torque < 0.01
+    assert a.step(enc[k + 3], tick=k + 3)[1:3] == (3, 1)

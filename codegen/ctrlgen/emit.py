@@ -134,6 +134,8 @@ def render_all(c: Controller) -> dict[str, str]:
     macros += [
         _macro("IVC_RATE_HZ", f"{int(o.rate_hz) if o.rate_hz == int(o.rate_hz) else o.rate_hz}", "ivc_ctrl_step rate"),
         _macro("IVC_MOVE_TICKS", f"{tab.move_ticks}u", f"ticks of MOVE (T = {s.duration:.9g} s)"),
+        _macro("IVC_MAX_GAP_TICKS", f"{o.max_gap_ticks}u",
+               "largest sensor-tick advance bridged (lost ticks + 1); more is a WATCHDOG fault"),
         _macro("IVC_TORQUE_Q_SHIFT", c.q_torque, "torque [N m] = raw * 2^-IVC_TORQUE_Q_SHIFT"),
         _macro("IVC_STATE_IDLE", 0), _macro("IVC_STATE_MOVE", 1), _macro("IVC_STATE_HOLD", 2),
         _macro("IVC_STATE_FAULT", 3),

@@ -39,6 +39,9 @@ class Options:
     # which amplitudes the tables carry: "auto" = robust.harmonics where the design has them
     # (invctl design --robust), else the nominal ones; resolved (and recorded) by build_controller
     harmonics: str = "auto"
+    # largest sensor-tick advance the controller bridges (lost sensor ticks + 1); 2 matches the node's
+    # E2E receiver default (max_delta 2: one lost group accepted)
+    max_gap_ticks: int = 2
 
     def check(self) -> None:
         if self.numeric not in NUMERICS:
@@ -49,6 +52,9 @@ class Options:
             raise GenerateError(f"--safe-torque must be one of {', '.join(SAFE_TORQUES)}")
         if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and 50 <= self.rate_hz <= 100_000):
             raise GenerateError("--rate-hz must be in [50, 100000]")
+        if isinstance(self.max_gap_ticks, bool) or not isinstance(self.max_gap_ticks, int) \
+                or not 1 <= self.max_gap_ticks <= 16:
+            raise GenerateError(f"--max-gap-ticks must be an integer in [1, 16], got {self.max_gap_ticks!r}")
         if self.harmonics not in HARMONIC_SETS:
             raise GenerateError(f"--harmonics must be one of {', '.join(HARMONIC_SETS)}")
 

@@ -88,6 +88,14 @@ class CController:
         return out.astype(np.int64), fl
 
 
+def prev_over_gap(now: int, prev: int, gap: int) -> int:
+    """Python twin of the runtime's ivc_prev_over_gap: the previous sample as one tick back when
+    ``gap`` ticks passed (now - round((now - prev) / gap), halves away from zero, int32-saturated)."""
+    d = int(now) - int(prev)
+    q = (d + gap // 2) // gap if d >= 0 else -((-d + gap // 2) // gap)
+    return max(-2**31, min(2**31 - 1, int(now) - q))
+
+
 def int_inputs(c: Controller, smp: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return evaluate.quantize_inputs(c.program, c.formats, smp)
 
