@@ -141,10 +141,10 @@ STRUCTURES = ("robust", "exact")
 @dataclass(frozen=True)
 class ControlConfig:
     """``[control]``: the controller structure the C runs (codegen.joint_servo)."""
-    # "robust": feedforward + collocated joint PID on encoders (codegen.joint_servo); "exact": eq. (28) on
-    # all 16 states (the paper's law; fragile on a plant that is not its model). generate and verify take
-    # both; the HIL's sensor frame carries the exact law's states only so far, hence the default.
-    structure: str = "exact"
+    # "robust": feedforward + collocated joint PID with payload transfer on joint encoders
+    # (codegen.joint_servo), what invctl emits by default; "exact": eq. (28) on all 16 states, the paper's
+    # law, kept for the comparison (stable only on an exact twin of its model)
+    structure: str = "robust"
     joint_bandwidth_hz: float = 2.0           # each joint's PID on its locked-mode inertia (codegen.joint_servo)
     delay_margin_ticks: int = 2               # transport delay the derivative gain must tolerate
     integrator_limit_nm: float = 0.0          # anti-windup bound of each joint's integrator; 0: half the largest design torque

@@ -14,7 +14,12 @@ from codegen.config import load_preset  # noqa: E402
 
 @pytest.fixture(scope="session")
 def preset():
-    return load_preset("neusser2022")
+    """The preset with the paper's exact law (control.structure = "exact"): the issue-2..7 figures and
+    the exact controller's C, HIL and fuzz tests run on it; the default (robust) structure has its own
+    tests (test_joint_servo, test_gen_robust, test_hil_robust)."""
+    from dataclasses import replace
+    cfg = load_preset("neusser2022")
+    return replace(cfg, control=replace(cfg.control, structure="exact"))
 
 
 @pytest.fixture(scope="session")

@@ -148,7 +148,8 @@ def test_nominal_law_on_a_1_percent_stiffer_plant_is_unstable_but_the_joint_serv
     applied to a 1 % stiffer plant, drags the joints off by centiradians within half a second while it
     should hold still; the servo's real loop on a 1 % stiffer plant settles on the path."""
     from codegen.sim import Run
-    exact, _ = D.prepare(load_preset("neusser2022"))
+    cfg = load_preset("neusser2022")
+    exact, _ = D.prepare(dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, structure="exact")))
     assert exact.servo is None
     pl = exact.plant(1.01)
     x0 = np.concatenate([pl.q_start, np.zeros(exact.model.n)])
@@ -252,9 +253,10 @@ def test_plant_section_is_validated_and_needs_the_robust_structure_for_delay():
                        ({"sensors": {"encoder_counts_per_rev": 1.5}}, "sensors.encoder_counts_per_rev")):
         with pytest.raises(ConfigError, match=field):
             config_from_dict(bad)
-    cfg = config_from_dict({"plant": {"delay_ticks": 1}})
+    cfg = config_from_dict({"plant": {"delay_ticks": 1}, "control": {"structure": "exact"}})
     with pytest.raises(D.DesignError, match="plant.delay_ticks"):
         D.design(cfg)
+    assert config_from_dict({}).control.structure == "robust"          # what invctl emits by default
 
 
 @pytest.mark.parametrize("changes", [
