@@ -103,7 +103,7 @@ def cmd_frontier(args) -> int:
 def cmd_hil(args) -> int:
     from hil.harness import run_hil
     res = run_hil(args.design_dir, args.mode, args.channel, args.fault, args.duration, fd=not args.classic,
-                  say=_progress(args.quiet))
+                  say=_progress(args.quiet), plant=args.plant)
     cl = res["closed_loop"] or {}
     fr = res["frames"]
 
@@ -115,6 +115,14 @@ def cmd_hil(args) -> int:
           f"peak residual deflection {m('peak_beam_deflection_m')} "
           f"(design {res['closed_loop_reference']['design_peak_beam_deflection_m']:.3g} m); "
           f"results in {args.design_dir}/hil/")
+    vm = cl.get("verify_metrics")
+    if vm:
+        vs = cl.get("db_vs_verify_plant")
+        print(f"plant {res['plant']['spec'] or 'nominal'} ({res['structure']} structure): verify's figures of the HIL "
+              f"trajectory: peak residual deflection {vm['peak_beam_deflection_m']:.3g} m, final position error "
+              f"{vm['final_position_error_m']:.3g} m; "
+              + (f"{vs:+.2f} dB against verify's row for this plant" if vs is not None
+                 else "no verify_plant.json for this plant to compare with ('invctl verify DIR --plant ...')"))
     if res["mode"] == "realtime":
         print(f"latency us {res['latency_us']}, missed deadlines {res['missed_deadlines']}")
     return 0
@@ -189,6 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--fault", help="fault injection, e.g. 'drop:0.02,corrupt:0.01,silence:2.0-2.3'")
     h.add_argument("--duration", type=float, help="seconds of simulated time (default: move + hold)")
     h.add_argument("--classic", action="store_true", help="classic CAN instead of CAN FD (checked against bus load)")
+    h.add_argument("--plant", metavar="KEY=VALUE,...",
+                   help="run the plant simulator on a perturbed plant, same keys and limits as 'invctl verify --plant' "
+                        "(stiffness_scale, payload_scale, damping_scale, delay_ticks, encoder_counts_per_rev, seed); "
+                        "the run is compared with DESIGN_DIR/verify_plant.json when that is for the same plant")
     h.add_argument("--quiet", action="store_true")
     h.set_defaults(func=cmd_hil)
     return ap

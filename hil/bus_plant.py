@@ -1,7 +1,9 @@
 """Plant side of the HIL loop: a plant simulator talking to the controller node over SocketCAN.
 
 Generic over a plant object with ``reset()``, ``sensors() -> (q, qd)`` (8 + 8 floats) and
-``step(u, dt)`` (2 joint torques, zero-order hold over dt).  Two modes:
+``step(u, dt)`` (2 joint torques, zero-order hold over dt); for a protocol of the robust
+structure (``BusProtocol.structure == "robust"``) the plant also has ``encoder_counts()`` (one
+int per joint), which is what its sensor group carries.  Two modes:
 
 * :func:`run_lockstep`: send the sensor group of tick k, wait for the node's command for tick
   k (timeout), advance the plant one tick.  Simulated time is the plant's, so the run is
@@ -25,13 +27,22 @@ import can
 from .busload import check_bus_load
 from .e2e import E2EReceiver, E2EStatus, next_seq, seq_of
 from .faults import FaultInjector, OutFrame
-from .protocol import (CONTROL_COMMANDS, FAULT_REASONS, NX, STATES, BusProtocol, pack_group, sensor_values, unpack_part)
+from .protocol import (CONTROL_COMMANDS, FAULT_REASONS, NX, STATES, BusProtocol, encoder_values, pack_group,
+                       sensor_values, unpack_part)
 
 
 class Plant(Protocol):
     def reset(self) -> None: ...
     def sensors(self) -> tuple[Sequence[float], Sequence[float]]: ...
     def step(self, u: Sequence[float], dt: float) -> None: ...
+
+
+def sensor_group_values(proto: BusProtocol, plant: Plant, tick: int) -> dict:
+    """The plant's measurement for the protocol's sensor group (exact: states; robust: encoder counts)."""
+    if proto.structure == "robust":
+        return encoder_values(plant.encoder_counts(), tick)  # type: ignore[attr-defined]
+    q, qd = plant.sensors()
+    return sensor_values(q, qd, tick)
 
 
 class DoubleIntegratorPlant:
@@ -258,8 +269,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
                         row["reply_tick"] = int(v["tick"])
             row["silent"] = True
         else:
-            q, qd = plant.sensors()
-            frames = link.pack("sensor", sensor_values(q, qd, k))
+            frames = link.pack("sensor", sensor_group_values(proto, plant, k))
             out: list[OutFrame] = (faults.process(k, frames) if faults
                                    else [OutFrame(i, d, k, True) for i, d in frames])
             for f in out:
@@ -426,8 +436,7 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
             pump(sched)          # wait for the send time on the socket, not in a sleep
         for c in cfg.controls.get(k, ()):
             link.send_control(c)
-        q, qd = plant.sensors()
-        frames = link.pack("sensor", sensor_values(q, qd, k))
+        frames = link.pack("sensor", sensor_group_values(proto, plant, k))
         t_mono, t_wall = time.monotonic(), time.time()
         if k == 0:
             t0 = sched = t_mono

@@ -3,6 +3,12 @@
 Torques from the bus are held over each tick (zero-order hold) and integrated with the
 simulation kernel's RK4 (``codegen.ctrlgen.plant.ZohPlant``). Optional sensor effects:
 quantization of every coordinate to a step and Gaussian noise, both seeded.
+
+A perturbed plant (``invctl hil --plant``, :mod:`hil.plant_setup`) comes in as its scaled
+parameter vector and its own static equilibrium ``x0``, plus a command delay of
+``delay_ticks`` (a FIFO: tick k applies the command of tick k - delay; until the first command
+has come through, the plant holds that first command, as verify's closed loop does) and an
+:class:`EncoderModel` (the joint encoder counts the robust controller reads).
 """
 from __future__ import annotations
 
@@ -12,6 +18,9 @@ from typing import Sequence
 import numpy as np
 
 from codegen.ctrlgen.plant import ZohPlant
+from codegen.ctrlgen.plants import PlantSpec
+from codegen.ctrlgen.robust import encoder_lsb
+from codegen.ctrlgen.verify_robust import _measured_th
 from codegen.model import ArmModel
 
 
@@ -26,11 +35,44 @@ class SensorModel:
     seed: int = 0
 
 
+@dataclass(frozen=True)
+class EncoderModel:
+    """Joint encoders as verify's closed loop forms them (codegen.ctrlgen.verify_robust).
+
+    ``plant`` is the --plant spec (its encoder_counts_per_rev rounds th first, shifted by
+    ``offset``); ``ctrl_counts_per_rev`` is the controller's IVC_ENCODER_COUNTS_PER_REV.
+    """
+
+    ctrl_counts_per_rev: int
+    plant: dict            # codegen.ctrlgen.plants.PlantSpec.to_dict()
+    offset: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        # resolved once: the per-tick path must stay cheap (lock-step ticks are bounded by the
+        # node's watchdog, and the first import of the ctrlgen modules takes about a second)
+        object.__setattr__(self, "_spec", PlantSpec(**self.plant))
+        object.__setattr__(self, "_offset", np.asarray(self.offset, float))
+        object.__setattr__(self, "_lsb", encoder_lsb(self.ctrl_counts_per_rev))
+
+    def th(self, x: np.ndarray) -> np.ndarray:
+        """Measured joint angles th = (phi1, phi2 - phi1) [rad] (float, the plant's encoder grid)."""
+        return _measured_th(x, self._spec, self._offset)   # the one definition verify uses
+
+    def counts(self, x: np.ndarray) -> list[int]:
+        raw = np.floor(self.th(x) / self._lsb + 0.5)
+        return [int(v) for v in np.clip(raw, -2**31, 2**31 - 1)]
+
+
 class FlexArmPlant:
     """``reset() / sensors() / step(u, dt)`` plant for :mod:`hil.bus_plant`, recording its trajectory."""
 
     def __init__(self, n_modes: tuple[int, int], params: np.ndarray, x0: np.ndarray, rate_hz: float,
-                 substeps: int = 4, sensor: SensorModel | None = None) -> None:
+                 substeps: int = 4, sensor: SensorModel | None = None, delay_ticks: int = 0,
+                 encoder: EncoderModel | None = None) -> None:
+        if not 0 <= delay_ticks <= 10_000:
+            raise ValueError(f"delay_ticks must be >= 0, got {delay_ticks}")
+        self.delay_ticks = int(delay_ticks)
+        self.encoder = encoder
         self.model = ArmModel.get(*n_modes)
         self.n = self.model.n
         self.rate_hz = rate_hz
@@ -42,7 +84,8 @@ class FlexArmPlant:
     def reset(self) -> None:
         self.x = self._x0.copy()
         self.history: list[np.ndarray] = [self.x.copy()]
-        self.torques: list[tuple[float, float]] = []
+        self.torques: list[tuple[float, float]] = []   # the torques applied (after the delay)
+        self._fifo: list[np.ndarray] | None = None
         self._rng = np.random.default_rng(self.sensor.seed)
 
     def _measure(self, v: np.ndarray, step: float, noise: float) -> np.ndarray:
@@ -56,14 +99,29 @@ class FlexArmPlant:
         s = self.sensor
         q = self._measure(self.x[: self.n], s.q_step, s.q_noise)
         qd = self._measure(self.x[self.n :], s.qd_step, s.qd_noise)
+        if self.encoder is not None and self.encoder.plant.get("encoder_counts_per_rev"):
+            # the exact law on a coarser plant encoder: its joint angles through that grid (as verify)
+            th = self.encoder.th(self.x)
+            q[0], q[1] = th[0], th[0] + th[1]
         return list(q), list(qd)
+
+    def encoder_counts(self) -> list[int]:
+        """Joint encoder counts for the robust structure's sensor group."""
+        if self.encoder is None:
+            raise ValueError("this plant has no encoder model (the robust sensor group needs one)")
+        return self.encoder.counts(self.x)
 
     def step(self, u: Sequence[float], dt: float) -> None:
         if abs(dt * self.rate_hz - 1.0) > 1e-9:
             raise ValueError(f"plant built for {self.rate_hz:g} Hz ticks, asked to step {dt:g} s")
-        self.x = self._zoh.step(self.x, np.asarray(u, float))
+        u_new = np.array(u[:2], float)
+        if self._fifo is None:
+            self._fifo = [u_new] * self.delay_ticks
+        self._fifo.append(u_new)
+        u_apply = self._fifo.pop(0)
+        self.x = self._zoh.step(self.x, u_apply)
         self.history.append(self.x.copy())
-        self.torques.append((float(u[0]), float(u[1])))
+        self.torques.append((float(u_apply[0]), float(u_apply[1])))
 
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """States ``(n_ticks + 1, 2n)`` and held torques ``(n_ticks, 2)``."""

@@ -3,6 +3,12 @@
 Host side: build the node from DESIGN_DIR/c (``invctl generate``), write the DBC next to the C,
 run :mod:`hil.session` where a vcan exists (natively, or inside User-Mode Linux on a CAN-less
 kernel), then evaluate the plant's trajectory against the design and write DESIGN_DIR/hil/.
+
+Both controller structures run: the sensor group is derived from the generated header's
+``ivc_sensors_t`` (exact: all 16 states; robust: joint encoder counts + tick).  ``plant`` (the
+``--plant KEY=VALUE,...`` of ``invctl verify``, :mod:`hil.plant_setup`) makes the simulator
+run a perturbed plant; the run then also reports verify's plant figures and, when
+DESIGN_DIR/verify_plant.json is for the same plant, the residual against verify's row in dB.
 """
 from __future__ import annotations
 
@@ -26,6 +32,7 @@ from .busload import check_bus_load
 from .ctrl_header import read_interface
 from .dbc import write_dbc
 from .faults import parse_spec
+from .plant_setup import VerifyView, hold_ticks, parse_plant, plant_metrics, plant_setup
 from .logs import check_log
 from .protocol import FAULT_REASONS, build_protocol
 from .vcan import run_in_vcan
@@ -101,27 +108,34 @@ def _design_float_run(spec, design: dict, n_ticks: int, k0: int) -> dict:
 
 def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan0", fault: str | None = None,
             duration: float | None = None, fd: bool = True, sensor: dict | None = None,
-            say: Callable[[str], None] = lambda s: None) -> dict:
+            say: Callable[[str], None] = lambda s: None, plant: str | None = None) -> dict:
     d = Path(design_dir)
     if mode not in ("lockstep", "realtime"):
         raise HilError(f"--mode must be lockstep or realtime, got {mode!r}")
     if fault:
         parse_spec(fault)   # a bad spec fails here, before anything is built or written
+    ps = parse_plant(plant or "")   # likewise (GenerateError naming the key)
     spec = load_spec(d)
-    if spec.structure != "exact":
-        raise HilError(f"the HIL carries the exact controller's sensor frame (all states); this design has "
-                       f"control.structure = {spec.structure!r} (encoder counts): run 'invctl verify' instead")
     design = json.loads((d / "design.json").read_text())
     ci = read_interface(d / "c")
+    if ci.structure != spec.structure:
+        raise HilError(f"{d / 'c'} holds a controller of the {ci.structure} structure but the design's "
+                       f"control.structure is {spec.structure!r}: regenerate ('invctl generate {d}')")
+    robust = ci.structure == "robust"
     rate = ci.rate_hz
-    hold_ticks = int(round(spec.hold_s * rate))
-    n_ticks = START_TICK + ci.move_ticks + hold_ticks if duration is None else int(round(duration * rate))
+    view = VerifyView(spec, ci.move_ticks, rate)
+    setup = plant_setup(view, ps)
+    # a perturbed plant runs as long as verify's loop for it (at least its settling window)
+    hold = hold_ticks(view, ps) if plant else int(round(spec.hold_s * rate))
+    n_ticks = START_TICK + ci.move_ticks + hold if duration is None else int(round(duration * rate))
     if n_ticks <= START_TICK:
         raise HilError(f"--duration {duration} s is shorter than the {START_TICK} idle ticks before the start")
     # CAN FD carries the sensors at the controller's full int32 resolution (bus quantization would
-    # otherwise feed the law's modal feedback); classic CAN falls back to the protocol default
-    proto = build_protocol(fd=fd, sensor_bits=32 if fd else None, q_shifts=list(ci.q_shifts),
-                           qd_shifts=list(ci.qd_shifts), torque_shift=ci.torque_shift)
+    # otherwise feed the law's modal feedback); classic CAN falls back to the protocol default.
+    # The robust sensor group (encoder counts) is int32 on both buses.
+    encoders = next(f.count for f in ci.sensor_fields if f.name == "enc") if robust else None
+    proto = build_protocol(fd=fd, sensor_bits=32 if fd else None, q_shifts=list(ci.q_shifts) or None,
+                           qd_shifts=list(ci.qd_shifts) or None, torque_shift=ci.torque_shift, encoders=encoders)
     load = check_bus_load(proto, rate, NOMINAL_BITRATE, DATA_BITRATE, 10)
     say(f"bus: {load.describe()}")
     with tempfile.TemporaryDirectory(prefix="invctl-hil-") as tmp:
@@ -129,11 +143,17 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         say("building the controller node (generated q31 controller + SocketCAN HAL)")
         nb = build_node(proto, ci.sources, [ci.include_dir], work / "node")
         dbc_path = write_dbc(proto, work / "bus.dbc")
-        x0 = np.concatenate([spec.q_start, np.zeros(len(spec.q_start))])
+        x0 = setup.x0
+        encoder = None
+        if robust or ps.encoder_counts_per_rev:
+            encoder = {"ctrl_counts_per_rev": ci.encoder_counts_per_rev or spec.encoder_counts_per_rev,
+                       "plant": ps.to_dict(), "offset": list(setup.offset)}
         job = {
             "node": str(nb.executable), "channel": channel, "fd": fd, "rate_hz": rate, "watchdog_ticks": WATCHDOG_TICKS,
             "status_every": 10, "max_delta": 2, "q_shifts": list(ci.q_shifts), "qd_shifts": list(ci.qd_shifts),
-            "torque_shift": ci.torque_shift, "sensor_bits": proto.sensor_bits, "n_modes": list(spec.n_modes), "params": [float(v) for v in spec.params],
+            "torque_shift": ci.torque_shift, "sensor_bits": proto.sensor_bits, "encoders": encoders,
+            "n_modes": list(spec.n_modes), "params": [float(v) for v in setup.params],
+            "delay_ticks": ps.delay_ticks, "encoder": encoder,
             "x0": [float(v) for v in x0], "n_ticks": n_ticks, "controls": {str(START_TICK): ["start"]},
             "nominal_bitrate": NOMINAL_BITRATE, "data_bitrate": DATA_BITRATE, "mode": mode, "fault": fault,
             "sensor": sensor or {}, "out_dir": str(work / "run"), "seed": 1,
@@ -151,13 +171,16 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         sess = json.loads(sess_file.read_text())
         if "error" in sess:
             raise HilError(f"HIL session failed: {sess['error']}\n{r.stderr[-4000:]}")
-        plant = np.load(work / "run" / "plant.npz")
+        traj = np.load(work / "run" / "plant.npz")
         model = ArmModel.get(*spec.n_modes)
         lengths = (design["model"]["params"]["link1"]["length_m"], design["model"]["params"]["link2"]["length_m"])
         k0 = move_start_tick(sess.get("state_changes") or [])
         result = {
             "mode": mode, "vcan": r.path, "uml_boot_s": r.boot_s, "wall_s": r.wall_s, "rate_hz": rate,
             "n_ticks": n_ticks, "fault_spec": fault, "bus": "CAN FD" if fd else "classic CAN",
+            "structure": ci.structure, "plant": {**ps.to_dict(), "spec": plant or "", "nominal": ps.nominal},
+            "sensor_frame": [{"part": p.name, "can_id": p.can_id, "length": p.length, "profile": p.profile,
+                              "signals": [s.signal.name for s in p.signals]} for p in proto.group("sensor").parts],
             "bus_load": load.load, "bus_load_text": load.describe(),
             "frames": {"sent": sess["frames_sent"], "received": sess["frames_received"], "rx_class": sess["rx_class"],
                        "missing_replies": sess.get("missing_replies"), "stale_replies": sess.get("stale_replies")},
@@ -171,17 +194,27 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
                       "send_interval_us", "stale_steps", "max_stale_run", "max_send_gap_ms"):
                 result[k] = sess.get(k)
         if k0 is not None:
-            m = run_metrics(model, spec.params, lengths, spec.path, spec.reference, spec.q_end, plant["x"],
-                            float(plant["dt"]), k0, spec.hold_s)
+            # against the plant's own parameters and static end deflection (the design's when nominal)
+            m = run_metrics(model, setup.params, lengths, spec.path, spec.reference, setup.q_end_static, traj["x"],
+                            float(traj["dt"]), k0, hold / rate)
             series = m.pop("_series")
             result["closed_loop"] = _finite_or_none(m)   # a metric the run cannot give is None, never NaN
+            if robust or plant:
+                # verify's own figures of the same plant, from the move start on (verify's tick 0)
+                result["closed_loop"]["verify_metrics"] = _finite_or_none(plant_metrics(view, setup, traj["x"][k0:]))
         else:
             series = None
             result["closed_loop"] = None
         result["closed_loop_reference"] = {
             "design_peak_beam_deflection_m": spec.design_peak_beam_deflection_m,
             "cffi_peak_beam_deflection_m": _verify_peak(d),
+            "verify_plant": _verify_plant_row(d, ps),
         }
+        vp = result["closed_loop_reference"]["verify_plant"]
+        vm = (result["closed_loop"] or {}).get("verify_metrics") or {}
+        if vp and vm.get("peak_beam_deflection_m") and vp.get("peak_beam_deflection_m"):
+            result["closed_loop"]["db_vs_verify_plant"] = 20 * math.log10(
+                vm["peak_beam_deflection_m"] / max(vp["peak_beam_deflection_m"], 1e-300))
         if result["closed_loop"] and result["closed_loop"]["peak_beam_deflection_m"] is not None:
             result["closed_loop"]["db_vs_design"] = 20 * math.log10(
                 result["closed_loop"]["peak_beam_deflection_m"] / max(spec.design_peak_beam_deflection_m, 1e-300))
@@ -196,7 +229,9 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             shutil.copy(dbc_path, out / "bus.dbc")
             (out / "hil.json").write_text(json.dumps(result, indent=1, default=str) + "\n")
             if series is not None:
-                _plot(out / "hil.png", series, _design_float_run(spec, design, n_ticks, k0), model, lengths, spec, k0, rate)
+                # the offline overlay is the exact law's float loop; the robust plot shows the HIL alone
+                offline = None if robust else _design_float_run(spec, design, n_ticks, k0)
+                _plot(out / "hil.png", series, offline, model, lengths, spec, k0, rate)
         # the DBC also sits next to the generated C
         shutil.copy(dbc_path, d / "c" / "bus.dbc")
     if result["error"]:
@@ -214,19 +249,35 @@ def _verify_peak(d: Path) -> float | None:
         return None
 
 
+def _verify_plant_row(d: Path, ps) -> dict | None:
+    """verify's row for the same plant (DESIGN_DIR/verify_plant.json), None if absent or another plant."""
+    f = d / "verify_plant.json"
+    if not f.is_file():
+        return None
+    try:
+        row = json.loads(f.read_text())["plant"]
+    except (KeyError, ValueError, TypeError):
+        return None
+    if any(row.get(k) != v for k, v in ps.to_dict().items()):
+        return None
+    return row
+
+
 def _plot(path: Path, series: dict, offline: dict, model, lengths, spec, k0: int, rate: float) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from .analysis import tip_deflection_m
     n = model.n
-    d_off = np.max(np.abs(tip_deflection_m(model, lengths, offline["x"][:, :n]) - tip_deflection_m(model, lengths, spec.q_end)), axis=1)
     fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
     t = series["t"]
     ax[0].semilogy(t, np.maximum(series["path_error"], 1e-12), label="HIL (q31 node on vcan)")
     ax[0].set(ylabel="|y - P(p(t))| [m]", title="Controlled point: HIL against the offline design")
     ax[1].semilogy(t, np.maximum(series["deflection"], 1e-14), label="HIL (q31 node on vcan)", lw=0.8)
-    ax[1].semilogy(offline["t"], np.maximum(d_off, 1e-14), "--", label="offline design (float, sampled)", lw=0.8)
+    if offline is not None:
+        d_off = np.max(np.abs(tip_deflection_m(model, lengths, offline["x"][:, :n])
+                              - tip_deflection_m(model, lengths, spec.q_end)), axis=1)
+        ax[1].semilogy(offline["t"], np.maximum(d_off, 1e-14), "--", label="offline design (float, sampled)", lw=0.8)
     ax[1].axvline(spec.duration, color="k", ls=":", lw=1)
     ax[1].set(xlabel="time from start command [s]", ylabel="max |tip deflection - static| [m]")
     for a in ax:

@@ -129,6 +129,7 @@ class BusProtocol:
     q_shifts: tuple[int, ...]
     qd_shifts: tuple[int, ...]
     max_payload: int = field(default=64)
+    structure: str = "exact"   # sensor frame: "exact" (q, qd) or "robust" (joint encoder counts)
 
     def group(self, name: str) -> Group:
         for g in self.groups:
@@ -203,10 +204,27 @@ def _split(group: str, direction: str, c_type: str, signals: Sequence[Signal], b
     return Group(group, direction, c_type, tuple(parts))
 
 
+def encoder_signals(n_joints: int) -> list[Signal]:
+    """Sensor group of the robust structure: tick + one int32 count per joint encoder.
+
+    Counts always ride at full int32 width (no bus scaling): dropping LSBs would change the
+    encoder resolution the controller was designed for, which is a plant property (--plant).
+    """
+    if not 1 <= n_joints <= 8:
+        raise ValueError(f"n_joints must be in 1..8, got {n_joints}")
+    return [Signal("tick", 32, False, "tick")] + [Signal(f"enc_{i}", 32, True, f"enc[{i}]", 0, None, "count")
+                                                  for i in range(n_joints)]
+
+
 def build_protocol(*, fd: bool = True, sensor_bits: int | None = None,
                    q_shifts: Sequence[int] | None = None, qd_shifts: Sequence[int] | None = None,
-                   torque_shift: int = 16, base_id: int = 0x100) -> BusProtocol:
+                   torque_shift: int = 16, base_id: int = 0x100, encoders: int | None = None) -> BusProtocol:
     """Describe every frame.
+
+    ``encoders``: None for the exact structure's sensor group (all 16 states); a joint count
+    for the robust structure's (tick + encoder counts, see :func:`encoder_signals`; the q/qd
+    shifts are then unused).  Callers derive it from the generated header
+    (:func:`hil.ctrl_header.read_interface`), never assume it.
 
     ``q_shifts``/``qd_shifts``/``torque_shift`` are the *controller's* raw formats
     (``IVC_SENSOR_Q_SHIFT_Q`` etc.).  With int32 bus signals the bus uses the same
@@ -214,20 +232,23 @@ def build_protocol(*, fd: bool = True, sensor_bits: int | None = None,
     controller's range and dropping 8 LSBs.  Default signal width: int24 on both
     buses, which lets the whole sensor state ride in one 64-byte FD frame.
     """
-    q_shifts = tuple(q_shifts if q_shifts is not None else [24] * NX)
-    qd_shifts = tuple(qd_shifts if qd_shifts is not None else [20] * NX)
-    if len(q_shifts) != NX or len(qd_shifts) != NX:
+    q_shifts = tuple(q_shifts if q_shifts else [24] * NX)     # robust: unused, kept for the record
+    qd_shifts = tuple(qd_shifts if qd_shifts else [20] * NX)
+    if encoders is None and (len(q_shifts) != NX or len(qd_shifts) != NX):
         raise ValueError(f"need {NX} q and qd shifts")
     bits = sensor_bits if sensor_bits is not None else 24
     if bits not in (24, 32):
         raise ValueError("sensor_bits must be 24 or 32")
     drop = 32 - bits
 
-    sensor = [Signal("tick", 32, False, "tick")]
-    sensor += [Signal(f"q_{n}", bits, True, f"q[{i}]", q_shifts[i] - drop, q_shifts[i],
-                      "rad" if i < 2 else "m") for i, n in enumerate(COORD_NAMES)]
-    sensor += [Signal(f"qd_{n}", bits, True, f"qd[{i}]", qd_shifts[i] - drop, qd_shifts[i],
-                      "rad/s" if i < 2 else "m/s") for i, n in enumerate(COORD_NAMES)]
+    if encoders is not None:
+        sensor = encoder_signals(encoders)
+    else:
+        sensor = [Signal("tick", 32, False, "tick")]
+        sensor += [Signal(f"q_{n}", bits, True, f"q[{i}]", q_shifts[i] - drop, q_shifts[i],
+                          "rad" if i < 2 else "m") for i, n in enumerate(COORD_NAMES)]
+        sensor += [Signal(f"qd_{n}", bits, True, f"qd[{i}]", qd_shifts[i] - drop, qd_shifts[i],
+                          "rad/s" if i < 2 else "m/s") for i, n in enumerate(COORD_NAMES)]
     command = [Signal("tick", 32, False, "tick"),
                Signal("state", 8, False, "cmd.state"), Signal("fault_reason", 8, False, "cmd.fault_reason")]
     command += [Signal(f"u{i}", bits, True, f"cmd.u[{i}]", torque_shift - drop, torque_shift, "N.m")
@@ -244,7 +265,7 @@ def build_protocol(*, fd: bool = True, sensor_bits: int | None = None,
         _split("status", "from_node", "ivc_bus_status_t", status, base_id + 0x60, 0x1400, fd),
     )
     return BusProtocol(fd=fd, groups=groups, sensor_bits=bits, torque_shift=torque_shift,
-                       q_shifts=q_shifts, qd_shifts=qd_shifts)
+                       q_shifts=q_shifts, qd_shifts=qd_shifts, structure="exact" if encoders is None else "robust")
 
 
 # ----------------------------------------------------------------------------- Python codec
@@ -283,6 +304,14 @@ def unpack_part(part: Part, data: bytes) -> dict[str, float]:
         raw = int.from_bytes(data[ps.offset:ps.offset + s.nbytes], "little", signed=s.signed)
         out[s.name] = from_raw(s, raw)
     return out
+
+
+def encoder_values(counts: Iterable[int], tick: int) -> dict[str, int]:
+    """Signal dict for the robust structure's sensor group from encoder counts."""
+    vals: dict[str, int] = {"tick": tick & 0xFFFFFFFF}
+    for i, c in enumerate(counts):
+        vals[f"enc_{i}"] = int(c)
+    return vals
 
 
 def sensor_values(q: Iterable[float], qd: Iterable[float], tick: int) -> dict[str, float]:

@@ -9,6 +9,7 @@ come back from UML).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import subprocess
 import sys
@@ -18,7 +19,7 @@ import numpy as np
 
 from .bus_plant import LoopConfig, open_bus, run_lockstep, run_realtime
 from .faults import FaultInjector
-from .flexarm import FlexArmPlant, SensorModel
+from .flexarm import EncoderModel, FlexArmPlant, SensorModel
 from .logs import FrameLog
 from .node_process import start_node, stop_node
 from .protocol import build_protocol
@@ -35,15 +36,23 @@ def run(job: dict) -> dict:
     out = Path(job["out_dir"])
     out.mkdir(parents=True, exist_ok=True)
     proto = build_protocol(fd=job["fd"], sensor_bits=job.get("sensor_bits"), q_shifts=job["q_shifts"],
-                           qd_shifts=job["qd_shifts"], torque_shift=job["torque_shift"])
+                           qd_shifts=job["qd_shifts"], torque_shift=job["torque_shift"], encoders=job.get("encoders"))
     sensor = SensorModel(**job.get("sensor", {}))
+    enc = job.get("encoder")
+    encoder = EncoderModel(int(enc["ctrl_counts_per_rev"]), dict(enc["plant"]), tuple(enc["offset"])) if enc else None
     plant = FlexArmPlant(tuple(job["n_modes"]), np.array(job["params"]), np.array(job["x0"]), job["rate_hz"],
-                         job.get("substeps", 4), sensor)
+                         job.get("substeps", 4), sensor, delay_ticks=int(job.get("delay_ticks", 0)), encoder=encoder)
     dt = 1.0 / job["rate_hz"]
     cfg = LoopConfig(dt=dt, n_ticks=job["n_ticks"], node_period_s=dt, controls={int(k): v for k, v in job["controls"].items()},
                      nominal_bitrate=job["nominal_bitrate"], data_bitrate=job["data_bitrate"],
                      status_every=job["status_every"], max_delta=job["max_delta"])
     faults = FaultInjector(job["fault"], seed=job.get("seed", 1)) if job.get("fault") else None
+    if encoder is not None:
+        plant.encoder_counts()   # first call outside the loop (numpy paths warmed up)
+    # a full collection in the middle of the loop can stall the host longer than the node's watchdog
+    # tolerates (seen with the robust structure's larger import graph): collect now, freeze the rest
+    gc.collect()
+    gc.freeze()
     log = FrameLog(out / "bus")
     node = _start_node(job)
     bus = open_bus(job["channel"], job["fd"])
