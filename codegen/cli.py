@@ -107,8 +107,8 @@ def cmd_hil(args) -> int:
     cl = res["closed_loop"] or {}
     fr = res["frames"]
 
-    def m(key: str) -> str:
-        v = cl.get(key)
+    def m(key: str, src: dict | None = None) -> str:
+        v = (cl if src is None else src).get(key)
         return "n/a" if v is None else f"{v:.3g} m"
     print(f"HIL {res['mode']} via {res['vcan']}: frames sent {fr['sent']}, received {fr['received']}, "
           f"classes {fr['rx_class']}; path error {m('max_path_error_m')}, "
@@ -119,8 +119,9 @@ def cmd_hil(args) -> int:
     if vm:
         vs = cl.get("db_vs_verify_plant")
         print(f"plant {res['plant']['spec'] or 'nominal'} ({res['structure']} structure): verify's figures of the HIL "
-              f"trajectory: peak residual deflection {vm['peak_beam_deflection_m']:.3g} m, final position error "
-              f"{vm['final_position_error_m']:.3g} m; "
+              f"trajectory: peak residual deflection {m('peak_beam_deflection_m', vm)}, final position error "
+              f"{m('final_position_error_m', vm)}"
+              f"{' (the run ended before 1 s after arrival)' if vm.get('final_position_error_m') is None else ''}; "
               + (f"{vs:+.2f} dB against verify's row for this plant" if vs is not None
                  else "no verify_plant.json for this plant to compare with ('invctl verify DIR --plant ...')"))
     if res["mode"] == "realtime":

@@ -50,6 +50,10 @@ def find_clang() -> str:
 def build_fuzzer(design_dir: str | Path, out_dir: str | Path, cc: str | None = None,
                  extra_cflags: tuple[str, ...] = ()) -> FuzzBuild:
     ci = read_interface(Path(design_dir) / "c")
+    if ci.structure != "exact":
+        # the harness (firmware_c/ivc_node_fuzz.c) mutates the exact structure's q/qd sensors
+        raise FuzzBuildError(f"the fuzz harness drives the exact structure's sensor frame; this controller is "
+                             f"{ci.structure!r} (encoder counts)")
     proto = build_protocol(fd=True, sensor_bits=32, q_shifts=list(ci.q_shifts), qd_shifts=list(ci.qd_shifts),
                            torque_shift=ci.torque_shift)
     out = Path(out_dir)

@@ -133,12 +133,6 @@ def test_mismatch_grid_has_every_corner_and_the_nominal():
     assert len(grid(full=True)) == 135
 
 
-def test_hil_refuses_robust_design(design_dir, generated):
-    from hil.harness import HilError, run_hil
-    with pytest.raises(HilError, match="control.structure"):
-        run_hil(design_dir)
-
-
 def test_clamp_op_bit_exact_at_and_beyond_bounds():
     from codegen.fixedpoint import evaluate, ranges
     from codegen.fixedpoint.cverify import CProgram
