@@ -32,7 +32,6 @@ from .busload import check_bus_load
 from .ctrl_header import read_interface
 from .dbc import write_dbc
 from .faults import parse_spec
-from .plant_setup import VerifyView, hold_ticks, parse_plant, plant_metrics, plant_setup
 from .logs import check_log
 from .protocol import FAULT_REASONS, build_protocol
 from .vcan import run_in_vcan
@@ -114,6 +113,9 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         raise HilError(f"--mode must be lockstep or realtime, got {mode!r}")
     if fault:
         parse_spec(fault)   # a bad spec fails here, before anything is built or written
+    # lazily: verify's plant helpers pull in the ctrlgen modules (sympy), which the CLI's
+    # import of HilError must not pay for
+    from .plant_setup import VerifyView, hold_ticks, parse_plant, plant_metrics, plant_setup
     ps = parse_plant(plant or "")   # likewise (GenerateError naming the key)
     spec = load_spec(d)
     design = json.loads((d / "design.json").read_text())

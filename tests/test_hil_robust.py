@@ -12,7 +12,6 @@ import importlib.util
 import json
 import math
 import shutil
-from pathlib import Path
 
 import cffi
 import numpy as np
