@@ -9,6 +9,11 @@ Both controller structures run: the sensor group is derived from the generated h
 ``--plant KEY=VALUE,...`` of ``invctl verify``, :mod:`hil.plant_setup`) makes the simulator
 run a perturbed plant; the run then also reports verify's plant figures and, when
 DESIGN_DIR/verify_plant.json is for the same plant, the residual against verify's row in dB.
+The one intended difference from verify's loop: the HIL holds START_TICK idle ticks (the
+controller in IDLE on the plant's static equilibrium) before the start command, where verify
+starts moving at tick 0.  On a perturbed plant those ticks shift the residual slightly (measured
+-1.39 dB on a 1 kHz, 4-period robust design with stiffness 1.1, payload 1.5, delay 1; 0.00 dB
+with START_TICK = 0, and on the 2 kHz designs with 6 and 16 periods).
 """
 from __future__ import annotations
 
