@@ -122,7 +122,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
     # import of HilError must not pay for
     from .plant_setup import VerifyView, hold_ticks, parse_plant, plant_metrics, plant_setup
     ps = parse_plant(plant or "")   # likewise (GenerateError naming the key)
-    spec = load_spec(d)
+    spec = load_spec(d, _generated_harmonics(d / "c"))
     design = json.loads((d / "design.json").read_text())
     ci = read_interface(d / "c")
     if ci.structure != spec.structure:
@@ -254,6 +254,16 @@ def _verify_peak(d: Path) -> float | None:
         return json.loads(f.read_text())["closed_loop"]["peak_beam_deflection_m"]
     except (KeyError, ValueError, TypeError):
         return None
+
+
+def _generated_harmonics(c_dir: Path) -> str:
+    """The harmonic set the C tables carry (generate.json options.harmonics, resolved by generate):
+    the reference the run is measured against must be the controller's.  Absent: "nominal"."""
+    try:
+        h = json.loads((c_dir / "generate.json").read_text())["options"].get("harmonics")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return "nominal"
+    return h if h in ("nominal", "robust") else "nominal"
 
 
 def _verify_plant_row(d: Path, ps) -> dict | None:
