@@ -11,9 +11,10 @@ run a perturbed plant; the run then also reports verify's plant figures and, whe
 DESIGN_DIR/verify_plant.json is for the same plant, the residual against verify's row in dB.
 The one intended difference from verify's loop: the HIL holds START_TICK idle ticks (the
 controller in IDLE on the plant's static equilibrium) before the start command, where verify
-starts moving at tick 0.  On a perturbed plant those ticks shift the residual slightly (measured
--1.39 dB on a 1 kHz, 4-period robust design with stiffness 1.1, payload 1.5, delay 1; 0.00 dB
-with START_TICK = 0, and on the 2 kHz designs with 6 and 16 periods).
+starts moving at tick 0.  On a perturbed plant those ticks shift the residual slightly (stiffness
+1.1, payload 1.5, delay 1 on the 1 kHz, 4-period test design: -1.39 dB with the robust law before
+the payload-transfer change, 0.00 dB then with START_TICK = 0; -0.18 dB with it; -0.15 dB on the
+preset's 16-period 2 kHz robust design).
 """
 from __future__ import annotations
 
