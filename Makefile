@@ -20,8 +20,13 @@ bench: setup
 	python3 benchmarks/bench_design.py
 
 # Long libFuzzer run of the node (firmware_c/ivc_node_fuzz.c) linked with the generated q31
-# controller of $(OUT) (designed and generated first when missing); findings in build/fuzz/artifacts.
+# controller of $(FUZZ_OUT) (designed and generated first when missing); findings in build/fuzz/artifacts.
+# The harness drives the exact law's 16-state sensor frame, so the design is the preset with
+# control.structure = "exact" (hil.fuzz refuses robust controllers by name).
+FUZZ_OUT ?= out/$(PRESET)-exact
 fuzz: setup
-	test -f $(OUT)/design.json || python3 -m codegen.cli design --preset $(PRESET) --out $(OUT)
-	test -f $(OUT)/c/ivc_ctrl.h || python3 -m codegen.cli generate $(OUT) --quiet
-	python3 -m hil.fuzz $(OUT) --seconds $(FUZZ_SECONDS) --jobs $(FUZZ_JOBS) --out build/fuzz
+	mkdir -p build
+	printf '[control]\nstructure = "exact"\n' > build/exact.toml
+	test -f $(FUZZ_OUT)/design.json || python3 -m codegen.cli design --config build/exact.toml --out $(FUZZ_OUT)
+	test -f $(FUZZ_OUT)/c/ivc_ctrl.h || python3 -m codegen.cli generate $(FUZZ_OUT) --quiet
+	python3 -m hil.fuzz $(FUZZ_OUT) --seconds $(FUZZ_SECONDS) --jobs $(FUZZ_JOBS) --out build/fuzz

@@ -49,6 +49,9 @@ def main() -> None:
     res = {}
     from codegen.ctrlgen.spec import load_spec
     spec = load_spec(design)
+    if spec.structure != "exact":
+        sys.exit(f"{design}: control.structure is {spec.structure!r}; this benchmark drives the exact law's 16-state "
+                 "sensor frame (design with [control] structure = \"exact\")")
     for variant in ("q31", "q31-specialized", "float32"):
         numeric = variant.split("-")[0]
         out = Path(tempfile.mkdtemp()) / variant
