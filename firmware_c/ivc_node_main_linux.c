@@ -17,6 +17,8 @@
 #define EXIT_USAGE 2
 #define EXIT_IFACE 3
 #define EXIT_IO 4
+/* frames processed after one before the watchdog is judged again (a few groups of the largest layout) */
+#define IVC_NODE_DRAIN_MAX 64u
 
 static volatile sig_atomic_t g_stop = 0;
 
@@ -170,7 +172,21 @@ int main(int argc, char **argv)
             break;
         }
         if (r > 0) {
+            unsigned drained = 0u;
             (void)ivc_node_on_frame(&node, f.id, f.data, f.len, t);
+            /* Judge silence only on an empty queue: after this process was descheduled, frames
+             * that arrived meanwhile are not silence (one frame, then the watchdog check, tripped
+             * it with the rest of a group queued).  Bounded so a flood cannot starve the check. */
+            while (drained < IVC_NODE_DRAIN_MAX && (r = ivc_can_recv(&hal, &f, 0u)) > 0) {
+                t = now_us();
+                (void)ivc_node_on_frame(&node, f.id, f.data, f.len, t);
+                drained++;
+            }
+            if (r < 0) {
+                fprintf(stderr, "ivc_node: receive on %s failed: %s\n", iface, strerror(errno));
+                rc = EXIT_IO;
+                break;
+            }
         }
         ivc_node_on_time(&node, t);
     }

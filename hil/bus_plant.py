@@ -473,6 +473,9 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
             missed += 1
     intervals = [b - a for a, b in zip(sent_mono, sent_mono[1:])]
     span = sent_mono[-1] - sent_mono[0] if n > 1 else math.nan
+    # the plant loop's own largest pause up to the first fault: a watchdog fault after a pause at
+    # least the watchdog span is the host's (it sent nothing), not the controller's
+    upto = intervals[:first_fault["tick"] + 1] if first_fault and first_fault["tick"] >= 0 else intervals
     res = _result_base(link, None, cfg, load)
     lat_stats = _stats_us(lat)
     lat_stats["mean"] = statistics.fmean(lat) * 1e6 if lat else math.nan
@@ -482,6 +485,7 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
                latency_us=lat_stats, send_jitter_us=_stats_us(lateness), send_interval_us=_stats_us(intervals),
                achieved_rate_hz=(n - 1) / span if n > 1 and span > 0 else math.nan,
                max_send_gap_ms=max(intervals) * 1e3 if intervals else math.nan,
+               max_send_gap_to_fault_ms=max(upto) * 1e3 if upto else math.nan,
                states_seen=states, state_changes=state_changes, last_status=statuses[-1] if statuses else None,
                final_q=plant.sensors()[0][:2])
     return res

@@ -43,7 +43,12 @@ from .protocol import FAULT_REASONS, build_protocol
 from .vcan import run_in_vcan
 
 START_TICK = 10          # IDLE ticks (holding the start) before the start command
-WATCHDOG_TICKS = 200     # 0.1 s at 2 kHz: lock-step tolerates host stalls, silence beyond it faults
+WATCHDOG_TICKS = 200     # sensor-silent node periods before the watchdog faults (the node's maximum)
+# Lock-step is not paced by the wall clock, so the node's wall-clock period there is the harness's
+# own: 5 ms makes the 200-tick watchdog span 1 s.  With the control period (0.1 s at 2 kHz) host
+# stalls inside UML tripped it in CI (lock-step WATCHDOG at tick 5603 on an idle machine) although
+# no sensor group was ever missing.  Realtime mode runs the control period.
+LOCKSTEP_NODE_PERIOD_US = 5000
 NOMINAL_BITRATE, DATA_BITRATE = 1e6, 5e6
 
 
@@ -85,6 +90,10 @@ def outcome_error(result: dict, fault: str | None, rate_hz: float, watchdog_tick
         if want is None or reason != want["reason"] or fault_at < want["not_before_tick"]:
             exp = (f"; the scenario expected {want['reason']} not before tick {want['not_before_tick']}"
                    if want else "; the scenario expected no fault")
+            gap_ms, span_s = result.get("max_send_gap_to_fault_ms"), result.get("watchdog_s")
+            if reason == "WATCHDOG" and gap_ms is not None and span_s and gap_ms >= 1e3 * span_s:
+                exp += (f"; the plant loop itself sent nothing for {gap_ms:.0f} ms before it (watchdog span "
+                        f"{1e3 * span_s:.0f} ms): a host stall, this host did not keep real time")
             return f"controller FAULT ({reason}) at tick {fault_at}, {where}{spec}{exp}"
         return None
     if want is not None:
@@ -144,6 +153,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
     encoders = next(f.count for f in ci.sensor_fields if f.name == "enc") if robust else None
     proto = build_protocol(fd=fd, sensor_bits=32 if fd else None, q_shifts=list(ci.q_shifts) or None,
                            qd_shifts=list(ci.qd_shifts) or None, torque_shift=ci.torque_shift, encoders=encoders)
+    node_period_us = LOCKSTEP_NODE_PERIOD_US if mode == "lockstep" else int(round(1e6 / rate))
     load = check_bus_load(proto, rate, NOMINAL_BITRATE, DATA_BITRATE, 10)
     say(f"bus: {load.describe()}")
     with tempfile.TemporaryDirectory(prefix="invctl-hil-") as tmp:
@@ -158,6 +168,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
                        "plant": ps.to_dict(), "offset": list(setup.offset)}
         job = {
             "node": str(nb.executable), "channel": channel, "fd": fd, "rate_hz": rate, "watchdog_ticks": WATCHDOG_TICKS,
+            "node_period_us": node_period_us,
             "status_every": 10, "max_delta": 2, "q_shifts": list(ci.q_shifts), "qd_shifts": list(ci.qd_shifts),
             "torque_shift": ci.torque_shift, "sensor_bits": proto.sensor_bits, "encoders": encoders,
             "n_modes": list(spec.n_modes), "params": [float(v) for v in setup.params],
@@ -185,7 +196,8 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         k0 = move_start_tick(sess.get("state_changes") or [])
         result = {
             "mode": mode, "vcan": r.path, "uml_boot_s": r.boot_s, "wall_s": r.wall_s, "rate_hz": rate,
-            "n_ticks": n_ticks, "fault_spec": fault, "bus": "CAN FD" if fd else "classic CAN",
+            "n_ticks": n_ticks, "fault_spec": fault, "node_period_us": node_period_us,
+            "watchdog_s": WATCHDOG_TICKS * node_period_us * 1e-6, "bus": "CAN FD" if fd else "classic CAN",
             "structure": ci.structure, "plant": {**ps.to_dict(), "spec": plant or "", "nominal": ps.nominal},
             "sensor_frame": [{"part": p.name, "can_id": p.can_id, "length": p.length, "profile": p.profile,
                               "signals": [s.signal.name for s in p.signals]} for p in proto.group("sensor").parts],
@@ -199,7 +211,8 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         }
         if mode == "realtime":
             for k in ("latency_us", "send_jitter_us", "missed_deadlines", "replies", "achieved_rate_hz",
-                      "send_interval_us", "stale_steps", "max_stale_run", "max_send_gap_ms"):
+                      "send_interval_us", "stale_steps", "max_stale_run", "max_send_gap_ms",
+                      "max_send_gap_to_fault_ms"):
                 result[k] = sess.get(k)
         if k0 is not None:
             # against the plant's own parameters and static end deflection (the design's when nominal)

@@ -27,7 +27,7 @@ from .protocol import build_protocol
 
 def _start_node(job: dict) -> subprocess.Popen:
     return start_node([job["node"], "--iface", job["channel"], "--fd" if job["fd"] else "--classic",
-                       "--period-us", str(int(round(1e6 / job["rate_hz"]))),
+                       "--period-us", str(job["node_period_us"]),
                        "--watchdog-ticks", str(job["watchdog_ticks"]), "--status-every", str(job["status_every"]),
                        "--max-delta", str(job["max_delta"])])
 
@@ -43,7 +43,7 @@ def run(job: dict) -> dict:
     plant = FlexArmPlant(tuple(job["n_modes"]), np.array(job["params"]), np.array(job["x0"]), job["rate_hz"],
                          job.get("substeps", 4), sensor, delay_ticks=int(job.get("delay_ticks", 0)), encoder=encoder)
     dt = 1.0 / job["rate_hz"]
-    cfg = LoopConfig(dt=dt, n_ticks=job["n_ticks"], node_period_s=dt, controls={int(k): v for k, v in job["controls"].items()},
+    cfg = LoopConfig(dt=dt, n_ticks=job["n_ticks"], node_period_s=job["node_period_us"] * 1e-6, controls={int(k): v for k, v in job["controls"].items()},
                      nominal_bitrate=job["nominal_bitrate"], data_bitrate=job["data_bitrate"],
                      status_every=job["status_every"], max_delta=job["max_delta"])
     faults = FaultInjector(job["fault"], seed=job.get("seed", 1)) if job.get("fault") else None

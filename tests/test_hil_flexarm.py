@@ -12,6 +12,8 @@ import pytest
 
 from codegen.cli import main
 
+from .hil_realtime import run_realtime
+
 
 @pytest.fixture(scope="module")
 def design_dir(tmp_path_factory, request):
@@ -61,7 +63,9 @@ def test_silence_gives_watchdog_fault_with_safe_torque(design_dir, tmp_path):
     r = json.loads((design_dir / "hil" / "hil.json").read_text())
     ff = r["first_fault"]
     assert ff is not None
-    bound_s = 200 / r["rate_hz"]                  # WATCHDOG_TICKS node periods
+    # WATCHDOG_TICKS node periods; lock-step runs the node on the harness's 5 ms period
+    assert r["node_period_us"] == 5000 and r["watchdog_s"] == pytest.approx(1.0)
+    bound_s = r["watchdog_s"]
     assert bound_s - 0.005 <= ff["after_last_sensor_s"] <= bound_s + 0.05, ff
     assert r["node_status"]["wd_trips"] == 1 and r["node_status"]["fault_reason"] == 1   # WATCHDOG
     assert r["state_changes"][-1][1] == "FAULT"   # recovery only through an explicit enable
@@ -94,8 +98,7 @@ def test_bad_inputs_give_clear_errors(design_dir, tmp_path, capsys):
 
 
 def test_realtime_mode_measures_latency(design_dir):
-    assert main(["hil", str(design_dir), "--mode", "realtime", "--duration", "1.0", "--quiet"]) == 0
-    r = json.loads((design_dir / "hil" / "hil.json").read_text())
+    r = run_realtime(design_dir, "--duration", "1.0")
     lat = r["latency_us"]
     print(f"\nreal-time at {r['rate_hz']:g} Hz via {r['vcan']}: latency us {lat}, "
           f"missed {r['missed_deadlines']}/{r['n_ticks']}, achieved {r['achieved_rate_hz']} Hz")

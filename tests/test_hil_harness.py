@@ -55,6 +55,18 @@ def test_silence_scenario_expects_a_watchdog_fault():
     assert "never entered MOVE" in harness.outcome_error(_result([(0, "IDLE")]), None, RATE)
 
 
+@pytest.mark.parametrize("gap_ms,reason,stall", [(150.0, "WATCHDOG", True), (99.0, "WATCHDOG", False),
+                                                  (150.0, "SATURATION", False), (None, "WATCHDOG", False)])
+def test_realtime_watchdog_after_a_host_stall_is_named(gap_ms, reason, stall):
+    """A realtime watchdog fault preceded by a pause of the plant loop itself at least the watchdog
+    span (0.1 s here) is a host stall, and the message says so; it still fails the run."""
+    r = _result([(0, "IDLE"), (10, "MOVE"), (14, "FAULT")], reason)
+    r.update(max_send_gap_to_fault_ms=gap_ms, watchdog_s=0.1)
+    err = harness.outcome_error(r, None, RATE)
+    assert "FAULT (" + reason + ") at tick 14" in err
+    assert ("host stall" in err) == stall
+
+
 def test_metrics_never_nan():
     assert harness._finite_or_none({"a": math.nan, "b": 1.0, "c": math.inf, "d": 3}) == {
         "a": None, "b": 1.0, "c": None, "d": 3}

@@ -24,6 +24,8 @@ from hil.busload import BusLoadError, bus_load, check_bus_load, classic_frame_bi
 from hil.codegen_bus import write_bus_sources
 from hil.ctrl_header import HeaderError, read_interface
 
+from .hil_realtime import run_realtime
+
 CONFIG = '[control]\nstructure = "robust"\n[move]\nperiods = 4\nhold_s = 1.5\ncontrol_rate_hz = 1000.0\n'
 PLANT = "stiffness_scale=1.1,payload_scale=1.5,delay_ticks=1"
 
@@ -264,8 +266,7 @@ def test_perturbed_lockstep_within_3db_of_verify(perturbed):
 
 
 def test_realtime_nominal_completes_without_fault(design_dir, perturbed):
-    assert main(["hil", str(design_dir), "--mode", "realtime", "--quiet"]) == 0
-    r = json.loads((design_dir / "hil" / "hil.json").read_text())
+    r = run_realtime(design_dir)
     assert r["plant"]["nominal"] and r["structure"] == "robust"
     lat = r["latency_us"]
     print(f"\nrobust real-time at {r['rate_hz']:g} Hz via {r['vcan']}: latency us {lat}, "
