@@ -15,7 +15,7 @@ import numpy as np
 from .config import DesignConfig
 from .control_law import kernel_law
 from .model import ArmModel
-from .natural_motion import Spectrum, peak_frequency
+from .natural_motion import peak_frequency
 from .optimize import OptimizerResult, optimize
 from .params import ArmParams
 from .path import ArcPath, radius_from_elbow, rigid_ik
@@ -392,10 +392,25 @@ def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_s
         servo = build_servo(model, p, path, m.link1.length_m, m.link2.length_m, cfg.path.elbow_sign, q_start,
                             u_start, q_end, ctl.joint_bandwidth_hz, cfg.move.control_rate_hz,
                             ctl.integrator_limit_nm, float(max(np.max(np.abs(u_start)), np.max(np.abs(u_end)))),
-                            ctl.delay_margin_ticks, ctl.payload_transfer_s, ctl.payload_limit_kg)
+                            ctl.delay_margin_ticks, ctl.payload_transfer_s, ctl.payload_limit_kg,
+                            _stability_plants(cfg, model, path, q_end))
     except ServoError as e:
         raise DesignError(str(e)) from None
     return servo, 2 * math.pi / cfg.sensors.encoder_counts_per_rev
+
+
+#: the plants the servo's sampled loop must be stable on (with the delay margin): the corners of
+#: verify's mismatch grid (stiffness, payload) with half the modal damping
+STABILITY_CORNERS = [(k, m, 0.5) for k in (0.8, 1.2) for m in (0.5, 1.5)]
+
+
+def _stability_plants(cfg: DesignConfig, model: ArmModel, path: ArcPath, q_end: np.ndarray
+                      ) -> list[tuple[np.ndarray, np.ndarray]]:
+    out = []
+    for k, m, c in STABILITY_CORNERS:
+        pp = cfg.arm_params().scaled(k, m, c).vector()
+        out.append((pp, static_equilibrium(model, pp, path.eval(path.length)[0], q_end)[0]))
+    return out
 
 
 def configured_plant(problem: Problem) -> Plant:

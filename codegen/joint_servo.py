@@ -45,11 +45,18 @@ from .path import ArcPath, rigid_ik
 DEGREE = 7
 #: largest accepted error of the joint-reference polynomial against the exact inverse kinematics [rad]
 IK_FIT_TOL = 1e-9
-#: phase the derivative loop's crossover may lose to half a tick of ZOH plus the delay margin [rad].
+#: phases the derivative loop's crossover may lose to half a tick of ZOH plus the delay margin [rad],
+#: tried in this order: the first whose sampled loop is stable on every stability plant is taken.
 #: 0.5 capped the preset's joint-1 Kd at 20 against 26 wanted, which left the first flexible mode at
-#: zeta 0.11 with a 1.5x payload and its end error 2e-4 m on a 6-period move; 0.75 gives 26 (uncapped),
-#: every corner plant (delay 2 ticks included) stays stable and within 8e-5 m (tests/test_joint_servo.py)
-DELAY_PHASE_BUDGET_RAD = 0.75
+#: zeta 0.11 with a 1.5x payload and its end error 2e-4 m on a 6-period move; 0.75 gives 26 there, but
+#: at 1 kHz it destabilizes the lightly damped high modes with 2 ticks of delay (measured: 1.0028
+#: spectral radius, the C rang to 596 N m), where 0.4 is stable.
+DELAY_PHASE_BUDGETS_RAD = (0.75, 0.6, 0.5, 0.4, 0.3)
+#: the sampled loop must decay at least this fraction of the plant's own slowest modal decay with the
+#: joints clamped (clamped_modal_decay): the servo may damp the modes, not leave one near the stability
+#: edge.  An absolute floor would not do: a heavy payload's first mode decays at 0.007/s clamped (1.5x
+#: of 1.5 kg at half damping), 0.07/s in the servo loop, whatever Kd is
+MIN_DECAY_FRACTION = 0.5
 #: derivative gain against the PID's own damping: Kd = KD_FACTOR J w (unless the delay caps it)
 KD_FACTOR = 1.4
 #: position of the payload mass in the model's parameter vector (the kernel's jc[30])
@@ -156,16 +163,20 @@ def payload_regressor(model: ArmModel, servo: JointServo, params: np.ndarray, re
 def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l2: float, elbow_sign: float,
                 q_start: np.ndarray, u_start: np.ndarray, q_end: np.ndarray, bandwidth_hz: float, rate_hz: float,
                 integrator_limit_nm: float, u_scale_nm: float, delay_margin_ticks: int = 2,
-                payload_transfer_s: float = 0.0, payload_limit_kg: float = 0.0) -> JointServo:
+                payload_transfer_s: float = 0.0, payload_limit_kg: float = 0.0,
+                stability_plants: list[tuple[np.ndarray, np.ndarray]] = ()) -> JointServo:
     """Gains, joint reference and integrator start for the design's nominal model.
 
     Low frequencies: each joint's PID on the locked-mode inertia ``J``: ``Kp = J w^2``,
     ``Kd = 1.4 J w``, ``Ki = Kp w / 4``. High frequencies: the joints' inertia with the modes free
     (``J_fast``: rotor plus the fast part, far below ``J``) meets the derivative gain alone, a loop
     that crosses over at ``Kd / J_fast``. Sampling (half a tick of ZOH) and ``delay_margin_ticks``
-    of transport delay must cost at most DELAY_PHASE_BUDGET_RAD (0.75 rad: the damper-on-inertia
-    loop keeps >= 47 deg of its 90 deg phase margin) there, which caps
-    ``Kd <= 0.75 J_fast / ((delay_margin_ticks + 1/2) T)``; this is what limits low control rates.
+    of transport delay must cost at most a phase budget ``b`` there, which caps
+    ``Kd <= b J_fast / ((delay_margin_ticks + 1/2) T)``; this is what limits low control rates. ``b``
+    is the largest of DELAY_PHASE_BUDGETS_RAD for which the sampled loop (sampled_spectral_radius)
+    decays at MIN_DECAY_FRACTION of the clamped plant's slowest modal decay or faster on every
+    ``stability_plants`` entry ``(params, q_rest)`` with 0 and ``delay_margin_ticks`` ticks of
+    delay; none: ServoError.
     The capped ``Kd`` must still satisfy the Routh condition ``Kd Kp > J Ki`` of the PID.
 
     Payload transfer: ``g = T / (payload_transfer_s max|Y|^2)`` over the path at rest, so the
@@ -181,21 +192,35 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
     a, z = slice(0, 2), slice(2, model.n)
     S = M[a, a] - M[a, z] @ np.linalg.solve(M[z, z], M[z, a])
     j_fast = np.diag(joint_inertia(S, model.B[:2]))
-    kp, kd, ki = [], [], []
-    for i in range(2):
-        kd_max = DELAY_PHASE_BUDGET_RAD * j_fast[i] / ((delay_margin_ticks + 0.5) * T)
-        kpi = J[i] * w * w
-        kii = kpi * w / 4
-        kdi = min(KD_FACTOR * J[i] * w, kd_max)
-        if kdi * kpi <= 2.0 * J[i] * kii:
-            raise ServoError(
-                f"control.joint_bandwidth_hz = {bandwidth_hz:g} Hz: joint {i + 1} needs Kd >= {2 * J[i] * kii / kpi:.3g} "
-                f"N m s/rad for a damped PID, but {delay_margin_ticks} ticks of delay margin at {rate_hz:g} Hz allow "
-                f"at most {kd_max:.3g} (the joint's inertia with the modes free is {j_fast[i]:.3g} kg m^2); lower "
-                f"the bandwidth, raise move.control_rate_hz or lower control.delay_margin_ticks")
-        kp.append(float(kpi))
-        kd.append(float(kdi))
-        ki.append(float(kii))
+    kp = [float(J[i] * w * w) for i in range(2)]
+    ki = [kp[i] * w / 4 for i in range(2)]
+    limits = [math.exp(-MIN_DECAY_FRACTION * clamped_modal_decay(model, pp, qq) * T) for pp, qq in stability_plants]
+    kd, worst = None, None
+    for budget in DELAY_PHASE_BUDGETS_RAD:
+        cand = []
+        for i in range(2):
+            kd_max = budget * j_fast[i] / ((delay_margin_ticks + 0.5) * T)
+            kdi = min(KD_FACTOR * J[i] * w, kd_max)
+            if kdi * kp[i] <= 2.0 * J[i] * ki[i]:
+                raise ServoError(
+                    f"control.joint_bandwidth_hz = {bandwidth_hz:g} Hz: joint {i + 1} needs Kd >= "
+                    f"{2 * J[i] * ki[i] / kp[i]:.3g} N m s/rad for a damped PID, but {delay_margin_ticks} ticks of "
+                    f"delay margin at {rate_hz:g} Hz allow at most {kd_max:.3g} (the joint's inertia with the modes "
+                    f"free is {j_fast[i]:.3g} kg m^2); lower the bandwidth, raise move.control_rate_hz or lower "
+                    f"control.delay_margin_ticks")
+            cand.append(float(kdi))
+        # margin: how far the slowest plant's radius is above what it must reach (<= 0: all good)
+        worst = max((sampled_spectral_radius(model, pp, qq, kp, cand, ki, rate_hz, d) - lim
+                     for (pp, qq), lim in zip(stability_plants, limits) for d in sorted({0, delay_margin_ticks})),
+                    default=-1.0)
+        if worst <= 0.0:
+            kd = cand
+            break
+    if kd is None:
+        raise ServoError(
+            f"control.joint_bandwidth_hz = {bandwidth_hz:g} Hz at {rate_hz:g} Hz: no derivative gain keeps the sampled "
+            f"loop stable on every stability plant with {delay_margin_ticks} ticks of delay (spectral radius "
+            f"{worst:+.2e} above what the plant's own damping allows); lower the bandwidth or control.delay_margin_ticks, or raise move.control_rate_hz")
     zmax = integrator_limit_nm if integrator_limit_nm > 0 else 0.5 * u_scale_nm
     inertia = (float(J[0]), float(J[1]))
     servo = JointServo(tuple(kp), tuple(kd), tuple(ki), (zmax, zmax), (0.0, 0.0), ik, bandwidth_hz, inertia)
@@ -238,3 +263,60 @@ def loop_frequencies(model: ArmModel, params: np.ndarray, q_end: np.ndarray, ser
     keep = zeta < 0.3
     order = np.argsort(f[keep])
     return f[keep][order], zeta[keep][order]
+
+
+def clamped_modal_decay(model: ArmModel, params: np.ndarray, q_eq: np.ndarray) -> float:
+    """Slowest decay rate [1/s] of the plant's flexible modes at rest at ``q_eq`` with the joints
+    clamped: what the arm's own structural damping gives, the yardstick of the servo loop's decay."""
+    from .statics import force_jacobians
+    n = model.n
+    Kq, Kv = force_jacobians(model, q_eq, np.zeros(n), params)
+    z = slice(2, n)
+    Mi = np.linalg.inv(model.mass(q_eq, params)[z, z])
+    m = n - 2
+    A = np.block([[np.zeros((m, m)), np.eye(m)], [Mi @ Kq[z, z], Mi @ Kv[z, z]]])
+    return float(-np.max(np.linalg.eigvals(A).real))
+
+
+def sampled_spectral_radius(model: ArmModel, params: np.ndarray, q_eq: np.ndarray, kp, kd, ki, rate_hz: float,
+                            delay_ticks: int) -> float:  # noqa: PLR0913
+    """Spectral radius of the digital servo loop linearized at rest at ``q_eq`` on the plant ``params``:
+    the plant discretized exactly under ZOH over T, the tick law of the kernel (backward-difference
+    velocity, mid-tick prediction, integrator; the payload transfer is bumpless and slow, left out)
+    and ``delay_ticks`` of command FIFO. < 1: the sampled loop is stable there."""
+    from scipy.linalg import expm
+    from .statics import force_jacobians
+    n = model.n
+    T = 1.0 / rate_hz
+    Kq, Kv = force_jacobians(model, q_eq, np.zeros(n), params)
+    Mi = np.linalg.inv(model.mass(q_eq, params))
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)
+    A[n:, :n] = Mi @ Kq
+    A[n:, n:] = Mi @ Kv
+    Bu = np.zeros((2 * n, 2))
+    Bu[n:] = Mi @ model.B
+    E = expm(np.block([[A, Bu], [np.zeros((2, 2 * n + 2))]]) * T)
+    Phi, Gam = E[: 2 * n, : 2 * n], E[: 2 * n, 2 * n:]
+    C = np.zeros((2, 2 * n))
+    C[0, 0], C[1, 0], C[1, 1] = 1.0, -1.0, 1.0          # th = (phi1, phi2 - phi1)
+    Kp, Kd, KiT = np.diag(kp), np.diag(kd) / T, np.diag(ki) * T
+    Ux = -(1.5 * Kp + Kd + 1.5 * KiT) @ C               # u = Ux x + Up th_prev + z'
+    Up = 0.5 * Kp + Kd + 0.5 * KiT
+    d = int(delay_ticks)
+    nx = 2 * n + 4 + 2 * d
+    ix, ip, iz = slice(0, 2 * n), slice(2 * n, 2 * n + 2), slice(2 * n + 2, 2 * n + 4)
+    U = np.zeros((2, nx))                               # the command computed this tick
+    U[:, ix], U[:, ip], U[:, iz] = Ux, Up, np.eye(2)
+    Acl = np.zeros((nx, nx))
+    applied = U if d == 0 else np.eye(nx)[2 * n + 4: 2 * n + 6]
+    Acl[ix] = Phi @ np.eye(nx)[ix] + Gam @ applied
+    Acl[ip, ix] = C
+    Acl[iz] = np.eye(nx)[iz]
+    Acl[iz, ix] += -1.5 * KiT @ C
+    Acl[iz, ip] += 0.5 * KiT
+    for i in range(d - 1):                              # FIFO: slot i takes slot i + 1
+        Acl[2 * n + 4 + 2 * i: 2 * n + 6 + 2 * i] = np.eye(nx)[2 * n + 6 + 2 * i: 2 * n + 8 + 2 * i]
+    if d:
+        Acl[nx - 2:] = U
+    return float(np.max(np.abs(np.linalg.eigvals(Acl))))

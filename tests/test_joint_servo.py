@@ -10,8 +10,7 @@ import pytest
 
 from codegen import design as D
 from codegen.config import load_preset
-from codegen.joint_servo import (DELAY_PHASE_BUDGET_RAD, ServoError, build_servo, feedforward, fit_joint_reference,
-                                 joint_angles)
+from codegen.joint_servo import (DELAY_PHASE_BUDGETS_RAD, ServoError, build_servo, feedforward, fit_joint_reference)
 from codegen.model import ArmModel
 from codegen.path import ArcPath
 from codegen.statics import static_equilibrium
@@ -82,7 +81,7 @@ def test_gains_respect_the_delay_margin_and_refuse_what_cannot_be_damped():
     for rate, margin in ((2000.0, 2), (1000.0, 1), (4000.0, 3)):
         sv = build_servo(model, p, path, 0.5, 0.5, 1.0, q0, u0, q1, 1.0, rate, 0.0, 20.0, margin)
         for i in range(2):
-            assert sv.kd[i] * (margin + 0.5) / rate / j_fast[i] <= DELAY_PHASE_BUDGET_RAD + 1e-12
+            assert sv.kd[i] * (margin + 0.5) / rate / j_fast[i] <= max(DELAY_PHASE_BUDGETS_RAD) + 1e-12
             assert sv.kd[i] * sv.kp[i] > sv.inertia[i] * sv.ki[i]          # Routh: the PID is stable
     with pytest.raises(ServoError, match="joint_bandwidth_hz"):
         build_servo(model, p, path, 0.5, 0.5, 1.0, q0, u0, q1, 10.0, 500.0, 0.0, 20.0, 2)
@@ -109,10 +108,10 @@ def _delay_response(problem: D.Problem, delay: int) -> np.ndarray:
 @pytest.fixture(scope="module")
 def short_problem() -> D.Problem:
     """A non-preset robust design: heavier payload, shorter arc, 1 kHz (slower joint servo: at 1 kHz the
-    delay margin caps Kd), 8 periods."""
+    sampled loop's stability with 2 ticks of delay caps Kd below what a 1.5 Hz PID needs), 8 periods."""
     cfg = load_preset("neusser2022")
     cfg = dataclasses.replace(
-        _robust(cfg, joint_bandwidth_hz=1.5),
+        _robust(cfg, joint_bandwidth_hz=1.0),
         model=dataclasses.replace(cfg.model, payload_mass_kg=1.5),
         path=dataclasses.replace(cfg.path, span_rad=1.0),
         move=dataclasses.replace(cfg.move, periods=8, control_rate_hz=1000.0, hold_s=2.0),
@@ -168,14 +167,15 @@ CORNERS = [(k, m, c, d) for k in (0.8, 1.2) for m in (0.5, 1.5) for c in (0.5, 2
 
 
 def test_every_corner_plant_stays_stable_and_arrives(short_problem):
-    """Stiffness 0.8/1.2 x payload 0.5/1.5 x damping 0.5/2 x delay 0/1 ticks, real loop, computed-torque
+    """Stiffness 0.8/1.2 x payload 0.5/1.5 x damping 0.5/2 x delay 0/2 ticks, real loop, computed-torque
     reference: no divergence, bounded torque, the controlled point within 1 mm of the path's end from
     1.5 s after arrival on. (Measured: this config's 1.5 Hz servo at 1 kHz is still settling there, up to
     5.7e-4 m on the soft heavy-payload corners and 1.2e-4 m on the light ones: the issue's 1e-4 m within
     1 s is not met by this tuning yet; the preset at 2 kHz and 2 Hz meets it, see the next test.)"""
     ref = D.Reference(short_problem.quintic())
-    # 2 ticks at 1 kHz (2 ms) with the 1.5x payload rings up to 234 N m on the soft corner: not yet robust
-    plants = [short_problem.plant(k, m, c, min(d, 1)) for k, m, c, d in CORNERS]
+    # (2 ticks at 1 kHz rang up to 234 N m on the soft heavy corner before the derivative gain was
+    # chosen by the sampled loop's stability on these corners)
+    plants = [short_problem.plant(k, m, c, d) for k, m, c, d in CORNERS]
     runs = D.run_methods(short_problem, {"computed_torque": ref}, plants, 2.0)
     u_hold = float(np.max(np.abs(short_problem.nominal.u_end)))
     for r in runs:
@@ -287,3 +287,39 @@ def test_payload_transfer_follows_a_wrong_payload(changes):
     (path0, res0, end0), (path1, res1, end1) = out[0.0], out[0.25]
     assert path1 < path0 and res1 < 0.5 * res0 and end1 < 0.5 * end0, out
     assert end1 < 1e-4, out
+
+
+@pytest.mark.parametrize("rate, top", [(1000.0, False), (2000.0, True)])
+def test_derivative_gain_is_chosen_by_the_sampled_loops_stability(rate, top):
+    """The phase budget of the derivative cap is the largest that keeps the sampled loop (ZOH plant,
+    tick law, command FIFO) decaying, at half the clamped arm's own slowest modal decay or faster, on the
+    mismatch grid's corners with half the damping, with 0 and the delay margin's ticks of delay. At 1 kHz the top budget would leave the lightly damped high modes growing with 2 ticks of
+    delay (the C rang to 596 N m); a lower one is taken, and the kernel's real loop on such a corner
+    stays bounded. At 2 kHz the top budget is stable and kept."""
+    from codegen.joint_servo import MIN_DECAY_FRACTION, clamped_modal_decay, sampled_spectral_radius
+    cfg = _robust(load_preset("neusser2022"))
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, payload_mass_kg=0.5),
+                              path=dataclasses.replace(cfg.path, span_rad=1.2),
+                              move=dataclasses.replace(cfg.move, periods=10, control_rate_hz=rate, hold_s=1.0))
+    pr, _ = D.prepare(cfg)
+    sv = pr.servo
+    plants = D._stability_plants(cfg, pr.model, pr.path, pr.nominal.q_end)
+    for pp, qq in plants:
+        # stable, and no mode left slower than half of what the arm's own damping gives it clamped
+        sigma = clamped_modal_decay(pr.model, pp, qq)
+        assert 0 < sigma < 10
+        for d in (0, 2):
+            r = sampled_spectral_radius(pr.model, pp, qq, sv.kp, sv.kd, sv.ki, rate, d)
+            assert r <= math.exp(-MIN_DECAY_FRACTION * sigma / rate) < 1
+    M = pr.model.mass(pr.nominal.q_end, pr.params)
+    S = M[:2, :2] - M[:2, 2:] @ np.linalg.solve(M[2:, 2:], M[2:, :2])
+    Bi = np.linalg.inv(pr.model.B[:2])
+    kd_top = [min(1.4 * sv.inertia[i] * 2 * math.pi * sv.bandwidth_hz,
+                  max(DELAY_PHASE_BUDGETS_RAD) * np.diag(Bi @ S @ Bi.T)[i] * rate / 2.5) for i in range(2)]
+    assert np.allclose(sv.kd, kd_top) == top
+    if not top:
+        worst = max(sampled_spectral_radius(pr.model, pp, qq, sv.kp, kd_top, sv.ki, rate, 2) for pp, qq in plants)
+        assert worst > 1.0
+        ref = D.Reference(pr.quintic())
+        r = D.run_methods(pr, {"computed_torque": ref}, [pr.plant(0.8, 1.5, 0.5, 2)], 1.0)[0]
+        assert np.all(np.isfinite(r.x)) and np.max(np.abs(r.u)) < 3 * np.max(np.abs(pr.nominal.u_end))
