@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .design import DesignResult, Reference, tip_deflection_m  # noqa: E402
+from .design import DesignResult, tip_deflection_m  # noqa: E402
 
 METHOD_LABEL = {"computed_torque": "computed torque", "invariant": "invariant (harmonics)",
                 "zv": "ZV shaper", "zvd": "ZVD shaper", "ei": "EI shaper", "robust": "robust invariant"}

@@ -1,7 +1,7 @@
 """Batched closed-loop simulation on the C kernel (fixed-step RK4, parallel over runs)."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

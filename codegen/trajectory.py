@@ -9,7 +9,7 @@ contribution to ``pdot`` and ``p`` returns exactly to zero at the period's end
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

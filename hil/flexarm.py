@@ -20,7 +20,7 @@ import numpy as np
 from codegen.ctrlgen.plant import ZohPlant
 from codegen.ctrlgen.plants import PlantSpec
 from codegen.ctrlgen.robust import encoder_lsb
-from codegen.ctrlgen.verify_robust import _measured_th
+from codegen.ctrlgen.verify_robust import measured_joint_angles
 from codegen.model import ArmModel
 
 
@@ -56,7 +56,7 @@ class EncoderModel:
 
     def th(self, x: np.ndarray) -> np.ndarray:
         """Measured joint angles th = (phi1, phi2 - phi1) [rad] (float, the plant's encoder grid)."""
-        return _measured_th(x, self._spec, self._offset)   # the one definition verify uses
+        return measured_joint_angles(x, self._spec, self._offset)   # the one definition verify uses
 
     def counts(self, x: np.ndarray) -> list[int]:
         raw = np.floor(self.th(x) / self._lsb + 0.5)

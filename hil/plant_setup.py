@@ -40,7 +40,7 @@ class PlantSetup:
 
 
 def plant_setup(view: VerifyView, ps: PlantSpec) -> PlantSetup:
-    model, pp, q0, q1 = vr._plant_setup(view, ps)
+    model, pp, q0, q1 = vr.plant_arrangement(view, ps)
     # the same draw as verify_robust.closed_loop: a seeded shift of the plant's encoder grid
     rng = np.random.default_rng(ps.seed)
     lsb_p = encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else 0.0

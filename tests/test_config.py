@@ -1,11 +1,10 @@
 """Configuration validation: clear errors naming the field; bad input writes nothing."""
-import math
 import textwrap
 
 import pytest
 
 from codegen.cli import main
-from codegen.config import ConfigError, config_from_dict, load_config
+from codegen.config import ConfigError, config_from_dict
 
 
 @pytest.mark.parametrize("data, match", [

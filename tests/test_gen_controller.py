@@ -35,7 +35,7 @@ def ctrl(design_dir):
 
 @pytest.fixture(scope="session")
 def cc(ctrl):
-    from codegen.ctrlgen.verify import CController, build
+    from codegen.ctrlgen.verify import build
     ffi, lib = build(ctrl[1])
     return ffi, lib
 

@@ -12,16 +12,14 @@ import pytest
 
 from codegen.cli import main
 
+from .cli_designs import design_from_config
+
 CONFIG = '[control]\nstructure = "robust"\n[move]\nperiods = 6\n'
 
 
 @pytest.fixture(scope="module")
 def design_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("gen_robust")
-    cfg = d / "robust.toml"
-    cfg.write_text(CONFIG)
-    out = d / "design"
-    assert main(["design", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    out = design_from_config(tmp_path_factory, "gen_robust", CONFIG)
     return out
 
 

@@ -18,6 +18,8 @@ import numpy as np
 import pytest
 
 from codegen.cli import main
+
+from .cli_designs import design_from_config
 from codegen.resources import firmware_dir
 from hil import e2e, protocol
 from hil.busload import BusLoadError, bus_load, check_bus_load, classic_frame_bits
@@ -32,11 +34,7 @@ PLANT = "stiffness_scale=1.1,payload_scale=1.5,delay_ticks=1"
 
 @pytest.fixture(scope="module")
 def design_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("hil_robust")
-    cfg = d / "robust.toml"
-    cfg.write_text(CONFIG)
-    out = d / "design"
-    assert main(["design", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    out = design_from_config(tmp_path_factory, "hil_robust", CONFIG)
     assert main(["generate", str(out), "--quiet"]) == 0
     return out
 

@@ -3,7 +3,6 @@ import math
 from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from codegen.beam_modes import cantilever_beta, modal_integrals
 from codegen.params import ArmParams, LinkParams

@@ -3,7 +3,7 @@ from dataclasses import replace
 
 import pytest
 
-from codegen.design import DesignError, prepare
+from codegen.design import prepare
 from codegen.zero_dynamics import UnstableZeroDynamics
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import tempfile
 from pathlib import Path
 
@@ -189,22 +188,14 @@ def loop_metrics(c: Controller, run: dict) -> dict:
             "peak_beam_deflection_m": float(np.max(np.abs(d[after] - d_static)))}
 
 
-def sanitizer_run(files: dict[str, str], x_in: np.ndarray, ticks: np.ndarray) -> str:
-    """Sanitized build over the same vectors + extremes + a state-machine run, in a child process."""
-    cbuild.compile_module(host_sources(files), cdef_text(files), sanitize=True, preamble=PREAMBLE)
-    with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp) / "src.json"
-        src.write_text(json.dumps(host_sources(files)))
-        cdef = Path(tmp) / "cdef.txt"
-        cdef.write_text(cdef_text(files))
-        vec = Path(tmp) / "vec.npz"
-        np.savez(vec, x=x_in, k=ticks)
-        script = f"""
+#: the exact structure's sanitized run (format fields: src, cdef, vec): the random vectors, the
+#: extremes, and a state-machine run ending on a saturated input
+SANITIZER_SCRIPT = """
 import json, numpy as np
 from codegen.cbuild import build_module
 from codegen.ctrlgen.verify import CController, PREAMBLE
-ffi, lib = build_module(json.load(open({str(src)!r})), open({str(cdef)!r}).read(), sanitize=True, preamble=PREAMBLE)
-d = np.load({str(vec)!r})
+ffi, lib = build_module(json.load(open({src!r})), open({cdef!r}).read(), sanitize=True, preamble=PREAMBLE)
+d = np.load({vec!r})
 cc = CController(ffi, lib)
 x = d["x"]
 x = np.concatenate([x, np.full_like(x[:50], 2**31 - 1), np.full_like(x[:50], -2**31)])
@@ -216,7 +207,21 @@ for i in range(200):
 cc.step(np.full(8, 2**31 - 1), np.zeros(8))
 print("sanitized ok", len(x), int((fl != 0).sum()))
 """
-        res = cbuild.run_sanitized(script, cwd=str(Path(__file__).resolve().parents[2]))
+
+
+def sanitizer_run(files: dict[str, str], x_in: np.ndarray, ticks: np.ndarray, script: str = SANITIZER_SCRIPT) -> str:
+    """Sanitized build (ASan/UBSan) over the same vectors + extremes + a state-machine run, in a
+    child process; ``script`` is the structure's driver (fields src, cdef, vec)."""
+    cbuild.compile_module(host_sources(files), cdef_text(files), sanitize=True, preamble=PREAMBLE)
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "src.json"
+        src.write_text(json.dumps(host_sources(files)))
+        cdef = Path(tmp) / "cdef.txt"
+        cdef.write_text(cdef_text(files))
+        vec = Path(tmp) / "vec.npz"
+        np.savez(vec, x=x_in, k=ticks)
+        res = cbuild.run_sanitized(script.format(src=str(src), cdef=str(cdef), vec=str(vec)),
+                                   cwd=str(Path(__file__).resolve().parents[2]))
         return res.stdout.strip()
 
 

@@ -10,15 +10,11 @@ design's residual, and the sanitizer build.
 """
 from __future__ import annotations
 
-import json
 import math
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
-from codegen import cbuild
 from codegen.model import ArmModel
 from codegen.sim import MODE_JOINT, Run, SimulationError, simulate
 from codegen.statics import static_equilibrium
@@ -29,7 +25,7 @@ from .generate import Controller
 from .plant import ZohPlant
 from .plants import END_ERROR_BOUND_M, SETTLE_S, PlantSpec, arm_params, grid
 from .reference import eval_ref
-from .verify import PREAMBLE, STATE_NAMES, CController, build, host_sources, loop_metrics, cdef_text
+from .verify import STATE_NAMES, CController, build, loop_metrics, sanitizer_run
 
 N_RANDOM = 10_000
 FAULT = 3
@@ -57,7 +53,9 @@ def python_law(c: Controller, qi: dict[str, np.ndarray]):
 
 
 # --- closed loop on a (perturbed) plant ------------------------------------------------------
-def _plant_setup(c: Controller, ps: PlantSpec):
+def plant_arrangement(c: Controller, ps: PlantSpec) -> tuple[ArmModel, np.ndarray, np.ndarray, np.ndarray]:
+    """The plant ``ps`` asks for: (model, parameter vector, static rest at the path's start and end).
+    The nominal plant rests where the design says; a perturbed one where its own statics put it."""
     spec = c.spec
     model = ArmModel.get(*spec.n_modes)
     if ps.stiffness_scale == ps.payload_scale == ps.damping_scale == 1.0:
@@ -69,7 +67,7 @@ def _plant_setup(c: Controller, ps: PlantSpec):
     return model, pp, q0, q1
 
 
-def _measured_th(x: np.ndarray, ps: PlantSpec, offset: np.ndarray) -> np.ndarray:
+def measured_joint_angles(x: np.ndarray, ps: PlantSpec, offset: np.ndarray) -> np.ndarray:
     """Joint angles th = (phi1, phi2 - phi1) as the plant's encoder reports them (float rad)."""
     th = np.array([x[0], x[1] - x[0]])
     if ps.encoder_counts_per_rev:
@@ -88,7 +86,7 @@ def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None)
     design's RK4 substeps, commands through a FIFO of ``delay_ticks``."""
     ffi, lib = lib_ffi
     spec, rate = c.spec, c.opts.rate_hz
-    model, pp, q0, q1 = _plant_setup(c, ps)
+    model, pp, q0, q1 = plant_arrangement(c, ps)
     n = model.n
     plant = ZohPlant(model, pp, rate, substeps=spec.substeps)
     ticks = ticks or loop_ticks(c, ps)
@@ -113,7 +111,7 @@ def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None)
     diverged = False
     done = 0
     for k in range(ticks):
-        th = _measured_th(x, ps, offset)
+        th = measured_joint_angles(x, ps, offset)
         if rob:
             raw = np.floor(th / robust.encoder_lsb(spec.encoder_counts_per_rev) + 0.5)
             raw = np.clip(raw, -2**31, 2**31 - 1).astype(np.int64)
@@ -201,7 +199,7 @@ def computed_torque_peaks(c: Controller, plants: list[PlantSpec]) -> list[float 
     lsb_c = robust.encoder_lsb(spec.encoder_counts_per_rev)
     model = None
     for ps in plants:
-        model, pp, q0, q1 = _plant_setup(c, ps)
+        model, pp, q0, q1 = plant_arrangement(c, ps)
         lsb = robust.encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else lsb_c
         runs.append(Run(pp, spec.params, spec.path, ref, np.concatenate([q0, np.zeros(model.n)]), spec.gains,
                         MODE_JOINT, spec.servo.block(lsb, ps.delay_ticks)))
@@ -273,20 +271,6 @@ print("sanitized ok", len(x), int((fl != 0).sum()))
 """
 
 
-def sanitizer_run(files: dict[str, str], x_in: np.ndarray, ticks: np.ndarray) -> str:
-    cbuild.compile_module(host_sources(files), cdef_text(files), sanitize=True, preamble=PREAMBLE)
-    with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp) / "src.json"
-        src.write_text(json.dumps(host_sources(files)))
-        cdef = Path(tmp) / "cdef.txt"
-        cdef.write_text(cdef_text(files))
-        vec = Path(tmp) / "vec.npz"
-        np.savez(vec, x=x_in, k=ticks)
-        script = SANITIZER_SCRIPT.format(src=str(src), cdef=str(cdef), vec=str(vec))
-        res = cbuild.run_sanitized(script, cwd=str(Path(__file__).resolve().parents[2]))
-        return res.stdout.strip()
-
-
 def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: bool = True,
            mismatch: bool = True) -> dict:
     from codegen.fixedpoint import evaluate
@@ -346,7 +330,7 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
     }
     if sanitize:
         say("sanitizer build (-fsanitize=undefined,address) over the same vectors")
-        result["sanitizer"] = sanitizer_run(files, X[:2000].astype(np.int64), k)
+        result["sanitizer"] = sanitizer_run(files, X[:2000].astype(np.int64), k, SANITIZER_SCRIPT)
     checks = {
         "compiled_strict": True,
         # the servo tracks the joints, not the controlled point: its path error is the design's
