@@ -18,14 +18,13 @@ import numpy as np
 import pytest
 
 from codegen.cli import main
-
-from .cli_designs import design_from_config
 from codegen.resources import firmware_dir
 from hil import e2e, protocol
 from hil.busload import BusLoadError, bus_load, check_bus_load, classic_frame_bits
 from hil.codegen_bus import write_bus_sources
 from hil.ctrl_header import HeaderError, read_interface
 
+from .cli_designs import design_from_config
 from .hil_realtime import run_realtime
 
 CONFIG = '[control]\nstructure = "robust"\n[move]\nperiods = 4\nhold_s = 1.5\ncontrol_rate_hz = 1000.0\n'
