@@ -79,6 +79,7 @@ class JointServo:
     inertia: tuple[float, float]    # locked-mode joint inertias the gains were placed on [kg m^2]
     payload_gain: float = 0.0       # g of the payload transfer [kg / (N m)^2 per tick]; 0: none
     payload_limit_kg: float = 0.0   # bound of the payload estimate m (relative to the model's payload)
+    phase_budget_rad: float = 0.0   # the derivative cap's phase budget build_servo chose (0: not recorded)
 
     def block(self, encoder_lsb_rad: float = 0.0, delay_ticks: int = 0) -> np.ndarray:
         """The kernel's IVM_JC parameter block for one run (sensing and delay are the plant's)."""
@@ -92,7 +93,8 @@ class JointServo:
         return {"kp": list(self.kp), "kd": list(self.kd), "ki": list(self.ki), "integrator_limit_nm": list(self.z_max),
                 "integrator_start_nm": list(self.z0), "bandwidth_hz": self.bandwidth_hz,
                 "inertia_kgm2": list(self.inertia), "ik_polynomial": self.ik.tolist(),
-                "payload_transfer_gain": self.payload_gain, "payload_limit_kg": self.payload_limit_kg}
+                "payload_transfer_gain": self.payload_gain, "payload_limit_kg": self.payload_limit_kg,
+                "phase_budget_rad": self.phase_budget_rad}
 
 
 def joint_angles(phi: np.ndarray) -> np.ndarray:
@@ -202,11 +204,14 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
             kd_max = budget * j_fast[i] / ((delay_margin_ticks + 0.5) * T)
             kdi = min(KD_FACTOR * J[i] * w, kd_max)
             if kdi * kp[i] <= 2.0 * J[i] * ki[i]:
+                # a smaller budget only lowers Kd further: no gain left
+                why = (f" (phase budget {budget:g} rad: larger budgets left the sampled loop {worst:+.2e} in spectral "
+                       f"radius above what the corner plants' own damping allows)" if worst is not None else "")
                 raise ServoError(
                     f"control.joint_bandwidth_hz = {bandwidth_hz:g} Hz: joint {i + 1} needs Kd >= "
                     f"{2 * J[i] * ki[i] / kp[i]:.3g} N m s/rad for a damped PID, but {delay_margin_ticks} ticks of "
-                    f"delay margin at {rate_hz:g} Hz allow at most {kd_max:.3g} (the joint's inertia with the modes "
-                    f"free is {j_fast[i]:.3g} kg m^2); lower the bandwidth, raise move.control_rate_hz or lower "
+                    f"delay margin at {rate_hz:g} Hz allow at most {kd_max:.3g}{why} (the joint's inertia with the "
+                    f"modes free is {j_fast[i]:.3g} kg m^2); lower the bandwidth, raise move.control_rate_hz or lower "
                     f"control.delay_margin_ticks")
             cand.append(float(kdi))
         # margin: how far the slowest plant's radius is above what it must reach (<= 0: all good)
@@ -214,13 +219,14 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
                      for (pp, qq), lim in zip(stability_plants, limits) for d in sorted({0, delay_margin_ticks})),
                     default=-1.0)
         if worst <= 0.0:
-            kd = cand
+            kd, chosen = cand, budget
             break
     if kd is None:
         raise ServoError(
             f"control.joint_bandwidth_hz = {bandwidth_hz:g} Hz at {rate_hz:g} Hz: no derivative gain keeps the sampled "
             f"loop stable on every stability plant with {delay_margin_ticks} ticks of delay (spectral radius "
-            f"{worst:+.2e} above what the plant's own damping allows); lower the bandwidth or control.delay_margin_ticks, or raise move.control_rate_hz")
+            f"{worst:+.2e} above what the plant's own damping allows); lower the bandwidth or "
+            f"control.delay_margin_ticks, or raise move.control_rate_hz")
     zmax = integrator_limit_nm if integrator_limit_nm > 0 else 0.5 * u_scale_nm
     inertia = (float(J[0]), float(J[1]))
     servo = JointServo(tuple(kp), tuple(kd), tuple(ki), (zmax, zmax), (0.0, 0.0), ik, bandwidth_hz, inertia)
@@ -236,7 +242,7 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
             gain = T / (payload_transfer_s * y2)
     m_lim = payload_limit_kg if payload_limit_kg > 0 else max(float(params[PAYLOAD_INDEX]), 0.1)
     return JointServo(tuple(kp), tuple(kd), tuple(ki), (zmax, zmax), (float(z0[0]), float(z0[1])), ik,
-                      bandwidth_hz, inertia, gain, m_lim if gain > 0 else 0.0)
+                      bandwidth_hz, inertia, gain, m_lim if gain > 0 else 0.0, chosen)
 
 
 def loop_frequencies(model: ArmModel, params: np.ndarray, q_end: np.ndarray, servo: JointServo) -> tuple[np.ndarray, np.ndarray]:

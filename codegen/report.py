@@ -242,8 +242,10 @@ cannot destabilize it. The harmonics are optimized on this loop (residual: tip d
 | 2 | {sv['inertia_kgm2'][1]:.4g} | {sv['kp'][1]:.4g} | {sv['kd'][1]:.4g} | {sv['ki'][1]:.4g} | {sv['integrator_limit_nm'][1]:.4g} |
 
 Bandwidth {sv['bandwidth_hz']:g} Hz; Kd is capped so that {s['config']['control']['delay_margin_ticks']} ticks of command
-delay cost at most 0.75 rad at the crossover of the joints' fast (modes-free) inertia, which is what limits low control
-rates. Payload transfer: each tick the integrators' component along the payload regressor Y = du_ff/dm_p moves into a
+delay cost at most {sv.get('phase_budget_rad', 0.0):g} rad at the crossover of the joints' fast (modes-free) inertia, which is what limits low
+control rates: the largest budget of 0.75, 0.6, 0.5, 0.4, 0.3 rad for which the sampled loop (ZOH plant, tick law, delay
+FIFO), linearized at rest on verify's corner plants (stiffness 0.8/1.2 x payload 0.5/1.5, half damping) with 0 and that
+many ticks of delay, decays at least half as fast as each plant's own modes with the joints clamped. Payload transfer: each tick the integrators' component along the payload regressor Y = du_ff/dm_p moves into a
 payload estimate (gain {sv.get('payload_transfer_gain', 0.0):.3g} kg/(N m)² per tick, bound ±{sv.get('payload_limit_kg', 0.0):.3g} kg) whose torque
 m·Y follows the pose, so a wrong payload does not leave the integrator lagging the changing gravity torque along the
 move. Under this servo the first oscillatory mode is {s['natural_frequency_hz']['eigen']:.4g} Hz (linearized closed loop), the

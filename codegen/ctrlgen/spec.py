@@ -205,5 +205,5 @@ def _servo(ctl: dict) -> tuple[JointServo, int]:
                             f"positive (transfer on) or both 0 (off), got {gain!r}, {m_lim!r}")
     t = lambda k: (float(two[k][0]), float(two[k][1]))  # noqa: E731
     servo = JointServo(t("kp"), t("kd"), t("ki"), t("integrator_limit_nm"), t("integrator_start_nm"), ik, bw,
-                       t("inertia_kgm2"), gain, m_lim)
+                       t("inertia_kgm2"), gain, m_lim, _num(sv.get("phase_budget_rad", 0.0), "control.servo.phase_budget_rad"))
     return servo, int(cpr)
