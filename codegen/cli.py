@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -46,11 +47,25 @@ def cmd_design(args) -> int:
     return 0
 
 
+def _joint_pair(option: str):
+    """argparse type: 'A,B' -> (A, B), two positive finite numbers, or an error naming the option."""
+    def parse(text: str) -> tuple[float, float]:
+        parts = text.split(",")
+        try:
+            v = tuple(float(x) for x in parts)
+        except ValueError:
+            v = ()
+        if len(v) != 2 or not all(math.isfinite(x) and x > 0 for x in v):
+            raise argparse.ArgumentTypeError(f"{option} wants two positive numbers 'J1,J2' (joint 1, joint 2), got {text!r}")
+        return v
+    return parse
+
+
 def cmd_generate(args) -> int:
     from .ctrlgen.commands import generate, print_ops
     from .ctrlgen.generate import Options
     opts = Options(args.numeric, args.rate_hz, args.target, args.safe_torque, args.specialize, args.harmonics,
-                   args.max_gap_ticks)
+                   args.max_gap_ticks, args.torque_limit, args.torque_rate_limit)
     out, ops, used = generate(args.design_dir, args.out, opts, _progress(args.quiet))
     print_ops(ops)
     print(f"controller ({args.numeric}, {used.rate_hz:g} Hz, {args.target}, {used.harmonics} harmonics) written to {out}")
@@ -165,6 +180,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--max-gap-ticks", type=int, default=2,
                    help="largest sensor-tick advance the controller bridges (lost ticks + 1, 1..16; default 2, "
                         "the node's E2E max_delta); beyond it: WATCHDOG fault")
+    g.add_argument("--torque-limit", type=_joint_pair("--torque-limit"), metavar="J1,J2",
+                   help="per-joint torque limit [N m]; beyond it: TORQUE_LIMIT fault (default 1.5x the design's "
+                        "torque envelope, design.json torque_envelope_nm)")
+    g.add_argument("--torque-rate-limit", type=_joint_pair("--torque-rate-limit"), metavar="J1,J2",
+                   help="per-joint torque-rate limit [N m/s]; a larger step: TORQUE_RATE fault; FAULT ramps to its "
+                        "safe torque at this rate (default: the torque limit in 0.02 s)")
     g.add_argument("--out", help="output directory (default DESIGN_DIR/c)")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=cmd_generate)

@@ -654,6 +654,9 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
     largest_step = {}
     for name, r in nominal.items():
         largest_step[name] = float(np.max(np.abs(np.diff(r.u, axis=0))))
+    # per joint, over every method on every evaluated plant: what the generated controller's torque
+    # limits are derived from (invctl generate --torque-limit)
+    envelope = np.max([np.max(np.abs(r.u), axis=0) for r in runs], axis=0)
     zd = diag["zero_dynamics_end"]
     summary = {
         "generator": {"name": "invctl", "version": __version__},
@@ -690,6 +693,8 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
         "attenuation_db": att,
         "torque_change_ratio": torque_change,
         "largest_torque_step_nm": largest_step,
+        "torque_envelope_nm": {"max_abs": [float(v) for v in envelope], "runs": len(runs),
+                               "plants": len({id(r.plant) for r in runs})},
         "path_error": {k: {a: b for a, b in v.items() if not a.startswith("_")} for k, v in errs.items()},
         "robustness": robustness,
         "optimizer": {"objective": cfg.optimizer.objective, "rcond": optimizer_rcond(problem), "wall_s": opt.wall_s, "simulations": opt.simulations,

@@ -280,4 +280,32 @@ static inline int32_t ivc_prev_over_gap(int32_t now, int32_t prev, uint32_t gap)
     return (r > INT32_MAX) ? INT32_MAX : (r < INT32_MIN) ? INT32_MIN : (int32_t)r;
 }
 
+/* One tick of FAULT's ramp: from `from` toward `to` by at most `max_step` (>= 1), so the safe
+ * torque is reached without a jump.  codegen.ctrlgen.verify.step_toward is its Python twin. */
+static inline int32_t ivc_step_toward(int32_t from, int32_t to, int32_t max_step)
+{
+    const int64_t d = (int64_t)to - (int64_t)from;
+    if (d > (int64_t)max_step) {
+        return (int32_t)((int64_t)from + max_step);
+    }
+    if (d < -(int64_t)max_step) {
+        return (int32_t)((int64_t)from - max_step);
+    }
+    return to;
+}
+
+/* Which torque limit a command breaks: 0 none, 1 |u| > lim, 2 a step |u - u_prev| > max_step
+ * (only when have_prev).  codegen.ctrlgen.verify.torque_check is its Python twin. */
+static inline int ivc_torque_check(int32_t u, int32_t u_prev, int have_prev, int32_t lim, int32_t max_step)
+{
+    const int64_t d = (int64_t)u - (int64_t)u_prev;
+    if ((int64_t)u > (int64_t)lim || (int64_t)u < -(int64_t)lim) {
+        return 1;
+    }
+    if (have_prev && (d > (int64_t)max_step || d < -(int64_t)max_step)) {
+        return 2;
+    }
+    return 0;
+}
+
 #endif /* IVC_FIXMATH_H */

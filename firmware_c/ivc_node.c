@@ -111,6 +111,8 @@ static void on_sensor_group(ivc_node_t *n, uint64_t now_us)
     n->armed = 1;
     ivc_ctrl_step(&n->ctrl, &n->sensors, &cmd);
     send_group_command(n, &cmd, n->sensors.tick);
+    n->cmd_sent = 1;
+    n->last_cmd_us = now_us;
     if (++n->groups_since_status >= n->cfg.status_every || n->ctrl.state != n->last_state) {
         send_status(n, now_us);
     }
@@ -231,10 +233,22 @@ void ivc_node_on_time(ivc_node_t *n, uint64_t now_us)
         /* the controller decides what safe torque is: ask it, with the last valid input */
         ivc_ctrl_step(&n->ctrl, &n->last_sensors, &cmd);
         send_group_command(n, &cmd, n->last_sensors.tick);
+        n->cmd_sent = 1;
+        n->last_cmd_us = now_us;
         send_status(n, now_us);
         drop_partial_groups(n);
         n->armed = 0;
         return;
+    }
+    /* FAULT ramps to its safe torque by one controller step per command: without sensor groups
+     * the node steps it once per period (last valid input), so the ramp completes and the drive
+     * keeps receiving the safe command */
+    if (n->ctrl.state == IVC_STATE_FAULT && n->cmd_sent && now_us - n->last_cmd_us >= n->cfg.period_us &&
+        now_us - n->last_valid_us >= n->cfg.period_us) {
+        ivc_command_t cmd;
+        ivc_ctrl_step(&n->ctrl, &n->last_sensors, &cmd);
+        send_group_command(n, &cmd, n->last_sensors.tick);
+        n->last_cmd_us = now_us;
     }
     /* keep the heartbeat alive while no sensor data arrives */
     if (now_us - n->last_status_us >= (uint64_t)n->cfg.status_every * n->cfg.period_us) {

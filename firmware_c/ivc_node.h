@@ -59,6 +59,8 @@ typedef struct {
     uint64_t last_valid_us;
     uint64_t last_status_us;
     int armed;                  /* watchdog armed (a valid sensor group has been seen) */
+    int cmd_sent;               /* a command group has been sent since init */
+    uint64_t last_cmd_us;       /* when the last command group was sent (FAULT keeps stepping each period) */
     uint32_t groups_since_status;
     uint8_t last_state;
     ivc_node_send_fn send;

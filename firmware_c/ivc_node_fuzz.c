@@ -12,9 +12,12 @@
  *   op 4  time passes (0..65 ms, or up to 65 s)
  * After every event the time is fed to ivc_node_on_time and the invariants are checked; a
  * violation aborts (libFuzzer reports it with the input):
- *   - every command group the node sends: state FAULT -> torque is one of the controller's safe
- *     torques (ivc_safe_torque); otherwise the torque is inside the controller's output range
- *     (IVC_FUZZ_U_MIN..IVC_FUZZ_U_MAX raw, default: not on a saturation rail)
+ *   - every command group the node sends: each joint's torque within +-IVC_U_LIMIT and within
+ *     IVC_DU_LIMIT of the previous command (no jump, in any state, across ENABLE too); in FAULT the
+ *     torque is one ramp step from the previous command toward one of the controller's safe
+ *     torques (ivc_safe_torque), the safe torque itself on the first command; outside FAULT inside
+ *     IVC_FUZZ_U_MIN..IVC_FUZZ_U_MAX raw (default: not on a saturation rail; a test plants a
+ *     violation by making it empty)
  *   - the node only leaves FAULT while handling an accepted ENABLE control frame
  *   - the state reported in command/status frames is the controller's state
  *   - the node never sends a frame of a group it does not own, or of the wrong length. */
@@ -24,6 +27,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "ivc_fixmath.h"
 #include "ivc_fuzz_seed.h" /* ivc_fuzz_q0: the design's start state (hil/fuzz.py writes it) */
 #include "ivc_internal.h"
 #include "ivc_node.h"
@@ -66,6 +70,10 @@ static void take(reader_t *r, uint8_t *out, size_t n)
 
 static ivc_node_t g_node;
 static ivc_bus_command_msg_t g_cmd;
+static int32_t g_prev_u[2];   /* torque of the previous command group the node sent */
+static int g_have_prev;
+static const int32_t g_u_limit[2] = { IVC_U_LIMIT_0, IVC_U_LIMIT_1 };
+static const int32_t g_du_limit[2] = { IVC_DU_LIMIT_0, IVC_DU_LIMIT_1 };
 
 #define FAIL(...) do { fprintf(stderr, "ivc_node_fuzz: invariant violated: " __VA_ARGS__); fputc('\n', stderr); abort(); } while (0)
 
@@ -74,13 +82,34 @@ static void check_command(const ivc_command_t *c)
     if (c->state != g_node.ctrl.state) {
         FAIL("command state %u but controller state %u", (unsigned)c->state, (unsigned)g_node.ctrl.state);
     }
+    {
+        int j;
+        for (j = 0; j < 2; ++j) {
+            const int64_t step = (int64_t)c->u[j] - (int64_t)g_prev_u[j];
+            if (c->u[j] > g_u_limit[j] || c->u[j] < -g_u_limit[j]) {
+                FAIL("torque u[%d] = %ld beyond the torque limit %ld in state %u", j, (long)c->u[j],
+                     (long)g_u_limit[j], (unsigned)c->state);
+            }
+            if (g_have_prev && (step > g_du_limit[j] || step < -(int64_t)g_du_limit[j])) {
+                FAIL("torque u[%d] jumped %lld (limit %ld per command) in state %u", j, (long long)step,
+                     (long)g_du_limit[j], (unsigned)c->state);
+            }
+        }
+    }
     if (c->state == IVC_STATE_FAULT) {
         int row, ok = 0;
         for (row = 0; row < 2; ++row) {
-            ok |= c->u[0] == ivc_safe_torque[row][0] && c->u[1] == ivc_safe_torque[row][1];
+            int32_t want[2];
+            int j;
+            for (j = 0; j < 2; ++j) {
+                want[j] = g_have_prev ? ivc_step_toward(g_prev_u[j], ivc_safe_torque[row][j], g_du_limit[j])
+                                      : ivc_safe_torque[row][j];
+            }
+            ok |= c->u[0] == want[0] && c->u[1] == want[1];
         }
         if (!ok) {
-            FAIL("FAULT command torque (%ld, %ld) is not a safe torque", (long)c->u[0], (long)c->u[1]);
+            FAIL("FAULT command torque (%ld, %ld) is not a ramp step from (%ld, %ld) toward a safe torque",
+                 (long)c->u[0], (long)c->u[1], (long)g_prev_u[0], (long)g_prev_u[1]);
         }
     } else {
         int j;
@@ -109,6 +138,9 @@ static int on_send(void *ctx, uint32_t id, const uint8_t *data, uint8_t len)
         ivc_bus_unpack_command(p->index, data, &g_cmd);
         if (p->is_last) {
             check_command(&g_cmd.cmd);
+            g_prev_u[0] = g_cmd.cmd.u[0];
+            g_prev_u[1] = g_cmd.cmd.u[1];
+            g_have_prev = 1;
         }
     } else if (p->group == IVC_BUS_GROUP_STATUS) {
         ivc_bus_status_t st;
@@ -147,6 +179,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     cfg.watchdog_ticks = 1u + take1(&r) % IVC_NODE_WATCHDOG_MAX_TICKS;
     cfg.status_every = 1u + take1(&r) % 20u;
     cfg.max_delta = (uint8_t)(1u + take1(&r) % IVC_E2E_MAX_DELTA_LIMIT);
+    g_have_prev = 0;
     if (ivc_node_init(&g_node, &cfg, on_send, NULL) != 0) {
         FAIL("valid configuration refused");
     }

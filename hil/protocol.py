@@ -49,7 +49,8 @@ CONTROL_COMMANDS: dict[str, int] = {
     "start": CMD_START, "stop": CMD_STOP, "enable": CMD_ENABLE, "fault_reset": CMD_FAULT_RESET,
 }
 STATES: dict[int, str] = {0: "IDLE", 1: "MOVE", 2: "HOLD", 3: "FAULT"}
-FAULT_REASONS: dict[int, str] = {0: "NONE", 1: "WATCHDOG", 2: "BAD_INPUT", 3: "COMMAND", 4: "SATURATION"}
+FAULT_REASONS: dict[int, str] = {0: "NONE", 1: "WATCHDOG", 2: "BAD_INPUT", 3: "COMMAND", 4: "SATURATION",
+                                 5: "TORQUE_LIMIT", 6: "TORQUE_RATE"}
 
 # Status counters reported by the node (status group), in this order.
 STATUS_COUNTERS: tuple[str, ...] = (

@@ -32,6 +32,10 @@ _extra = [
     ("void h_sin(const uint32_t *a, int n, int32_t *out)", "out[i] = ivc_sin_ba(a[i]);"),
     ("void h_cos(const uint32_t *a, int n, int32_t *out)", "out[i] = ivc_cos_ba(a[i]);"),
     ("void h_rad(const int32_t *a, int fx, int n, uint32_t *out)", "out[i] = ivc_rad_to_ba(a[i], fx);"),
+    ("void h_step_toward(const int32_t *a, const int32_t *b, const int32_t *m, int n, int32_t *out)",
+     "out[i] = ivc_step_toward(a[i], b[i], m[i]);"),
+    ("void h_torque_check(const int32_t *u, const int32_t *prev, const int32_t *have, const int32_t *lim, "
+     "const int32_t *m, int n, int32_t *out)", "out[i] = ivc_torque_check(u[i], prev[i], have[i], lim[i], m[i]);"),
 ]
 for sig, body in _extra:
     _CDEF.append(sig + ";")

@@ -185,3 +185,35 @@ print('calls', n)
     import os
     res = run_sanitized(script, cwd=os.path.dirname(os.path.dirname(__file__)))
     assert "calls" in res.stdout
+
+
+def _i32(ffi, a):
+    arr = np.ascontiguousarray(np.asarray(a, dtype=np.int64).astype(np.int32))
+    return arr, ffi.cast("int32_t *", ffi.from_buffer(arr))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_torque_limit_helpers_match_their_python_twins(c_lib, seed):
+    """ivc_step_toward (FAULT's ramp) and ivc_torque_check (TORQUE_LIMIT / TORQUE_RATE) against
+    codegen.ctrlgen.verify's twins, on random int32 torques with the rails and near-limit values."""
+    from codegen.ctrlgen.verify import step_toward, torque_check
+    ffi, clib = c_lib
+    rng = np.random.default_rng(seed)
+    n = 4000
+    rails = np.array([-2**31, -2**31 + 1, -1, 0, 1, 2**31 - 2, 2**31 - 1])
+    a = np.where(rng.random(n) < 0.1, rng.choice(rails, n), rng.integers(-2**31, 2**31, n))
+    b = np.where(rng.random(n) < 0.3, a + rng.integers(-1000, 1000, n), rng.integers(-2**31, 2**31, n))
+    b = np.clip(b, -2**31, 2**31 - 1)
+    m = np.where(rng.random(n) < 0.1, 2**31 - 1, rng.integers(1, 2**20, n))
+    lim = rng.integers(1, 2**31 - 1, n)
+    have = rng.integers(0, 2, n)
+    keep = [_i32(ffi, v) for v in (a, b, m, lim, have)]
+    (a32, pa), (b32, pb), (m32, pm), (l32, pl), (h32, ph) = keep
+    out = ffi.new("int32_t[]", n)
+    clib.h_step_toward(pa, pb, pm, n, out)
+    want = [step_toward(int(x), int(y), int(z)) for x, y, z in zip(a32, b32, m32)]
+    assert list(out) == want
+    assert all(abs(w - int(x)) <= int(z) for w, x, z in zip(want, a32, m32))     # never more than one step
+    clib.h_torque_check(pa, pb, ph, pl, pm, n, out)
+    want = [torque_check(int(u), int(p), bool(h), int(li), int(z)) for u, p, h, li, z in zip(a32, b32, h32, l32, m32)]
+    assert list(out) == want and {0, 1, 2} <= set(want)

@@ -153,6 +153,11 @@ def _rest_raw(c, q):
     return np.floor(x * 2.0 ** sq + 0.5).astype(np.int64)
 
 
+def _internal_macro(files: dict[str, str], name: str) -> int:
+    import re
+    return int(re.search(rf"#define {name} (-?\d+)", files["ivc_internal.h"]).group(1))
+
+
 def test_state_machine(ctrl, cc):
     from codegen.ctrlgen.verify import CController
     c, _ = ctrl
@@ -176,7 +181,18 @@ def test_state_machine(ctrl, cc):
     assert x.step(raw[:n], raw[n:])[1] == 3
     assert x.lib.ivc_ctrl_start(x.c) != 0            # FAULT is left only through enable
     assert x.lib.ivc_ctrl_enable(x.c) == 0
+    # at the end pose IDLE's law (holding the start) is far from FAULT's torque: it faults again, no jump
+    u2, st, fr, _ = x.step(raw[:n], raw[n:])
+    assert st == 3 and fr in (4, 5, 6)
+    dlim = [_internal_macro(ctrl[1], f"IVC_DU_LIMIT_{j}") for j in range(2)]
+    assert np.all(np.abs(np.subtract(u2, u)) <= dlim)
+    # at the start pose ENABLE returns to IDLE
+    x = CController(*cc)
     raw = _rest_raw(c, c.spec.q_start)
+    x.step(raw[:n], raw[n:])
+    x.lib.ivc_ctrl_fault(x.c, 3)
+    assert x.step(raw[:n], raw[n:])[1] == 3
+    assert x.lib.ivc_ctrl_enable(x.c) == 0
     assert x.step(raw[:n], raw[n:])[1] == 0
     # watchdog: a repeated sensor tick
     x.step(raw[:n], raw[n:], tick=x.tick - 1)
@@ -296,3 +312,43 @@ def test_max_gap_ticks_option(design_dir, tmp_path, capsys):
     assert main(["generate", str(design_dir), "--max-gap-ticks", "4", "--out", str(out), "--quiet"]) == 0
     assert "#define IVC_MAX_GAP_TICKS 4u" in (out / "ivc_ctrl.h").read_text()
     assert json.loads((out / "generate.json").read_text())["options"]["max_gap_ticks"] == 4
+
+
+@pytest.mark.parametrize("numeric", ["q31", "float32"])
+@pytest.mark.parametrize("seed", range(3))
+def test_corrupted_modal_coordinate_faults_on_the_torque_limit(design_dir, ctrl, numeric, seed):
+    """Issue 9, finding 1: one CRC-valid sensor group with a corrupted modal coordinate made the float32
+    exact law command -126.6 N m without a fault.  Now, both numerics: the controller faults with
+    TORQUE_LIMIT (or TORQUE_RATE when the corruption is smaller), the command sent is one ramp step
+    from the last good one, never beyond the limit, and FAULT then reaches the hold torque."""
+    from codegen.ctrlgen.emit import render_all
+    from codegen.ctrlgen.generate import Options, build_controller
+    from codegen.ctrlgen.verify import CController, build
+    c = ctrl[0] if numeric == "q31" else build_controller(design_dir, Options(numeric="float32"))
+    files = ctrl[1] if numeric == "q31" else render_all(c)
+    lim = np.array([_internal_macro(files, f"IVC_U_LIMIT_{j}") for j in range(2)])
+    dlim = np.array([_internal_macro(files, f"IVC_DU_LIMIT_{j}") for j in range(2)])
+    x = CController(*build(files))
+    n = len(c.spec.q_start)
+    rng = np.random.default_rng(seed)
+    sq = np.array(c.sensor_q)
+    traj = np.floor(c.nominal_x * 2.0 ** sq + 0.5).astype(np.int64)
+    assert x.lib.ivc_ctrl_start(x.c) == 0
+    k0 = int(rng.integers(20, c.tables.move_ticks - 20))
+    seq = []
+    for k in range(k0):
+        u, st, fr, _ = x.step(traj[k, :n], traj[k, n:])
+        assert (st, fr) == (1, 0)
+        seq.append(u)
+    bad = traj[k0].copy()
+    m = int(rng.integers(2, n))                          # a modal coordinate
+    bad[m] += int(rng.choice([-1, 1]) * rng.uniform(0.3, 0.9) * 2**31) // 4
+    bad = np.clip(bad, -2**31 + 1, 2**31 - 2)
+    u, st, fr, _ = x.step(bad[:n], bad[n:])
+    assert st == 3 and fr in (4, 5, 6), fr             # SATURATION, TORQUE_LIMIT or TORQUE_RATE
+    seq.append(u)
+    for k in range(k0 + 1, k0 + 200):
+        seq.append(x.step(traj[k, :n], traj[k, n:])[0])
+    seq = np.array(seq)
+    assert np.all(np.abs(seq) <= lim) and np.all(np.abs(np.diff(seq, axis=0)) <= dlim)
+    np.testing.assert_array_equal(seq[-1], [int(x.c.safe_u[0]), int(x.c.safe_u[1])])

@@ -235,3 +235,129 @@ def test_lost_sensor_tick_bridged_bit_exact(design_dir, generated):
     assert tuple(out[0, :2]) == u_gap and tuple(out[0, 2:]) == a.z
     assert np.max(np.abs(np.subtract(u_gap, u_ref))) * 2.0 ** -c.q_torque < 0.01
     assert a.step(enc[k + 3], tick=k + 3)[1:3] == (3, 1)
+
+
+def _macros(c_dir, name: str) -> dict[str, int]:
+    import re
+    text = (c_dir / name).read_text()
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"#define (IVC_\w+) (-?\d+)u?\b", text)}
+
+
+@pytest.fixture(scope="module")
+def both_numerics(design_dir, generated, tmp_path_factory):
+    """The q31 and the float32 build of the robust controller (cffi), with their limits."""
+    from codegen.ctrlgen.verify import build
+    f32 = tmp_path_factory.mktemp("f32_limits") / "c"
+    assert main(["generate", str(design_dir), "--numeric", "float32", "--out", str(f32), "--quiet"]) == 0
+    out = {}
+    for name, d in (("q31", generated), ("float32", f32)):
+        files = {p.name: p.read_text() for p in d.iterdir() if p.suffix in (".c", ".h")}
+        out[name] = (build(files), {**_macros(d, "ivc_internal.h"), **_macros(d, "ivc_ctrl.h")}, d)
+    return out
+
+
+def _nominal_counts(design_dir):
+    from codegen.ctrlgen import robust
+    from codegen.ctrlgen.generate import Options, build_controller
+    c = build_controller(design_dir, Options())
+    cpr = json.loads((design_dir / "design.json").read_text())["control"]["encoder_counts_per_rev"]
+    return c, robust.joint_counts(c.nominal_x, cpr).astype(np.int64)
+
+
+@pytest.mark.parametrize("numeric", ["q31", "float32"])
+@pytest.mark.parametrize("seed", range(3))
+def test_torque_limits_fault_and_fault_ramps_to_the_safe_torque(design_dir, both_numerics, numeric, seed):
+    """Issue 9, finding 1 (no torque limit, a corrupted input commanded -126.6 N m): the generated
+    controller, both numerics, faults TORQUE_LIMIT on a command beyond the torque limit and
+    TORQUE_RATE on a step beyond the per-tick limit; the offending command is never sent, FAULT ramps
+    from the previous command to the hold torque of the end nearer the last accepted reference
+    (finding 2: it was chosen after the reference had moved on) by at most one step per tick, and
+    the design's own loop never touches either limit.  Cases: a random tick of the move, a random
+    joint, an encoder offset sized for the rate limit or far beyond the torque limit."""
+    from codegen.ctrlgen.verify_robust import RobustCController
+    (ffi, lib), mac, c_dir = both_numerics[numeric]
+    lim = np.array([mac["IVC_U_LIMIT_0"], mac["IVC_U_LIMIT_1"]])
+    dlim = np.array([mac["IVC_DU_LIMIT_0"], mac["IVC_DU_LIMIT_1"]])
+    gj = json.loads((c_dir / "generate.json").read_text())["options"]
+    c, enc = _nominal_counts(design_dir)
+    q_t = mac["IVC_TORQUE_Q_SHIFT"]
+    np.testing.assert_array_equal(lim, np.floor(np.array(gj["torque_limit_nm"]) * 2.0 ** q_t))
+    rng = np.random.default_rng(seed)
+    x = RobustCController(ffi, lib)
+    assert lib.ivc_ctrl_start(x.c) == 0
+    k_fault = int(rng.integers(50, c.tables.move_ticks - 50))
+    u_prev, ok_p = None, None
+    for k in range(k_fault):
+        u, st, fr, _ = x.step(enc[k], tick=k)
+        assert (st, fr) == (1, 0) and np.all(np.abs(u) <= lim)
+        if u_prev is not None:
+            assert np.all(np.abs(np.subtract(u, u_prev)) <= dlim), k
+        u_prev, ok_p = u, int(x.c.p)
+    j = int(rng.integers(0, 2))
+    sv = c.spec.servo
+    lsb = 2 * np.pi / c.spec.encoder_counts_per_rev
+    rate_case = seed % 2 == 0
+    # counts that step the torque by 3 rate limits (P + D of one tick), or by 3 torque limits
+    per_count = (sv.kp[j] + sv.kd[j] * c.opts.rate_hz) * lsb * 2.0 ** q_t
+    want = 3 * (dlim[j] if rate_case else lim[j])
+    bad = enc[k_fault].copy()
+    bad[j] += int(np.ceil(want / per_count)) * (1 if rng.random() < 0.5 else -1)
+    u, st, fr, _ = x.step(bad, tick=k_fault)
+    # q31: so large an input saturates the law's fixed-point envelope first (SATURATION, also a fault
+    # whose command is never sent); float32 computes it and the torque limit catches it
+    want_fr = {6} if rate_case else ({5} if numeric == "float32" else {4, 5})
+    assert st == 3 and fr in want_fr, (st, fr)
+    assert int(x.c.p) == ok_p                                  # the hold torque's end: the last accepted p
+    end = 1 if ok_p > mac["IVC_REF_SPAN"] // 2 else 0
+    safe = np.array([int(x.c.safe_u[0]), int(x.c.safe_u[1])])
+    q_hold = c.u_end if end else c.u_start
+    np.testing.assert_allclose(safe * 2.0 ** -q_t, q_hold, atol=1e-3)
+    seq = [u_prev, u]
+    for k in range(k_fault + 1, k_fault + 400):
+        u, st, fr, _ = x.step(enc[k], tick=k)
+        assert st == 3
+        seq.append(u)
+    seq = np.array(seq)
+    assert np.all(np.abs(np.diff(seq, axis=0)) <= dlim)        # no jump, from the last good command on
+    assert np.all(np.abs(seq) <= lim)
+    np.testing.assert_array_equal(seq[-1], safe)               # the ramp arrives at the safe torque
+    dist = np.abs(seq - safe).max(axis=1)
+    assert np.all(np.diff(dist) <= 0)                          # and only approaches it
+
+
+def test_enable_after_a_fault_far_from_the_start_refaults_without_a_jump(design_dir, both_numerics):
+    """ENABLE goes to IDLE, whose law holds the start pose: with the arm at the end of the move that
+    torque is far from FAULT's, so the controller faults again (the q31 law saturates that far from its
+    envelope; else TORQUE_LIMIT or TORQUE_RATE) instead of
+    sending the jump (finding 2: q31 re-faulted on saturation with the start's torque, float32 jumped
+    9.7 N m).  At the start pose ENABLE brings it back to IDLE and a second START moves again."""
+    from codegen.ctrlgen.verify_robust import RobustCController
+    (ffi, lib), mac, _ = both_numerics["q31"]
+    dlim = np.array([mac["IVC_DU_LIMIT_0"], mac["IVC_DU_LIMIT_1"]])
+    c, enc = _nominal_counts(design_dir)
+    x = RobustCController(ffi, lib)
+    assert lib.ivc_ctrl_start(x.c) == 0
+    n = c.tables.move_ticks + 20
+    last = None
+    for k in range(n):
+        last, st, _, _ = x.step(enc[k], tick=k)
+    assert st == 2
+    lib.ivc_ctrl_fault(x.c, 3)
+    seq = [last] + [x.step(enc[n - 1], tick=n + i)[0] for i in range(50)]
+    assert lib.ivc_ctrl_enable(x.c) == 0
+    u, st, fr, _ = x.step(enc[n - 1], tick=n + 50)
+    seq.append(u)
+    assert st == 3 and fr in (4, 5, 6)          # SATURATION / TORQUE_LIMIT / TORQUE_RATE: not sent either way
+    assert np.all(np.abs(np.diff(np.array(seq), axis=0)) <= dlim)
+    # at the start pose: the IDLE law's torque is the start's hold torque, FAULT's ramp ended there
+    y = RobustCController(ffi, lib)
+    y.step(enc[0], tick=0)
+    lib.ivc_ctrl_fault(y.c, 3)
+    for i in range(1, 60):
+        y.step(enc[0], tick=i)
+    assert lib.ivc_ctrl_enable(y.c) == 0
+    assert y.step(enc[0], tick=60)[1:3] == (0, 0)
+    assert lib.ivc_ctrl_start(y.c) == 0
+    for k in range(200):
+        _, st, fr, _ = y.step(enc[k], tick=61 + k)
+        assert (st, fr) == (1, 0)

@@ -24,6 +24,14 @@ SENSOR_HEADROOM = 4.0     # sensors: two spare integer bits beyond the envelope
 TORQUE_HEADROOM = 4.0
 VALUE_HEADROOM = 2.0      # every intermediate: one spare bit beyond envelope + error bound
 N_RANGE_SAMPLES = 20_000
+#: default torque limit: this times the design's per-joint torque envelope (every method on every
+#: evaluated plant), at least TORQUE_LIMIT_FLOOR of the larger joint's envelope: the mismatch grid's
+#: 1.5x payload stays inside it, a corrupted input that commands more does not
+TORQUE_LIMIT_FACTOR = 1.5
+TORQUE_LIMIT_FLOOR = 0.25
+#: default torque-rate limit: the torque limit is swept in this time [s] (0.02 s: 40 ticks at 2 kHz, a
+#: step of limit / 40 per tick, far above the design's own steps, far below a corrupted input's jump)
+TORQUE_RAMP_S = 0.02
 
 
 @dataclass
@@ -42,6 +50,12 @@ class Options:
     # largest sensor-tick advance the controller bridges (lost sensor ticks + 1); 2 matches the node's
     # E2E receiver default (max_delta 2: one lost group accepted)
     max_gap_ticks: int = 2
+    # per-joint torque limit [N m] and torque-rate limit [N m/s]; leaving either is a FAULT
+    # (TORQUE_LIMIT / TORQUE_RATE) and FAULT ramps to its safe torque at the rate limit.
+    # None: TORQUE_LIMIT_FACTOR x the design's torque envelope (at least TORQUE_LIMIT_FLOOR of the
+    # larger joint's), and the rate that sweeps that limit in TORQUE_RAMP_S; resolved by build_controller
+    torque_limit_nm: tuple[float, float] | None = None
+    torque_rate_limit_nm_s: tuple[float, float] | None = None
 
     def check(self) -> None:
         if self.numeric not in NUMERICS:
@@ -57,6 +71,24 @@ class Options:
             raise GenerateError(f"--max-gap-ticks must be an integer in [1, 16], got {self.max_gap_ticks!r}")
         if self.harmonics not in HARMONIC_SETS:
             raise GenerateError(f"--harmonics must be one of {', '.join(HARMONIC_SETS)}")
+        for name, v in (("--torque-limit", self.torque_limit_nm), ("--torque-rate-limit", self.torque_rate_limit_nm_s)):
+            if v is not None and (len(v) != 2 or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                          and math.isfinite(x) and x > 0 for x in v)):
+                raise GenerateError(f"{name} must be two positive finite numbers (joint 1, joint 2), got {v!r}")
+
+    def resolve_limits(self, spec: DesignSpec) -> "Options":
+        """The torque and torque-rate limits, defaults from the design's torque envelope."""
+        lim = self.torque_limit_nm
+        if lim is None:
+            if spec.torque_envelope_nm is None:
+                raise GenerateError("design.json has no torque_envelope_nm (a design older than the torque limits): "
+                                    "give --torque-limit J1,J2 [N m] or design again")
+            env = np.asarray(spec.torque_envelope_nm)
+            lim = tuple(float(v) for v in TORQUE_LIMIT_FACTOR * np.maximum(env, TORQUE_LIMIT_FLOOR * env.max()))
+        rate = self.torque_rate_limit_nm_s
+        if rate is None:
+            rate = tuple(float(v) / TORQUE_RAMP_S for v in lim)
+        return replace(self, torque_limit_nm=tuple(lim), torque_rate_limit_nm_s=tuple(rate))
 
     def resolve_rate(self, spec: DesignSpec) -> "Options":
         """The design's control rate; a different --rate-hz or a continuous-time design is refused."""
@@ -101,6 +133,10 @@ class Controller:
         return evaluate.quantize(u, self.q_torque)
 
 
+def _pair(v) -> str:
+    return f"({v[0]:.4g}, {v[1]:.4g})"
+
+
 def check_hold_reference(tab: RefTables) -> None:
     """HOLD commands (span, 0, 0) directly: the integer reference must already be there."""
     from .reference import eval_ref
@@ -113,8 +149,9 @@ def check_hold_reference(tab: RefTables) -> None:
 def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) -> Controller:
     opts.check()
     spec = load_spec(design_dir, opts.harmonics)
-    opts = replace(opts.resolve_rate(spec), harmonics=spec.harmonic_set)
-    say(f"harmonics: {spec.harmonic_set}")
+    opts = replace(opts.resolve_rate(spec), harmonics=spec.harmonic_set).resolve_limits(spec)
+    say(f"harmonics: {spec.harmonic_set}; torque limit {_pair(opts.torque_limit_nm)} N m, "
+        f"rate limit {_pair(opts.torque_rate_limit_nm_s)} N m/s")
     if spec.structure == "robust":
         return build_robust_controller(spec, opts, say)
     gains = spec.gains

@@ -45,6 +45,9 @@ class DesignSpec:
     servo: "JointServo | None" = None   # control.servo of a robust design
     encoder_counts_per_rev: int = 0     # control.encoder_counts_per_rev of a robust design
     harmonic_set: str = "nominal"       # which amplitudes: "nominal" (harmonics) or "robust" (robust.harmonics)
+    # torque_envelope_nm.max_abs: per joint, the largest |u| of every method on every evaluated plant
+    # (None in designs written before it: --torque-limit must then be given)
+    torque_envelope_nm: "tuple[float, float] | None" = None
 
     @property
     def reference(self) -> Reference:
@@ -173,8 +176,14 @@ def load_spec(design_dir: str | Path, harmonics: str = "nominal") -> DesignSpec:
         servo, cpr = _servo(ctl)
     elif structure != "exact":
         raise GenerateError(f"design.json: control.structure must be \"exact\" or \"robust\", got {structure!r}")
+    env = None
+    if "torque_envelope_nm" in d:
+        e = _floats(_get(d, "torque_envelope_nm", "max_abs"), "torque_envelope_nm.max_abs", 2)
+        if not np.all(e > 0):
+            raise GenerateError(f"design.json: torque_envelope_nm.max_abs must be positive, got {e.tolist()}")
+        env = (float(e[0]), float(e[1]))
     return DesignSpec(d, digest, params, arc, gains, f_n, duration, tuple(hs), q_start, q_end, u_end, hold, peak,
-                      (n1, n2), rate, int(sub), structure, servo, cpr, harmonics)
+                      (n1, n2), rate, int(sub), structure, servo, cpr, harmonics, env)
 
 
 def _servo(ctl: dict) -> tuple[JointServo, int]:

@@ -95,6 +95,22 @@ def prev_over_gap(now: int, prev: int, gap: int) -> int:
     return max(-2**31, min(2**31 - 1, int(now) - q))
 
 
+def step_toward(frm: int, to: int, max_step: int) -> int:
+    """Python twin of ivc_step_toward: one tick of FAULT's ramp from ``frm`` toward ``to``."""
+    d = int(to) - int(frm)
+    return int(frm) + max_step if d > max_step else int(frm) - max_step if d < -max_step else int(to)
+
+
+def torque_check(u: int, u_prev: int, have_prev: bool, lim: int, max_step: int) -> int:
+    """Python twin of ivc_torque_check: 0 within the limits, 1 beyond the torque limit, 2 a step
+    beyond the per-tick limit."""
+    if abs(int(u)) > lim:
+        return 1
+    if have_prev and abs(int(u) - int(u_prev)) > max_step:
+        return 2
+    return 0
+
+
 def int_inputs(c: Controller, smp: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return evaluate.quantize_inputs(c.program, c.formats, smp)
 
