@@ -249,13 +249,14 @@ many ticks of delay, decays at least half as fast as each plant's own modes with
 payload estimate (gain {sv.get('payload_transfer_gain', 0.0):.3g} kg/(N m)² per tick, bound ±{sv.get('payload_limit_kg', 0.0):.3g} kg) whose torque
 m·Y follows the pose, so a wrong payload does not leave the integrator lagging the changing gravity torque along the
 move. Under this servo the first oscillatory mode is {s['natural_frequency_hz']['eigen']:.4g} Hz (linearized closed loop), the
-frequency the natural motion's PSD should find. The residual figures include the encoders' quantization: each count
-the joint crosses steps the torque by Kp·LSB, which bends the links by about Kp·LSB times their compliance (1.5e-8 m
-on the preset), a floor no reference shape removes; it scales with the encoder's LSB.
+frequency the natural motion's PSD should find. The residual figures include the encoders' quantization:
+each count the joint crosses steps the torque by Kp·LSB; that sets the residual left after arrival and scales
+with the LSB, while the peak right at arrival is the same with exact sensing (benchmarks/bench_encoder_floor.py
+measures both).
 
 Alternatives measured and rejected (preset, robust loop): a first-order filter on the encoder velocity (cut-off
-down to 0.1 of the rate) and an integrator dead band of 1–3 counts left the quantization floor where it was
-(1.4–2.5e-8 m); feedforward from a nominal model state propagated on board would run the 16-state model per tick in
+down to 0.1 of the rate) and an integrator dead band of 1–3 counts did not lower the residual (measured with
+throwaway probes, not kept); feedforward from a nominal model state propagated on board would run the 16-state model per tick in
 fixed point for the same torques the reference already gives; the harmonics through the uncut pseudo-inverse of the
 sensitivity (rcond 1e-6) bought 2 dB on the model and 30x computed torque's residual at 1.5x payload, hence the
 optimizer's cut (optimizer.rcond, 1e-2 for this structure).
