@@ -185,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "torque envelope, design.json torque_envelope_nm)")
     g.add_argument("--torque-rate-limit", type=_joint_pair("--torque-rate-limit"), metavar="J1,J2",
                    help="per-joint torque-rate limit [N m/s]; a larger step: TORQUE_RATE fault; FAULT ramps to its "
-                        "safe torque at this rate (default: the torque limit in 0.02 s)")
+                        "safe torque at this rate (default: the torque limit in 2 ms)")
     g.add_argument("--out", help="output directory (default DESIGN_DIR/c)")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=cmd_generate)

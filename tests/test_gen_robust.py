@@ -297,11 +297,13 @@ def test_torque_limits_fault_and_fault_ramps_to_the_safe_torque(design_dir, both
     sv = c.spec.servo
     lsb = 2 * np.pi / c.spec.encoder_counts_per_rev
     rate_case = seed % 2 == 0
-    # counts that step the torque by 3 rate limits (P + D of one tick), or by 3 torque limits
+    # counts that step the torque by 1.5 rate limits (P + D of one tick), or by 3 torque limits
     per_count = (sv.kp[j] + sv.kd[j] * c.opts.rate_hz) * lsb * 2.0 ** q_t
-    want = 3 * (dlim[j] if rate_case else lim[j])
+    want = 1.5 * dlim[j] if rate_case else 3 * lim[j]
     bad = enc[k_fault].copy()
-    bad[j] += int(np.ceil(want / per_count)) * (1 if rng.random() < 0.5 else -1)
+    # rate case: step the torque toward zero (more counts, less torque), so it stays inside the limit
+    sign = (1 if u_prev[j] > 0 else -1) if rate_case else (1 if rng.random() < 0.5 else -1)
+    bad[j] += int(np.ceil(want / per_count)) * sign
     u, st, fr, _ = x.step(bad, tick=k_fault)
     # q31: so large an input saturates the law's fixed-point envelope first (SATURATION, also a fault
     # whose command is never sent); float32 computes it and the torque limit catches it

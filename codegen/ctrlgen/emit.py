@@ -200,12 +200,15 @@ def torque_limits_raw(c: Controller) -> tuple[list[int], list[int]]:
     o = c.opts
     scale = 2.0 ** c.q_torque
     u_lim = [int(math.floor(v * scale)) for v in o.torque_limit_nm]
-    du_lim = [max(1, int(math.floor(v / o.rate_hz * scale))) for v in o.torque_rate_limit_nm_s]
+    # a step larger than the full swing -lim..lim limits nothing: capped there (and so inside int32)
+    du_lim = [min(2 * u_lim[j], max(1, int(math.floor(v / o.rate_hz * scale))))
+              for j, v in enumerate(o.torque_rate_limit_nm_s)]
     top = (2**31 - 1) / scale
     for j in range(2):
-        if u_lim[j] >= 2**31 - 1:
+        if u_lim[j] >= 2**30:
             raise GenerateError(f"--torque-limit {o.torque_limit_nm[j]:g} N m (joint {j + 1}) exceeds what the torque "
-                                f"format holds (Q{31 - c.q_torque}.{c.q_torque}: {top:.4g} N m)")
+                                f"format holds (Q{31 - c.q_torque}.{c.q_torque}: {top / 2:.4g} N m, half its range so a step "
+                                f"between the limits fits too)")
         hold = max(abs(float(c.u_start[j])), abs(float(c.u_end[j])))
         if o.torque_limit_nm[j] <= hold:
             raise GenerateError(f"--torque-limit {o.torque_limit_nm[j]:g} N m (joint {j + 1}) is not above the joint's "

@@ -29,9 +29,12 @@ N_RANGE_SAMPLES = 20_000
 #: 1.5x payload stays inside it, a corrupted input that commands more does not
 TORQUE_LIMIT_FACTOR = 1.5
 TORQUE_LIMIT_FLOOR = 0.25
-#: default torque-rate limit: the torque limit is swept in this time [s] (0.02 s: 40 ticks at 2 kHz, a
-#: step of limit / 40 per tick, far above the design's own steps, far below a corrupted input's jump)
-TORQUE_RAMP_S = 0.02
+#: default torque-rate limit: the torque limit is swept in this time [s] (a step of limit / 4 per tick at
+#: 2 kHz).  20 ms was tried first: the servo's own reaction to a payload 1.5x or 0.5x off from the first
+#: ticks of the move steps the torque by 0.72 N m per tick on the preset (its derivative loop acts on
+#: the modes-free joint inertia, time constant J_fast / Kd ~ 2 ms), and every such grid plant faulted
+#: TORQUE_RATE; 2 ms leaves 10x over that and still catches a corrupted input's jump
+TORQUE_RAMP_S = 0.002
 
 
 @dataclass
