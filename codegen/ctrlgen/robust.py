@@ -52,8 +52,12 @@ INTEGRATOR_HEADROOM = 4.0
 # envelope margins (the exact structure's envelope.py has the same role), wide enough for the
 # transients of a mismatched plant (stiffness 0.8..1.2, payload 0.5..1.5, 2 ticks of delay start
 # away from the nominal holding torque): the servo must not fault where it is meant to be robust
-JOINT_Q_MARGIN = 0.05        # rad
-JOINT_QD_MARGIN = 1.0        # rad/s
+JOINT_Q_MARGIN = 0.05        # rad: least envelope margin of each joint angle about the nominal motion
+JOINT_QD_MARGIN = 1.0        # rad/s: least margin of each joint rate
+#: the envelope also covers the joint error a payload off by this fraction leaves under Kp before the
+#: integrator takes it over (the mismatch grid's payload 0.5..1.5): on a 1.5 kg payload with a 1 Hz
+#: servo at 1 kHz, payload x1.5 saturated the q31 law 0.4 s into the move with the fixed 0.05 rad
+PAYLOAD_ENVELOPE_SCALE = 0.5
 REF_REL_MARGIN = 0.02
 
 
@@ -194,6 +198,23 @@ def joint_counts(x: np.ndarray, counts_per_rev: int) -> np.ndarray:
     return np.floor(th / lsb + 0.5)
 
 
+def joint_margins(spec: DesignSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Envelope margins of each joint's angle [rad] and rate [rad/s] about the nominal motion: at least
+    JOINT_Q_MARGIN / JOINT_QD_MARGIN, and twice the static joint error that a payload off by
+    PAYLOAD_ENVELOPE_SCALE leaves under Kp (gravity torque change over the path at rest / Kp), with the
+    rate that error has at the servo's bandwidth."""
+    from codegen.joint_servo import PAYLOAD_INDEX, payload_regressor
+    sv = spec.servo
+    model = ArmModel.get(*spec.n_modes)
+    m_p = float(spec.params[PAYLOAD_INDEX])
+    y = np.max([np.abs(payload_regressor(model, sv, spec.params, (v, 0.0, 0.0)))
+                for v in np.linspace(0.0, spec.path.length, 9)], axis=0)
+    e = 2.0 * PAYLOAD_ENVELOPE_SCALE * m_p * y / np.asarray(sv.kp)
+    q = np.maximum(JOINT_Q_MARGIN, e)
+    qd = np.maximum(JOINT_QD_MARGIN, 2 * np.pi * sv.bandwidth_hz * q)
+    return q, qd
+
+
 def samples(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, seed: int) -> dict[str, np.ndarray]:
     """n envelope samples of the IR inputs (floats; counts are integers): nominal tick states with
     margins, the integrator anywhere in its bounds, the reference with margins."""
@@ -209,9 +230,10 @@ def samples(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, seed: int) 
     th = np.stack([x[idx, 0], x[idx, 1] - x[idx, 0]], axis=1)
     thd = np.stack([x[idx, nq], x[idx, nq + 1] - x[idx, nq]], axis=1)
     out = {}
+    q_margin, qd_margin = joint_margins(spec)
     for j in range(2):
-        th_j = th[:, j] + rng.uniform(-JOINT_Q_MARGIN, JOINT_Q_MARGIN, n)
-        v_j = thd[:, j] + rng.uniform(-JOINT_QD_MARGIN, JOINT_QD_MARGIN, n)
+        th_j = th[:, j] + rng.uniform(-q_margin[j], q_margin[j], n)
+        v_j = thd[:, j] + rng.uniform(-qd_margin[j], qd_margin[j], n)
         enc = np.floor(th_j / lsb + 0.5)
         out[f"enc{j}"] = enc
         out[f"enc_prev{j}"] = enc - np.floor(v_j / rate / lsb + 0.5)
