@@ -3,7 +3,7 @@ frame derived from the generated header, its bus load and E2E protection (Python
 C), ``--plant`` validation, and the HIL on a perturbed plant against ``invctl verify --plant``.
 
 The HIL runs for real (native vcan, else User-Mode Linux); it is never skipped.  The design is
-shortened (4 periods, 1.5 s hold, 1 kHz) to keep the runs short; 1 kHz is also the rate at
+shortened (4 periods, 1.5 s hold, 1 kHz, 1.5 Hz servo) to keep the runs short; 1 kHz is also the rate at
 which the robust frame must fit classic CAN.
 """
 from __future__ import annotations
@@ -27,7 +27,10 @@ from hil.ctrl_header import HeaderError, read_interface
 from .cli_designs import design_from_config
 from .hil_realtime import run_realtime
 
-CONFIG = '[control]\nstructure = "robust"\n[move]\nperiods = 4\nhold_s = 1.5\ncontrol_rate_hz = 1000.0\n'
+# 1.5 Hz servo: at 1 kHz the preset's 2 Hz needs a Kd that 2 ticks of delay margin do not leave stable on the
+# corner plants (joint_servo.build_servo refuses it, naming both numbers)
+CONFIG = ('[control]\nstructure = "robust"\njoint_bandwidth_hz = 1.5\n'
+          '[move]\nperiods = 4\nhold_s = 1.5\ncontrol_rate_hz = 1000.0\n')
 PLANT = "stiffness_scale=1.1,payload_scale=1.5,delay_ticks=1"
 
 
