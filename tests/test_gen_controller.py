@@ -13,6 +13,8 @@ import pytest
 from codegen import cbuild
 from codegen.cli import main
 
+from .c_macros import c_macros
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -154,8 +156,7 @@ def _rest_raw(c, q):
 
 
 def _internal_macro(files: dict[str, str], name: str) -> int:
-    import re
-    return int(re.search(rf"#define {name} (-?\d+)", files["ivc_internal.h"]).group(1))
+    return c_macros(files["ivc_internal.h"])[name]
 
 
 def test_state_machine(ctrl, cc):

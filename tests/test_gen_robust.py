@@ -12,6 +12,7 @@ import pytest
 
 from codegen.cli import main
 
+from .c_macros import c_macros
 from .cli_designs import design_from_config
 
 CONFIG = '[control]\nstructure = "robust"\n[move]\nperiods = 6\n'
@@ -237,12 +238,6 @@ def test_lost_sensor_tick_bridged_bit_exact(design_dir, generated):
     assert a.step(enc[k + 3], tick=k + 3)[1:3] == (3, 1)
 
 
-def _macros(c_dir, name: str) -> dict[str, int]:
-    import re
-    text = (c_dir / name).read_text()
-    return {m.group(1): int(m.group(2)) for m in re.finditer(r"#define (IVC_\w+) (-?\d+)u?\b", text)}
-
-
 @pytest.fixture(scope="module")
 def both_numerics(design_dir, generated, tmp_path_factory):
     """The q31 and the float32 build of the robust controller (cffi), with their limits."""
@@ -252,7 +247,7 @@ def both_numerics(design_dir, generated, tmp_path_factory):
     out = {}
     for name, d in (("q31", generated), ("float32", f32)):
         files = {p.name: p.read_text() for p in d.iterdir() if p.suffix in (".c", ".h")}
-        out[name] = (build(files), {**_macros(d, "ivc_internal.h"), **_macros(d, "ivc_ctrl.h")}, d)
+        out[name] = (build(files), {**c_macros(files["ivc_internal.h"]), **c_macros(files["ivc_ctrl.h"])}, d)
     return out
 
 
