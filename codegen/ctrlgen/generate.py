@@ -31,9 +31,9 @@ TORQUE_LIMIT_FACTOR = 1.5
 TORQUE_LIMIT_FLOOR = 0.25
 #: default torque-rate limit: the torque limit is swept in this time [s] (a step of limit / 4 per tick at
 #: 2 kHz).  20 ms was tried first: the servo's own reaction to a payload 1.5x or 0.5x off from the first
-#: ticks of the move steps the torque by 0.72 N m per tick on the preset (its derivative loop acts on
-#: the modes-free joint inertia, time constant J_fast / Kd ~ 2 ms), and every such grid plant faulted
-#: TORQUE_RATE; 2 ms leaves 10x over that and still catches a corrupted input's jump
+#: ticks of the move stepped the torque by more than that default's 0.72 N m per tick on the preset by
+#: tick 2 (its derivative loop acts on the modes-free joint inertia, time constant J_fast / Kd ~ 2 ms),
+#: and every such grid plant faulted TORQUE_RATE; with 2 ms (7.2 N m per tick) the whole grid passes
 TORQUE_RAMP_S = 0.002
 
 
