@@ -103,23 +103,16 @@ static int group_complete(ivc_node_t *n, unsigned first, unsigned count, int32_t
     return ok;
 }
 
-/* One controller step on the last complete sensor group, and its command sent: every step sends
- * exactly one command group (the fuzzer's ramp invariant relies on it). */
-static void step_and_send(ivc_node_t *n, uint64_t now_us)
-{
-    ivc_command_t cmd;
-    ivc_ctrl_step(&n->ctrl, &n->last_sensors, &cmd);
-    send_group_command(n, &cmd, n->last_sensors.tick);
-    n->cmd_sent = 1;
-    n->last_cmd_us = now_us;
-}
-
 static void on_sensor_group(ivc_node_t *n, uint64_t now_us)
 {
+    ivc_command_t cmd;
     n->last_sensors = n->sensors;
     n->last_valid_us = now_us;
     n->armed = 1;
-    step_and_send(n, now_us);
+    ivc_ctrl_step(&n->ctrl, &n->sensors, &cmd);
+    send_group_command(n, &cmd, n->sensors.tick);
+    n->cmd_sent = 1;
+    n->last_cmd_us = now_us;
     if (++n->groups_since_status >= n->cfg.status_every || n->ctrl.state != n->last_state) {
         send_status(n, now_us);
     }
@@ -234,10 +227,14 @@ static uint64_t watchdog_span_us(const ivc_node_t *n)
 void ivc_node_on_time(ivc_node_t *n, uint64_t now_us)
 {
     if (n->armed && n->ctrl.state != IVC_STATE_FAULT && now_us - n->last_valid_us >= watchdog_span_us(n)) {
+        ivc_command_t cmd;
         ivc_ctrl_fault(&n->ctrl, IVC_FAULT_WATCHDOG);
         n->status.wd_trips = inc16(n->status.wd_trips);
         /* the controller decides what safe torque is: ask it, with the last valid input */
-        step_and_send(n, now_us);
+        ivc_ctrl_step(&n->ctrl, &n->last_sensors, &cmd);
+        send_group_command(n, &cmd, n->last_sensors.tick);
+        n->cmd_sent = 1;
+        n->last_cmd_us = now_us;
         send_status(n, now_us);
         drop_partial_groups(n);
         n->armed = 0;
@@ -248,7 +245,10 @@ void ivc_node_on_time(ivc_node_t *n, uint64_t now_us)
      * keeps receiving the safe command */
     if (n->ctrl.state == IVC_STATE_FAULT && n->cmd_sent && now_us - n->last_cmd_us >= n->cfg.period_us &&
         now_us - n->last_valid_us >= n->cfg.period_us) {
-        step_and_send(n, now_us);
+        ivc_command_t cmd;
+        ivc_ctrl_step(&n->ctrl, &n->last_sensors, &cmd);
+        send_group_command(n, &cmd, n->last_sensors.tick);
+        n->last_cmd_us = now_us;
     }
     /* keep the heartbeat alive while no sensor data arrives */
     if (now_us - n->last_status_us >= (uint64_t)n->cfg.status_every * n->cfg.period_us) {
