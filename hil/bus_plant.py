@@ -30,6 +30,12 @@ from .faults import FaultInjector, OutFrame
 from .protocol import (CONTROL_COMMANDS, FAULT_REASONS, NX, STATES, BusProtocol, encoder_values, pack_group,
                        sensor_values, unpack_part)
 
+#: frames NodeLink.recv still reads after its deadline while they complete no group (so a group
+#: whose last part is already queued is not split), before it gives up
+RECV_OVERDUE_FRAMES = 64
+#: groups one realtime drain() takes at most; the rest wait for the next tick's pump
+DRAIN_MAX_GROUPS = 256
+
 
 class Plant(Protocol):
     def reset(self) -> None: ...
@@ -156,8 +162,15 @@ class NodeLink:
     def recv(self, timeout: float) -> tuple[str, dict] | None:
         """One complete, E2E-valid group from the node: ("command"|"status", values), or None."""
         deadline = time.monotonic() + timeout
+        overdue = 0
         while True:
             left = deadline - time.monotonic()
+            # frames that complete no group (rejected, unknown, a group's first part) must not keep
+            # the caller here past its deadline when the node sends as fast as this side reads
+            if left <= 0.0:
+                overdue += 1
+                if overdue > RECV_OVERDUE_FRAMES:
+                    return None
             msg = self.bus.recv(max(0.0, left))
             if msg is None:
                 return None
@@ -187,8 +200,6 @@ class NodeLink:
                 if len(ctrs) == 1 and None not in ctrs:
                     values["rx_time"] = time.monotonic()
                     return part.group, values
-            if time.monotonic() >= deadline:
-                return None
 
 
 def _percentile(xs: Sequence[float], p: float) -> float:
@@ -422,11 +433,17 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
                 absorb(*got)
                 if want is not None and want in reply_at:
                     return
-            elif left <= 0:
+            if left <= 0:
+                # past `until` even while groups keep arriving: a node in FAULT sends one per
+                # period, and a slowed plant loop must not stay here reading them (CI: a realtime
+                # run inside UML never returned)
                 return
 
     def drain() -> None:
-        while (got := link.recv(0.0)) is not None:
+        for _ in range(DRAIN_MAX_GROUPS):
+            got = link.recv(0.0)
+            if got is None:
+                return
             absorb(*got)
 
     t0 = 0.0

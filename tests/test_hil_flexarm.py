@@ -66,7 +66,11 @@ def test_silence_gives_watchdog_fault_with_safe_torque(design_dir, tmp_path):
     # WATCHDOG_TICKS node periods; lock-step runs the node on the harness's 5 ms period
     assert r["node_period_us"] == 5000 and r["watchdog_s"] == pytest.approx(1.0)
     bound_s = r["watchdog_s"]
-    assert bound_s - 0.005 <= ff["after_last_sensor_s"] <= bound_s + 0.05, ff
+    # never before the span (the safety property); the lateness is wall-clock scheduling of the
+    # node and of this loop: CI measured +53 ms on a loaded host, so a quarter span is allowed,
+    # and the fault must fall inside the silence (2.0-2.3 s of move time)
+    assert bound_s - 0.005 <= ff["after_last_sensor_s"] <= bound_s + 0.25, ff
+    assert 2.0 <= ff["tick"] * r["dt"] <= 2.3, ff
     assert r["node_status"]["wd_trips"] == 1 and r["node_status"]["fault_reason"] == 1   # WATCHDOG
     assert r["state_changes"][-1][1] == "FAULT"   # recovery only through an explicit enable
     assert r["node_exit"]["rc"] == 0
