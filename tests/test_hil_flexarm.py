@@ -70,7 +70,7 @@ def test_silence_gives_watchdog_fault_with_safe_torque(design_dir, tmp_path):
     # node and of this loop: CI measured +53 ms on a loaded host, so a quarter span is allowed,
     # and the fault must fall inside the silence (2.0-2.3 s of move time)
     assert bound_s - 0.005 <= ff["after_last_sensor_s"] <= bound_s + 0.25, ff
-    assert 2.0 <= ff["tick"] * r["dt"] <= 2.3, ff
+    assert 2.0 <= ff["tick"] / r["rate_hz"] <= 2.3, ff
     assert r["node_status"]["wd_trips"] == 1 and r["node_status"]["fault_reason"] == 1   # WATCHDOG
     assert r["state_changes"][-1][1] == "FAULT"   # recovery only through an explicit enable
     assert r["node_exit"]["rc"] == 0
