@@ -118,8 +118,12 @@ def cmd_frontier(args) -> int:
 
 def cmd_hil(args) -> int:
     from hil.harness import run_hil
+    if args.sequence and (args.fault or args.duration is not None):
+        print("error: invctl hil --sequence runs its own schedule (move, STOP, ENABLE, move back): it takes no "
+              "--fault or --duration", file=sys.stderr)
+        return 2
     res = run_hil(args.design_dir, args.mode, args.channel, args.fault, args.duration, fd=not args.classic,
-                  say=_progress(args.quiet), plant=args.plant)
+                  say=_progress(args.quiet), plant=args.plant, sequence=args.sequence)
     cl = res["closed_loop"] or {}
     fr = res["frames"]
 
@@ -131,6 +135,11 @@ def cmd_hil(args) -> int:
           f"peak residual deflection {m('peak_beam_deflection_m')} "
           f"(design {res['closed_loop_reference']['design_peak_beam_deflection_m']:.3g} m); "
           f"results in {args.design_dir}/hil/")
+    sq = res.get("sequence")
+    if sq:
+        print(f"sequence {' '.join(sq['states'])}: largest torque step {sq['max_torque_step_nm'][0]:.4g}, "
+              f"{sq['max_torque_step_nm'][1]:.4g} N m (limit {sq['torque_step_limit_nm'][0]:.4g}, "
+              f"{sq['torque_step_limit_nm'][1]:.4g} per tick); back at the start within {sq['start_error_m']:.3g} m")
     vm = cl.get("verify_metrics")
     if vm:
         vs = cl.get("db_vs_verify_plant")
@@ -227,6 +236,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the plant simulator on a perturbed plant, same keys and limits as 'invctl verify --plant' "
                         "(stiffness_scale, payload_scale, damping_scale, delay_ticks, encoder_counts_per_rev, seed); "
                         "the run is compared with DESIGN_DIR/verify_plant.json when that is for the same plant")
+    h.add_argument("--sequence", action="store_true",
+                   help="robust structure: a move, STOP in the hold (a COMMAND fault), ENABLE, and the move back; "
+                        "fails unless the states are MOVE HOLD FAULT HOLD MOVE HOLD, no torque step exceeds the "
+                        "rate limit and the arm arrives back at the path's start")
     h.add_argument("--quiet", action="store_true")
     h.set_defaults(func=cmd_hil)
     return ap

@@ -104,6 +104,59 @@ def outcome_error(result: dict, fault: str | None, rate_hz: float, watchdog_tick
     return None
 
 
+#: --sequence: hold after the first move before STOP, FAULT before ENABLE, hold before the move back [s]
+SEQUENCE_HOLD_S, SEQUENCE_FAULT_S, SEQUENCE_ENABLED_S = 0.3, 0.05, 0.1
+SEQUENCE_STATES = ["IDLE", "MOVE", "HOLD", "FAULT", "HOLD", "MOVE", "HOLD"]
+
+
+def sequence_controls(move_ticks: int, rate_hz: float) -> tuple[dict[int, list[str]], dict[str, int]]:
+    """The --sequence schedule: START, STOP in the hold (a COMMAND fault), ENABLE, START (the move back)."""
+    at = {"start": START_TICK}
+    at["stop"] = at["start"] + move_ticks + int(round(SEQUENCE_HOLD_S * rate_hz))
+    at["enable"] = at["stop"] + int(round(SEQUENCE_FAULT_S * rate_hz))
+    at["start_back"] = at["enable"] + int(round(SEQUENCE_ENABLED_S * rate_hz))
+    return {at["start"]: ["start"], at["stop"]: ["stop"], at["enable"]: ["enable"], at["start_back"]: ["start"]}, at
+
+
+def _rate_limit_per_tick(c_dir: Path, rate_hz: float) -> list[float]:
+    try:
+        lim = json.loads((c_dir / "generate.json").read_text())["options"]["torque_rate_limit_nm_s"]
+        return [float(v) / rate_hz for v in lim]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise HilError(f"{c_dir / 'generate.json'}: no options.torque_rate_limit_nm_s ({e}); regenerate") from e
+
+
+def sequence_result(traj, at: dict[str, int], du_limit: list[float], model: ArmModel, params, path,
+                    state_changes: list, rate_hz: float) -> dict:
+    """What --sequence checks: the state sequence, the largest torque step anywhere against the rate
+    limit, and the rigid tip's distance from the path's start over the last 0.5 s."""
+    u = np.asarray(traj["u"], float)
+    du = np.max(np.abs(np.diff(u, axis=0)), axis=0) if len(u) > 1 else np.zeros(2)
+    x = np.asarray(traj["x"])
+    n = model.n
+    tail = x[-int(0.5 * rate_hz):, :n]
+    start = path.eval(0.0)[0]
+    err = max(float(np.linalg.norm(model.points(q, params)["rigid_tip"] - start)) for q in tail[::10])
+    states = [s for _, s in state_changes]
+    return {"ticks": {k: int(v) for k, v in at.items()}, "states": states,
+            "max_torque_step_nm": [float(v) for v in du], "torque_step_limit_nm": du_limit,
+            "start_error_m": err}
+
+
+def sequence_error(r: dict) -> str | None:
+    """Why a --sequence run failed (None: move, fault, enable, move back, every step within the limit)."""
+    if r["states"] != SEQUENCE_STATES:
+        return f"state sequence {r['states']}, expected {SEQUENCE_STATES}"
+    over = [j for j in range(2) if r["max_torque_step_nm"][j] > r["torque_step_limit_nm"][j] * (1 + 1e-9)]
+    if over:
+        return (f"torque step {r['max_torque_step_nm']} N m beyond the rate limit {r['torque_step_limit_nm']} "
+                f"N m per tick (joint {over[0] + 1})")
+    from codegen.ctrlgen.plants import END_ERROR_BOUND_M
+    if not r["start_error_m"] <= END_ERROR_BOUND_M:
+        return f"after the move back the tip is {r['start_error_m']:.3g} m from the path's start (> {END_ERROR_BOUND_M:g} m)"
+    return None
+
+
 def _finite_or_none(d: dict) -> dict:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
@@ -122,12 +175,15 @@ def _design_float_run(spec, design: dict, n_ticks: int, k0: int) -> dict:
 
 def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan0", fault: str | None = None,
             duration: float | None = None, fd: bool = True, sensor: dict | None = None,
-            say: Callable[[str], None] = lambda s: None, plant: str | None = None) -> dict:
+            say: Callable[[str], None] = lambda s: None, plant: str | None = None, sequence: bool = False) -> dict:
     d = Path(design_dir)
     if mode not in ("lockstep", "realtime"):
         raise HilError(f"--mode must be lockstep or realtime, got {mode!r}")
     if fault:
         parse_spec(fault)   # a bad spec fails here, before anything is built or written
+    if sequence and (fault or duration is not None):
+        raise HilError("--sequence runs its own schedule (move, STOP, ENABLE, move back): it takes no "
+                       "--fault or --duration")
     # lazily: verify's plant helpers pull in the ctrlgen modules (sympy), which the CLI's
     # import of HilError must not pay for
     from .plant_setup import VerifyView, hold_ticks, parse_plant, plant_metrics, plant_setup
@@ -138,6 +194,9 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
     if ci.structure != spec.structure:
         raise HilError(f"{d / 'c'} holds a controller of the {ci.structure} structure but the design's "
                        f"control.structure is {spec.structure!r}: regenerate ('invctl generate {d}')")
+    if sequence and ci.structure != "robust":
+        raise HilError("--sequence needs the robust structure: the exact law's ENABLE returns to the start "
+                       "pose and has no move back (control.structure = \"robust\")")
     robust = ci.structure == "robust"
     rate = ci.rate_hz
     view = VerifyView(spec, ci.move_ticks, rate)
@@ -145,6 +204,11 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
     # a perturbed plant runs as long as verify's loop for it (at least its settling window)
     hold = hold_ticks(view, ps) if plant else int(round(spec.hold_s * rate))
     n_ticks = START_TICK + ci.move_ticks + hold if duration is None else int(round(duration * rate))
+    controls: dict[int, list[str]] = {START_TICK: ["start"]}
+    seq_at: dict[str, int] = {}
+    if sequence:
+        controls, seq_at = sequence_controls(ci.move_ticks, rate)
+        n_ticks = seq_at["start_back"] + ci.move_ticks + hold
     if n_ticks <= START_TICK:
         raise HilError(f"--duration {duration} s is shorter than the {START_TICK} idle ticks before the start")
     # CAN FD carries the sensors at the controller's full int32 resolution (bus quantization would
@@ -173,7 +237,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             "torque_shift": ci.torque_shift, "sensor_bits": proto.sensor_bits, "encoders": encoders,
             "n_modes": list(spec.n_modes), "params": [float(v) for v in setup.params],
             "delay_ticks": ps.delay_ticks, "encoder": encoder,
-            "x0": [float(v) for v in x0], "n_ticks": n_ticks, "controls": {str(START_TICK): ["start"]},
+            "x0": [float(v) for v in x0], "n_ticks": n_ticks, "controls": {str(k): v for k, v in controls.items()},
             "nominal_bitrate": NOMINAL_BITRATE, "data_bitrate": DATA_BITRATE, "mode": mode, "fault": fault,
             "sensor": sensor or {}, "out_dir": str(work / "run"), "seed": 1,
             # the plant integrates with the design's own step (the sampled loop it was designed on)
@@ -214,15 +278,20 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
                       "send_interval_us", "stale_steps", "max_stale_run", "max_send_gap_ms",
                       "max_send_gap_to_fault_ms"):
                 result[k] = sess.get(k)
+        if sequence:
+            result["sequence"] = sequence_result(traj, seq_at, _rate_limit_per_tick(d / "c", rate), model,
+                                                 setup.params, spec.path, sess.get("state_changes") or [], rate)
+        # the first move's figures (a sequence: up to its STOP)
+        x_first = traj["x"][: seq_at["stop"] + 1] if sequence else traj["x"]
         if k0 is not None:
             # against the plant's own parameters and static end deflection (the design's when nominal)
-            m = run_metrics(model, setup.params, lengths, spec.path, spec.reference, setup.q_end_static, traj["x"],
-                            float(traj["dt"]), k0, hold / rate)
+            m = run_metrics(model, setup.params, lengths, spec.path, spec.reference, setup.q_end_static, x_first,
+                            float(traj["dt"]), k0, (seq_at["stop"] - k0) / rate - spec.duration if sequence else hold / rate)
             series = m.pop("_series")
             result["closed_loop"] = _finite_or_none(m)   # a metric the run cannot give is None, never NaN
             if robust or plant:
                 # verify's own figures of the same plant, from the move start on (verify's tick 0)
-                result["closed_loop"]["verify_metrics"] = _finite_or_none(plant_metrics(view, setup, traj["x"][k0:]))
+                result["closed_loop"]["verify_metrics"] = _finite_or_none(plant_metrics(view, setup, x_first[k0:]))
         else:
             series = None
             result["closed_loop"] = None
@@ -242,7 +311,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         logs = sess["log_files"]
         result["log_check"] = check_log(logs[0], dbc_path)
         result["expected_fault"] = expected_fault(fault, rate)
-        result["error"] = outcome_error(result, fault, rate)
+        result["error"] = sequence_error(result["sequence"]) if sequence else outcome_error(result, fault, rate)
         say("writing results")
         with atomic_directory(d / "hil") as out:
             for p in logs:

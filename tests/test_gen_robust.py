@@ -265,9 +265,10 @@ def test_torque_limits_fault_and_fault_ramps_to_the_safe_torque(design_dir, both
     """Issue 9, finding 1 (no torque limit, a corrupted input commanded -126.6 N m): the generated
     controller, both numerics, faults TORQUE_LIMIT on a command beyond the torque limit and
     TORQUE_RATE on a step beyond the per-tick limit; the offending command is never sent, FAULT ramps
-    from the previous command to the hold torque of the end nearer the last accepted reference
-    (finding 2: it was chosen after the reference had moved on) by at most one step per tick, and
-    the design's own loop never touches either limit.  Cases: a random tick of the move, a random
+    from the previous command to the hold torque of the measured pose (finding 2: the end's was
+    chosen after the reference had moved on) by at most one step per tick, and
+    the design's own loop never touches either limit.  FAULT's torque is the static hold torque of the
+    measured pose (the pose table's nearest entry).  Cases: a random tick of the move, a random
     joint, an encoder offset sized for the rate limit or far beyond the torque limit."""
     from codegen.ctrlgen.verify_robust import RobustCController
     (ffi, lib), mac, c_dir = both_numerics[numeric]
@@ -304,11 +305,16 @@ def test_torque_limits_fault_and_fault_ramps_to_the_safe_torque(design_dir, both
     # whose command is never sent); float32 computes it and the torque limit catches it
     want_fr = {6} if rate_case else ({5} if numeric == "float32" else {4, 5})
     assert st == 3 and fr in want_fr, (st, fr)
-    assert int(x.c.p) == ok_p                                  # the hold torque's end: the last accepted p
-    end = 1 if ok_p > mac["IVC_REF_SPAN"] // 2 else 0
+    assert int(x.c.p) == ok_p                                  # the last accepted reference stays
+    # the hold torque of the pose measured last before the fault (finding 8: it was the nearer end's,
+    # chosen from the reference): the pose table's entry nearest to those counts
     safe = np.array([int(x.c.safe_u[0]), int(x.c.safe_u[1])])
-    q_hold = c.u_end if end else c.u_start
-    np.testing.assert_allclose(safe * 2.0 ** -q_t, q_hold, atol=1e-3)
+    pt = c.poses
+    near = int(np.argmin(np.abs(np.array(pt.enc) - enc[k_fault - 1]).sum(axis=1)))
+    assert 0 < near < len(pt.p) - 1                            # mid-move: not an end's torque
+    np.testing.assert_array_equal(safe, c.quantize_torque(np.array(pt.u_hold[near])))
+    # the table's ends are the design's start and end holding torques
+    np.testing.assert_allclose([pt.u_hold[0], pt.u_hold[-1]], [c.u_start, c.u_end], atol=1e-6)
     seq = [u_prev, u]
     for k in range(k_fault + 1, k_fault + 400):
         u, st, fr, _ = x.step(enc[k], tick=k)
@@ -322,39 +328,86 @@ def test_torque_limits_fault_and_fault_ramps_to_the_safe_torque(design_dir, both
     assert np.all(np.diff(dist) <= 0)                          # and only approaches it
 
 
-def test_enable_after_a_fault_far_from_the_start_refaults_without_a_jump(design_dir, both_numerics):
-    """ENABLE goes to IDLE, whose law holds the start pose: with the arm at the end of the move that
-    torque is far from FAULT's, so the controller faults again (the q31 law saturates that far from its
-    envelope; else TORQUE_LIMIT or TORQUE_RATE) instead of
-    sending the jump (finding 2: q31 re-faulted on saturation with the start's torque, float32 jumped
-    9.7 N m).  At the start pose ENABLE brings it back to IDLE and a second START moves again."""
+def _sequence(c, rate_hz: float) -> tuple[dict[int, list[str]], int, dict[str, int]]:
+    """Controls of a move, a COMMAND fault in the hold, ENABLE, and the move back (ticks at rate_hz)."""
+    m = c.tables.move_ticks
+    at = {"fault": m + int(0.3 * rate_hz)}
+    at["enable"] = at["fault"] + int(0.05 * rate_hz)
+    at["start2"] = at["enable"] + int(0.1 * rate_hz)
+    ticks = at["start2"] + m + int(1.5 * rate_hz)
+    return {0: ["start"], at["fault"]: ["fault"], at["enable"]: ["enable"], at["start2"]: ["start"]}, ticks, at
+
+
+@pytest.mark.parametrize("numeric", ["q31", "float32"])
+@pytest.mark.parametrize("plant", ["nominal", "stiffness_scale=0.9,payload_scale=1.2,delay_ticks=1",
+                                   "stiffness_scale=1.1,payload_scale=0.8,damping_scale=0.5"])
+def test_move_fault_enable_move_back(design_dir, both_numerics, numeric, plant):
+    """Issue 9, finding 2: ENABLE out of FAULT at the end pose re-faulted with the start pose's torque
+    (q31) or jumped 9.7 N m (float32), and no second move was possible.  Now, on the plant (nominal
+    and mismatched, the C through cffi): a move, a fault in the hold, FAULT's ramp to the hold torque
+    of the measured pose, ENABLE (holds where the arm is, bumpless: the same torque on the next
+    step), START (the move back), and the arm arrives at the path's start; no command steps by more
+    than the rate limit anywhere in the sequence."""
+    from codegen.ctrlgen.plants import END_ERROR_BOUND_M, PlantSpec, parse_plant
+    from codegen.ctrlgen.verify_robust import closed_loop
+    (ffi, lib), mac, _ = both_numerics[numeric]
+    c, _ = _nominal_counts(design_dir)
+    rate = c.opts.rate_hz
+    controls, ticks, at = _sequence(c, rate)
+    ps = parse_plant(plant) if plant != "nominal" else PlantSpec()
+    run = closed_loop(c, (ffi, lib), ps, ticks=ticks, controls=controls)
+    assert not run["diverged"] and len(run["u"]) == ticks
+    assert [r for _, _, r in run["control_returns"]] == [0, 0, 0, 0], run["control_returns"]
+    st = run["states"]
+    changes = [int(st[0])] + [int(v) for a, v in zip(st, st[1:]) if v != a]
+    assert changes == [1, 2, 3, 2, 1, 2], changes          # MOVE HOLD FAULT HOLD(enable at the end) MOVE HOLD
+    u = run["u"].astype(np.int64)
+    dlim = np.array([mac["IVC_DU_LIMIT_0"], mac["IVC_DU_LIMIT_1"]])
+    lim = np.array([mac["IVC_U_LIMIT_0"], mac["IVC_U_LIMIT_1"]])
+    assert np.all(np.abs(np.diff(u, axis=0)) <= dlim) and np.all(np.abs(u) <= lim)
+    # bumpless: the first command after ENABLE is FAULT's last one
+    np.testing.assert_array_equal(u[at["enable"]], u[at["enable"] - 1])
+    model, pp = run["model"], run["plant_params"]
+    n = model.n
+    start = c.spec.path.eval(0.0)[0]
+    settled = run["x"][at["start2"] + c.tables.move_ticks + int(1.0 * rate):, :n]
+    err = max(float(np.linalg.norm(model.points(q, pp)["rigid_tip"] - start)) for q in settled[::20])
+    assert err <= END_ERROR_BOUND_M, err
+
+
+def test_enable_is_refused_without_a_pose_or_off_the_path(design_dir, both_numerics):
+    """ENABLE answers 2 before any measurement and 3 with the arm farther than IVC_POSE_TOL off the
+    path (the controller stays in FAULT, its ramp unchanged); a fault in the middle of the move
+    enables to IDLE there, where START is refused (2: not an end of the path) and the hold keeps
+    the torque continuous."""
     from codegen.ctrlgen.verify_robust import RobustCController
     (ffi, lib), mac, _ = both_numerics["q31"]
     dlim = np.array([mac["IVC_DU_LIMIT_0"], mac["IVC_DU_LIMIT_1"]])
+    tol = np.array([mac["IVC_POSE_TOL_0"], mac["IVC_POSE_TOL_1"]])
     c, enc = _nominal_counts(design_dir)
     x = RobustCController(ffi, lib)
-    assert lib.ivc_ctrl_start(x.c) == 0
-    n = c.tables.move_ticks + 20
-    last = None
-    for k in range(n):
-        last, st, _, _ = x.step(enc[k], tick=k)
-    assert st == 2
     lib.ivc_ctrl_fault(x.c, 3)
-    seq = [last] + [x.step(enc[n - 1], tick=n + i)[0] for i in range(50)]
-    assert lib.ivc_ctrl_enable(x.c) == 0
-    u, st, fr, _ = x.step(enc[n - 1], tick=n + 50)
-    seq.append(u)
-    assert st == 3 and fr in (4, 5, 6)          # SATURATION / TORQUE_LIMIT / TORQUE_RATE: not sent either way
-    assert np.all(np.abs(np.diff(np.array(seq), axis=0)) <= dlim)
-    # at the start pose: the IDLE law's torque is the start's hold torque, FAULT's ramp ended there
+    assert lib.ivc_ctrl_enable(x.c) == 2 and x.c.state == 3
+    off = enc[0] + 3 * tol
+    x.step(off, tick=0)
+    assert lib.ivc_ctrl_enable(x.c) == 3 and x.c.state == 3
+    assert lib.ivc_ctrl_enable(x.c) == 3
+    # mid-move fault: enable holds there
     y = RobustCController(ffi, lib)
-    y.step(enc[0], tick=0)
-    lib.ivc_ctrl_fault(y.c, 3)
-    for i in range(1, 60):
-        y.step(enc[0], tick=i)
-    assert lib.ivc_ctrl_enable(y.c) == 0
-    assert y.step(enc[0], tick=60)[1:3] == (0, 0)
     assert lib.ivc_ctrl_start(y.c) == 0
-    for k in range(200):
-        _, st, fr, _ = y.step(enc[k], tick=61 + k)
-        assert (st, fr) == (1, 0)
+    k_f = c.tables.move_ticks // 2
+    seq = []
+    for k in range(k_f):
+        seq.append(y.step(enc[k], tick=k)[0])
+    lib.ivc_ctrl_fault(y.c, 3)
+    for k in range(k_f, k_f + 30):
+        seq.append(y.step(enc[k_f], tick=k)[0])
+    assert lib.ivc_ctrl_enable(y.c) == 0 and y.c.state == 0
+    assert 0 < y.c.p_hold < mac["IVC_REF_SPAN"]
+    assert lib.ivc_ctrl_start(y.c) == 2
+    for k in range(k_f + 30, k_f + 60):
+        u, st, fr, _ = y.step(enc[k_f], tick=k)
+        assert (st, fr) == (0, 0)
+        seq.append(u)
+    assert np.all(np.abs(np.diff(np.array(seq), axis=0)) <= dlim)
+    assert seq[k_f + 30] == seq[k_f + 29]

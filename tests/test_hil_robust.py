@@ -287,3 +287,31 @@ def test_classic_can_lockstep(design_dir, perturbed):
     assert r["first_fault"] is None and r["frames"]["missing_replies"] == 0
     assert r["node_status"]["rej_crc"] == r["node_status"]["incomplete"] == 0
     assert r["log_check"]["failures"] == []
+
+
+def test_sequence_move_fault_enable_move_back_lockstep(design_dir, perturbed, capsys):
+    """Issue 9's done-when: a move, a fault, ENABLE and a second move in sequence in lock-step HIL, on
+    the perturbed plant, with no torque step larger than the configured rate limit (the node's
+    commands as the plant applied them).  The fault is a STOP in the hold (COMMAND); ENABLE holds
+    where the arm is, START there runs the move back and the arm arrives at the path's start."""
+    from codegen.ctrlgen.plants import END_ERROR_BOUND_M
+    assert main(["hil", str(design_dir), "--sequence", "--plant", PLANT]) == 0
+    out = capsys.readouterr().out
+    r = json.loads((design_dir / "hil" / "hil.json").read_text())
+    sq = r["sequence"]
+    assert r["error"] is None and "sequence IDLE MOVE HOLD FAULT HOLD MOVE HOLD" in out
+    assert sq["states"] == ["IDLE", "MOVE", "HOLD", "FAULT", "HOLD", "MOVE", "HOLD"]
+    assert r["first_fault"]["reason"] == "COMMAND" and r["first_fault"]["tick"] >= sq["ticks"]["stop"]
+    lim = json.loads((design_dir / "c" / "generate.json").read_text())["options"]["torque_rate_limit_nm_s"]
+    rate = r["rate_hz"]
+    assert sq["torque_step_limit_nm"] == pytest.approx([v / rate for v in lim])
+    assert all(0 < a <= b for a, b in zip(sq["max_torque_step_nm"], sq["torque_step_limit_nm"]))
+    assert 0 <= sq["start_error_m"] <= END_ERROR_BOUND_M
+    # the plant did move back: the state sequence's second MOVE is after ENABLE
+    moves = [int(k) for k, s in r["state_changes"] if s == "MOVE"]
+    assert len(moves) == 2 and moves[1] >= sq["ticks"]["start_back"] > sq["ticks"]["enable"]
+
+
+def test_sequence_refused_for_bad_combinations(design_dir, capsys):
+    assert main(["hil", str(design_dir), "--sequence", "--fault", "drop:0.01"]) == 2
+    assert "--sequence" in capsys.readouterr().err

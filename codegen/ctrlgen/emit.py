@@ -120,6 +120,7 @@ def render_all(c: Controller) -> dict[str, str]:
     common = {"banner": BANNER, "version": __version__, "design_hash": s.design_hash, "numeric": o.numeric,
               "rate_hz": f"{o.rate_hz:g}", "target": o.target}
     safe_note = ("zero torque" if o.safe_torque == "zero"
+                 else "static holding torque of the measured pose's nearest ivc_poses entry" if robust
                  else "static holding torque of the nearer end")
     macros = [
         _macro("IVC_NX", n, "generalized coordinates: 2 joints + modal coordinates"),
@@ -168,10 +169,22 @@ def render_all(c: Controller) -> dict[str, str]:
         internal += [_macro(f"IVC_Z_START_{j}", z0[j], f"integrator at init/enable: {sv.z0[j]:.9g} N m")
                      for j in range(2)]
         internal += [_macro("IVC_Z_START_2", 0, "payload estimate at init/enable: the model's payload")]
+        pt = c.poses
+        bump = bump_shift(o.rate_hz, sv.bandwidth_hz)
+        internal += [_macro("IVC_BUMP_SHIFT", bump, f"ENABLE's torque offset decays by 2^-{bump} per tick "
+                            f"(time constant {2 ** bump / o.rate_hz * 1e3:.3g} ms; servo {sv.bandwidth_hz:g} Hz)")]
+        internal += [_macro("IVC_POSE_N", len(pt.p), "entries of ivc_poses (path points, both ends)")]
+        internal += [_macro(f"IVC_POSE_TOL_{j}", pt.tol_counts[j], f"joint {j + 1}: counts a pose may be off the "
+                            "path for ENABLE (half the envelope margin)") for j in range(2)]
     if o.safe_torque == "zero":
         safe = [[0, 0], [0, 0]]
     else:
         safe = [[int(v) for v in c.quantize_torque(c.u_start)], [int(v) for v in c.quantize_torque(c.u_end)]]
+    poses = []
+    if robust:
+        for p_raw, enc, uh in zip(c.poses.p, c.poses.enc, c.poses.u_hold):
+            u_raw = [0, 0] if o.safe_torque == "zero" else [int(v) for v in c.quantize_torque(np.asarray(uh))]
+            poses.append({"p": p_raw, "enc": list(enc), "u": u_raw})
     io_notes = [f"input  {nm}: {d}" for nm, d in printed.inputs] + [f"output {nm}: {d}" for nm, d in printed.outputs]
     ctx = {**common, "macros": macros, "internal_macros": internal, "shift_q": sq[:n], "shift_qd": sq[n:],
            "terms": [t.__dict__ for t in tab.terms], "table_notes": tab.describe(), "safe_u": safe,
@@ -179,7 +192,7 @@ def render_all(c: Controller) -> dict[str, str]:
            "op_summary": printed.op_count_summary(), "n_samples": c.formats.n_samples,
            "io_notes": [x.replace("*/", "* /") for x in io_notes], "body": printed.lines, "prologue": prologue, "epilogue": epilogue,
            "helpers": helpers, "extra_includes": incs, "nx": n, "firmware_sources": list(FIRMWARE_SOURCES),
-           "robust": robust, "servo": _servo_notes(c) if robust else []}
+           "robust": robust, "servo": _servo_notes(c) if robust else [], "poses": poses}
     out = {}
     for name in ("ivc_ctrl.h", "ivc_internal.h", "ivc_tables.c", "ivc_ref.c", "ivc_law.c", "ivc_ctrl.c",
                  "ivc_hooks.c", "ivc_hooks.h", "ivc_cffi.h"):
@@ -191,6 +204,11 @@ def render_all(c: Controller) -> dict[str, str]:
         out[name] = (fw / name).read_text()
     c.info["op_counts"] = dict(sorted(printed.op_counts.items()))
     return out
+
+
+def bump_shift(rate_hz: float, bandwidth_hz: float) -> int:
+    """log2 of ENABLE's offset decay in ticks: the power of two nearest the servo's time constant."""
+    return int(min(16, max(1, round(math.log2(rate_hz / (2 * math.pi * bandwidth_hz))))))
 
 
 def torque_limits_raw(c: Controller) -> tuple[list[int], list[int]]:

@@ -123,6 +123,7 @@ class Controller:
     info: dict = field(default_factory=dict)
     q_integrator: int = 0      # robust structure: fractional bits of the integrator state z
     q_payload: int = 0         # robust structure: fractional bits of the payload estimate (z[2])
+    poses: object = None       # robust structure: robust.PoseTable (FAULT's hold torque, ENABLE's hold point)
 
     @property
     def structure(self) -> str:
@@ -213,10 +214,12 @@ def build_robust_controller(spec: DesignSpec, opts: Options, say=lambda s: None)
     t, x = robust.nominal_trajectory(spec, opts.rate_hz, spec.hold_s)
     smp = robust.samples(spec, tab, x, N_RANGE_SAMPLES, seed=1)
     q_t, q_z, q_m = robust.attach(prog, ids, tab, spec, smp, TORQUE_HEADROOM)
-    say(f"ranges: analysing {len(prog.ops)} values over {N_RANGE_SAMPLES} envelope samples")
+    say(f"ranges: analysing {len(prog.ops)} values over {len(smp['p'])} envelope samples")
     fmt = ranges.analyze(prog, smp, headroom=VALUE_HEADROOM)
     from codegen.model import ArmModel
     model = ArmModel.get(*spec.n_modes)
     u_start = static_equilibrium(model, spec.params, spec.path.eval(0.0)[0], spec.q_start)[1]
+    poses = robust.pose_table(spec, tab)
+    say(f"pose table: {poses.describe()}")
     return Controller(spec, opts, spec.gains, tab, prog, fmt, q_t, np.asarray(u_start), spec.u_end, t, x,
-                      {"envelope_samples": N_RANGE_SAMPLES}, q_integrator=q_z, q_payload=q_m)
+                      {"envelope_samples": len(smp["p"])}, q_integrator=q_z, q_payload=q_m, poses=poses)

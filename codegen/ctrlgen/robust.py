@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import math
 import pickle
+from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
@@ -38,9 +39,10 @@ from codegen.joint_servo import PAYLOAD_INDEX, JointServo, feedforward, payload_
 from codegen.model import ArmModel, symbolic_arm
 from codegen.native import cache_dir, file_lock
 from codegen.sim import MODE_JOINT, Run, simulate
+from codegen.statics import static_equilibrium
 
 from .reference import RefTables, eval_ref
-from .spec import DesignSpec
+from .spec import DesignSpec, GenerateError
 
 #: part of the cache key of the built IR: bump when the lowering changes
 ROBUST_IR_VERSION = 2
@@ -216,8 +218,33 @@ def joint_margins(spec: DesignSpec) -> tuple[np.ndarray, np.ndarray]:
 
 
 def samples(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, seed: int) -> dict[str, np.ndarray]:
-    """n envelope samples of the IR inputs (floats; counts are integers): nominal tick states with
-    margins, the integrator anywhere in its bounds, the reference with margins."""
+    """Envelope samples of the IR inputs (floats; counts are integers): n of the forward move (nominal
+    tick states with margins, the integrator anywhere in its bounds, the reference with margins), n
+    of the move back (START in HOLD at the end: the same poses with rates and accelerations reversed)
+    and n // 4 of holds anywhere on the path (ENABLE out of FAULT holds where the arm is)."""
+    fwd = _samples_forward(spec, tab, x, n, seed)
+    back = _samples_forward(spec, tab, x, n, seed + 1)
+    for nm in ("pd", "pdd"):
+        back[nm] = -back[nm]
+    for j in range(2):
+        back[f"enc_prev{j}"] = 2 * back[f"enc{j}"] - back[f"enc_prev{j}"]
+    hold = _samples_forward(spec, tab, x, n // 4, seed + 2)
+    rng = np.random.default_rng(seed + 3)
+    hold["p"] = rng.uniform(0.0, tab.span * 2.0 ** -tab.q_p, n // 4)
+    lsb = encoder_lsb(spec.encoder_counts_per_rev)
+    q_margin, qd_margin = joint_margins(spec)
+    for j in range(2):
+        th = np.polynomial.polynomial.polyval(hold["p"], spec.servo.ik[j]) + rng.uniform(-q_margin[j], q_margin[j],
+                                                                                      n // 4)
+        v = rng.uniform(-qd_margin[j], qd_margin[j], n // 4)
+        hold[f"enc{j}"] = np.floor(th / lsb + 0.5)
+        hold[f"enc_prev{j}"] = hold[f"enc{j}"] - np.floor(v / tab.rate_hz / lsb + 0.5)
+    for nm in ("pd", "pdd"):
+        hold[nm] = hold[nm] * REF_REL_MARGIN
+    return {nm: np.concatenate([fwd[nm], back[nm], hold[nm]]) for nm in INPUTS}
+
+
+def _samples_forward(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, seed: int) -> dict[str, np.ndarray]:
     cpr = spec.encoder_counts_per_rev
     lsb = encoder_lsb(cpr)
     rate = tab.rate_hz
@@ -301,3 +328,55 @@ def attach(prog: Program, ids: dict[str, int], tab: RefTables, spec: DesignSpec,
     for nm in OUTPUTS:
         prog.output(nm, prog.node(ids[nm]), q=q_t if nm.startswith("u") else q_m if nm == "z2_next" else q_z)
     return q_t, q_z, q_m
+
+
+# --- pose table: where the arm is on the path (FAULT's hold torque, ENABLE's hold point) -------
+#: entries of the pose table along the path, both ends included
+POSE_TABLE_POINTS = 33
+#: ENABLE accepts a measured pose this fraction of the envelope's joint margin (joint_margins) off
+#: the path: the hold reference then stays inside the fixed-point envelope the law was sized for
+POSE_TOLERANCE_OF_MARGIN = 0.5
+
+
+@dataclass(frozen=True)
+class PoseTable:
+    """Path points p_i (Q q_p, p_0 = 0 and p_last = the reference span exactly), the encoder counts of
+    the servo's joint reference c(p_i) there, and the static holding torque at the path point (N m)."""
+    p: tuple[int, ...]
+    enc: tuple[tuple[int, int], ...]
+    u_hold: tuple[tuple[float, float], ...]
+    tol_counts: tuple[int, int]
+
+    def describe(self) -> str:
+        return (f"{len(self.p)} path points; ENABLE tolerance {self.tol_counts[0]}, {self.tol_counts[1]} "
+                f"counts off the path")
+
+
+def pose_table(spec: DesignSpec, tab: RefTables) -> PoseTable:
+    """The pose table of a robust design, checked for the C's int64 projection arithmetic."""
+    model = ArmModel.get(*spec.n_modes)
+    lsb = encoder_lsb(spec.encoder_counts_per_rev)
+    n = POSE_TABLE_POINTS
+    p_raw = [tab.span * i // (n - 1) for i in range(n)]
+    enc, u = [], []
+    q_guess = np.asarray(spec.q_start, float)
+    for v in p_raw:
+        pv = v * 2.0 ** -tab.q_p
+        th = [float(np.polynomial.polynomial.polyval(pv, spec.servo.ik[j])) for j in range(2)]
+        enc.append(tuple(int(math.floor(t / lsb + 0.5)) for t in th))
+        q_guess, uh = static_equilibrium(model, spec.params, spec.path.eval(pv)[0], q_guess)
+        u.append((float(uh[0]), float(uh[1])))
+    q_margin, _ = joint_margins(spec)
+    tol = tuple(max(1, int(POSE_TOLERANCE_OF_MARGIN * q_margin[j] / lsb)) for j in range(2))
+    # ivc_pose_locate: sum of (d_enc)^2 over a segment times d_enc or d_p must stay below 2^62
+    for i in range(n - 1):
+        d = [enc[i + 1][j] - enc[i][j] for j in range(2)]
+        den = d[0] ** 2 + d[1] ** 2
+        if den == 0:
+            raise GenerateError(f"pose table: entries {i} and {i + 1} have the same encoder counts; the "
+                                f"path moves the joints too little for {spec.encoder_counts_per_rev} counts/rev")
+        big = max(abs(d[0]), abs(d[1]), p_raw[i + 1] - p_raw[i], max(tol) + max(abs(d[0]), abs(d[1])))
+        if den * big >= 2 ** 62 or den >= 2 ** 40:
+            raise GenerateError(f"pose table: segment {i} spans {d} counts, too many for the C's int64 "
+                                f"projection; use fewer encoder counts per revolution")
+    return PoseTable(tuple(p_raw), tuple(enc), tuple(u), tol)

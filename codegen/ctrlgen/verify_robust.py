@@ -81,9 +81,17 @@ def loop_ticks(c: Controller, ps: PlantSpec | None = None) -> int:
     return c.tables.move_ticks + int(math.ceil(hold * c.opts.rate_hz - 1e-9))
 
 
-def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None) -> dict:
+#: closed_loop controls: name -> call on the controller (the fault is a COMMAND fault, as the bus's STOP)
+CONTROLS = {"start": lambda lib, c: lib.ivc_ctrl_start(c), "enable": lambda lib, c: lib.ivc_ctrl_enable(c),
+            "fault": lambda lib, c: (lib.ivc_ctrl_fault(c, 3), 0)[1]}
+
+
+def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None,
+                controls: dict[int, list[str]] | None = None) -> dict:
     """The C controller (either structure) on the plant ``ps``, ZOH at the design's rate, the
-    design's RK4 substeps, commands through a FIFO of ``delay_ticks``."""
+    design's RK4 substeps, commands through a FIFO of ``delay_ticks``.  ``controls`` (tick -> names
+    of CONTROLS, called before that tick's step; their return codes in ``control_returns``)
+    replaces the single START before tick 0."""
     ffi, lib = lib_ffi
     spec, rate = c.spec, c.opts.rate_hz
     model, pp, q0, q1 = plant_arrangement(c, ps)
@@ -107,10 +115,14 @@ def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None)
     flags = np.zeros(ticks, np.int64)
     fifo: list = []
     sq = None if rob else np.array(c.sensor_q)
-    assert lib.ivc_ctrl_start(cc.c) == 0
+    if controls is None:
+        assert lib.ivc_ctrl_start(cc.c) == 0
+    returns: list[tuple[int, str, int]] = []
     diverged = False
     done = 0
     for k in range(ticks):
+        for name in (controls or {}).get(k, ()):
+            returns.append((k, name, int(CONTROLS[name](lib, cc.c))))
         th = measured_joint_angles(x, ps, offset)
         if rob:
             raw = np.floor(th / robust.encoder_lsb(spec.encoder_counts_per_rev) + 0.5)
@@ -141,7 +153,8 @@ def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None)
         done = k + 1
     return {"t": np.arange(done + 1) / rate, "x": xs[: done + 1], "raw": raw_in[:done], "u": u_c[:done],
             "states": states[:done], "flags": flags[:done], "z_before": z_before[:done], "z_after": z_after[:done],
-            "diverged": diverged, "q_end_static": q1, "model": model, "plant_params": pp}
+            "diverged": diverged, "q_end_static": q1, "q_start_static": q0, "model": model, "plant_params": pp,
+            "control_returns": returns}
 
 
 def plant_metrics(c: Controller, run: dict) -> dict:
