@@ -50,7 +50,7 @@ CONTROL_COMMANDS: dict[str, int] = {
 }
 STATES: dict[int, str] = {0: "IDLE", 1: "MOVE", 2: "HOLD", 3: "FAULT"}
 FAULT_REASONS: dict[int, str] = {0: "NONE", 1: "WATCHDOG", 2: "BAD_INPUT", 3: "COMMAND", 4: "SATURATION",
-                                 5: "TORQUE_LIMIT", 6: "TORQUE_RATE"}
+                                 5: "TORQUE_LIMIT", 6: "TORQUE_RATE", 7: "IMPLAUSIBLE"}
 
 # Status counters reported by the node (status group), in this order.
 STATUS_COUNTERS: tuple[str, ...] = (

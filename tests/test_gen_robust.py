@@ -259,65 +259,41 @@ def _nominal_counts(design_dir):
     return c, robust.joint_counts(c.nominal_x, cpr).astype(np.int64)
 
 
-@pytest.mark.parametrize("numeric", ["q31", "float32"])
-@pytest.mark.parametrize("seed", range(3))
-def test_torque_limits_fault_and_fault_ramps_to_the_safe_torque(design_dir, both_numerics, numeric, seed):
-    """Issue 9, finding 1 (no torque limit, a corrupted input commanded -126.6 N m): the generated
-    controller, both numerics, faults TORQUE_LIMIT on a command beyond the torque limit and
-    TORQUE_RATE on a step beyond the per-tick limit; the offending command is never sent, FAULT ramps
-    from the previous command to the hold torque of the measured pose (finding 2: the end's was
-    chosen after the reference had moved on) by at most one step per tick, and
-    the design's own loop never touches either limit.  FAULT's torque is the static hold torque of the
-    measured pose (the pose table's nearest entry).  Cases: a random tick of the move, a random
-    joint, an encoder offset sized for the rate limit or far beyond the torque limit."""
-    from codegen.ctrlgen.verify_robust import RobustCController
-    (ffi, lib), mac, c_dir = both_numerics[numeric]
+@pytest.fixture(scope="module")
+def limited(design_dir, both_numerics, tmp_path_factory):
+    """Both numerics generated with limits that trip before the plausibility check does: a torque limit
+    2 % above the largest holding torque on the path (the move's own torque passes it), and a rate
+    limit that a jump of half IVC_PLAUS_STEP counts exceeds 2x (P + D of one tick)."""
+    from codegen.ctrlgen.verify import build
+    c, _ = _nominal_counts(design_dir)
+    _, mac, _ = both_numerics["q31"]
+    sv, rate = c.spec.servo, c.opts.rate_hz
+    lsb = 2 * np.pi / c.spec.encoder_counts_per_rev
+    hold = np.max(np.abs(np.array(c.poses.u_hold)), axis=0)
+    du = [0.5 * mac[f"IVC_PLAUS_STEP_{j}"] * (sv.kp[j] + sv.kd[j] * rate) * lsb / 2 * rate for j in range(2)]
+    out = {}
+    for kind, arg in (("limit", ["--torque-limit", ",".join(f"{1.02 * v:.6g}" for v in hold)]),
+                      ("rate", ["--torque-rate-limit", ",".join(f"{v:.6g}" for v in du)])):
+        for numeric in ("q31", "float32"):
+            d = tmp_path_factory.mktemp(f"lim_{kind}_{numeric}") / "c"
+            assert main(["generate", str(design_dir), "--numeric", numeric, "--out", str(d), *arg, "--quiet"]) == 0
+            files = {p.name: p.read_text() for p in d.iterdir() if p.suffix in (".c", ".h")}
+            out[kind, numeric] = (build(files), {**c_macros(files["ivc_internal.h"]), **c_macros(files["ivc_ctrl.h"])})
+    return out
+
+
+def _assert_fault_ramp(x, seq: list, enc, k0: int, mac, c) -> None:
+    """After a fault at tick k0 - 1: FAULT's commands ramp from the last sent one to the hold torque of
+    the pose measured last before the fault (pose table's nearest entry), one step limit per tick at
+    most, never beyond the torque limit, and only approach it."""
     lim = np.array([mac["IVC_U_LIMIT_0"], mac["IVC_U_LIMIT_1"]])
     dlim = np.array([mac["IVC_DU_LIMIT_0"], mac["IVC_DU_LIMIT_1"]])
-    gj = json.loads((c_dir / "generate.json").read_text())["options"]
-    c, enc = _nominal_counts(design_dir)
-    q_t = mac["IVC_TORQUE_Q_SHIFT"]
-    np.testing.assert_array_equal(lim, np.floor(np.array(gj["torque_limit_nm"]) * 2.0 ** q_t))
-    rng = np.random.default_rng(seed)
-    x = RobustCController(ffi, lib)
-    assert lib.ivc_ctrl_start(x.c) == 0
-    k_fault = int(rng.integers(50, c.tables.move_ticks - 50))
-    u_prev, ok_p = None, None
-    for k in range(k_fault):
-        u, st, fr, _ = x.step(enc[k], tick=k)
-        assert (st, fr) == (1, 0) and np.all(np.abs(u) <= lim)
-        if u_prev is not None:
-            assert np.all(np.abs(np.subtract(u, u_prev)) <= dlim), k
-        u_prev, ok_p = u, int(x.c.p)
-    j = int(rng.integers(0, 2))
-    sv = c.spec.servo
-    lsb = 2 * np.pi / c.spec.encoder_counts_per_rev
-    rate_case = seed % 2 == 0
-    # counts that step the torque by 1.5 rate limits (P + D of one tick), or by 3 torque limits
-    per_count = (sv.kp[j] + sv.kd[j] * c.opts.rate_hz) * lsb * 2.0 ** q_t
-    want = 1.5 * dlim[j] if rate_case else 3 * lim[j]
-    bad = enc[k_fault].copy()
-    # rate case: step the torque toward zero (more counts, less torque), so it stays inside the limit
-    sign = (1 if u_prev[j] > 0 else -1) if rate_case else (1 if rng.random() < 0.5 else -1)
-    bad[j] += int(np.ceil(want / per_count)) * sign
-    u, st, fr, _ = x.step(bad, tick=k_fault)
-    # q31: so large an input saturates the law's fixed-point envelope first (SATURATION, also a fault
-    # whose command is never sent); float32 computes it and the torque limit catches it
-    want_fr = {6} if rate_case else ({5} if numeric == "float32" else {4, 5})
-    assert st == 3 and fr in want_fr, (st, fr)
-    assert int(x.c.p) == ok_p                                  # the last accepted reference stays
-    # the hold torque of the pose measured last before the fault (finding 8: it was the nearer end's,
-    # chosen from the reference): the pose table's entry nearest to those counts
     safe = np.array([int(x.c.safe_u[0]), int(x.c.safe_u[1])])
     pt = c.poses
-    near = int(np.argmin(np.abs(np.array(pt.enc) - enc[k_fault - 1]).sum(axis=1)))
-    assert 0 < near < len(pt.p) - 1                            # mid-move: not an end's torque
+    near = int(np.argmin(np.abs(np.array(pt.enc) - enc[k0 - 2]).sum(axis=1)))
     np.testing.assert_array_equal(safe, c.quantize_torque(np.array(pt.u_hold[near])))
-    # the table's ends are the design's start and end holding torques
-    np.testing.assert_allclose([pt.u_hold[0], pt.u_hold[-1]], [c.u_start, c.u_end], atol=1e-6)
-    seq = [u_prev, u]
-    for k in range(k_fault + 1, k_fault + 400):
-        u, st, fr, _ = x.step(enc[k], tick=k)
+    for k in range(k0, k0 + 400):
+        u, st, _, _ = x.step(enc[k], tick=k)
         assert st == 3
         seq.append(u)
     seq = np.array(seq)
@@ -326,6 +302,78 @@ def test_torque_limits_fault_and_fault_ramps_to_the_safe_torque(design_dir, both
     np.testing.assert_array_equal(seq[-1], safe)               # the ramp arrives at the safe torque
     dist = np.abs(seq - safe).max(axis=1)
     assert np.all(np.diff(dist) <= 0)                          # and only approaches it
+
+
+@pytest.mark.parametrize("numeric", ["q31", "float32"])
+@pytest.mark.parametrize("case, seed", [("rate", 0), ("rate", 1), ("limit", 0), ("jump", 0), ("jump", 1)])
+def test_limits_and_plausibility_fault_and_fault_ramps_to_the_safe_torque(design_dir, both_numerics, limited,
+                                                                          numeric, case, seed):
+    """Issue 9, finding 1 (no torque limit, no input plausibility: a corrupted input commanded
+    -126.6 N m): the generated controller, both numerics, faults TORQUE_RATE on a step beyond the
+    per-tick limit (an encoder jump of half IVC_PLAUS_STEP with a low rate limit), TORQUE_LIMIT on a
+    command beyond the torque limit (the move itself against a limit 2 % above the holding torques)
+    and IMPLAUSIBLE on encoder counts that move more than IVC_PLAUS_STEP per tick (default limits);
+    the offending command is never sent, and FAULT ramps from the previous command to the hold torque
+    of the measured pose (finding 2: the nearer end's was chosen after the reference had moved on)
+    by at most one step per tick.  The design's own loop never touches the default limits."""
+    from codegen.ctrlgen.verify_robust import RobustCController
+    if case == "jump":
+        (ffi, lib), mac, _ = both_numerics[numeric]
+    else:
+        (ffi, lib), mac = limited[case, numeric]
+    lim = np.array([mac["IVC_U_LIMIT_0"], mac["IVC_U_LIMIT_1"]])
+    dlim = np.array([mac["IVC_DU_LIMIT_0"], mac["IVC_DU_LIMIT_1"]])
+    c, enc = _nominal_counts(design_dir)
+    rng = np.random.default_rng(seed)
+    x = RobustCController(ffi, lib)
+    assert lib.ivc_ctrl_start(x.c) == 0
+    k_fault = int(rng.integers(50, c.tables.move_ticks - 50)) if case != "limit" else c.tables.move_ticks
+    seq = []
+    for k in range(k_fault):
+        u, st, fr, _ = x.step(enc[k], tick=k)
+        if case == "limit" and st == 3:
+            assert fr == 5, fr                                     # TORQUE_LIMIT, during the move
+            assert 0 < k < c.tables.move_ticks
+            _assert_fault_ramp(x, seq[-1:] + [u], enc, k + 1, mac, c)
+            return
+        assert (st, fr) == (1, 0) and np.all(np.abs(u) <= lim)
+        if seq:
+            assert np.all(np.abs(np.subtract(u, seq[-1])) <= dlim), k
+        seq.append(u)
+    assert case != "limit", "the move never reached a torque limit 2 % above the holding torques"
+    ok_p = int(x.c.p)
+    j = int(rng.integers(0, 2))
+    bad = enc[k_fault].copy()
+    step = mac[f"IVC_PLAUS_STEP_{j}"]
+    bad[j] += (step // 2 if case == "rate" else 3 * step) * (1 if rng.random() < 0.5 else -1)
+    u, st, fr, _ = x.step(bad, tick=k_fault)
+    assert st == 3 and fr == {"rate": 6, "jump": 7}[case], (st, fr)
+    assert int(x.c.p) == ok_p                                  # the last accepted reference stays
+    _assert_fault_ramp(x, seq[-1:] + [u], enc, k_fault + 1, mac, c)
+
+
+@pytest.mark.parametrize("numeric", ["q31", "float32"])
+def test_first_measurement_off_the_path_is_implausible(design_dir, both_numerics, numeric):
+    """Counts farther than IVC_PLAUS_OFF from the path (no previous measurement to compare a step
+    with): IMPLAUSIBLE, and the command is the safe torque, not the law's."""
+    from codegen.ctrlgen.verify_robust import RobustCController
+    (ffi, lib), mac, _ = both_numerics[numeric]
+    c, enc = _nominal_counts(design_dir)
+    # off the path: along the normal of the path's first segment in encoder counts (a shift of one
+    # joint alone may land on the path elsewhere, which is plausible)
+    pt = c.poses
+    d = np.subtract(pt.enc[1], pt.enc[0]).astype(float)
+    normal = np.array([-d[1], d[0]]) / np.hypot(*d)
+    j = int(np.argmax(np.abs(normal)))
+    for sign in (1, -1):
+        x = RobustCController(ffi, lib)
+        bad = enc[0] + np.round(sign * normal * 2.0 * mac[f"IVC_PLAUS_OFF_{j}"] / abs(normal[j])).astype(np.int64)
+        u, st, fr, _ = x.step(bad, tick=0)
+        assert (st, fr) == (3, 7)
+        assert list(u) == [int(x.c.safe_u[0]), int(x.c.safe_u[1])]
+        y = RobustCController(ffi, lib)
+        ok = enc[0] + np.round(sign * normal * 0.02 * mac[f"IVC_PLAUS_OFF_{j}"] / abs(normal[j])).astype(np.int64)
+        assert y.step(ok, tick=0)[1:3] == (0, 0)
 
 
 def _sequence(c, rate_hz: float) -> tuple[dict[int, list[str]], int, dict[str, int]]:

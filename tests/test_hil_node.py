@@ -276,6 +276,27 @@ def test_status_counters_saturate(layout):
     assert n.status("rx_some_lost") == min(0xFFFF, 5999 * len(g.parts))   # counted per frame
 
 
+def test_fault_reset_clears_counters_and_only_enable_leaves_fault(layout):
+    """Audit: FAULT_RESET cleared the counters but did not leave FAULT.  That is the documented
+    split (a drive's fault acknowledge is ENABLE here: it holds where the arm is): FAULT_RESET
+    clears the diagnostic counters in any state and never changes the state; ENABLE leaves FAULT."""
+    _, lib, proto = layout
+    n = _synced(lib, proto)
+    n.feed(n.control("start"))
+    n.feed(n.sensor_frames(0), PERIOD_US)
+    n.seq["sensor"] = e2e.next_seq(proto.group("sensor").profile, n.seq["sensor"])   # one frame lost
+    n.feed(n.sensor_frames(2), PERIOD_US)
+    n.feed([], 25 * PERIOD_US)                                   # silence: WATCHDOG
+    assert lib.tn_state() == 3 and n.status("wd_trips") == 1 and n.status("rx_lost_frames") > 0
+    n.feed(n.control("fault_reset"))
+    assert lib.tn_state() == 3, "FAULT_RESET left FAULT"
+    assert n.status("wd_trips") == 0 and n.status("rej_sequence") == 0
+    n.feed(n.control("enable"))
+    assert lib.tn_state() == 0
+    n.feed(n.control("fault_reset"))                             # outside FAULT: counters only, state kept
+    assert lib.tn_state() == 0
+
+
 def test_watchdog_cannot_be_disabled(layout):
     """Audit: --watchdog-ticks 0 silently disabled the watchdog."""
     _, lib, proto = layout

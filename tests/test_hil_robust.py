@@ -289,7 +289,7 @@ def test_classic_can_lockstep(design_dir, perturbed):
     assert r["log_check"]["failures"] == []
 
 
-def test_sequence_move_fault_enable_move_back_lockstep(design_dir, perturbed, capsys):
+def test_sequence_move_fault_enable_move_back_lockstep(design_dir, capsys):
     """Issue 9's done-when: a move, a fault, ENABLE and a second move in sequence in lock-step HIL, on
     the perturbed plant, with no torque step larger than the configured rate limit (the node's
     commands as the plant applied them).  The fault is a STOP in the hold (COMMAND); ENABLE holds

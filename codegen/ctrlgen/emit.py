@@ -144,6 +144,7 @@ def render_all(c: Controller) -> dict[str, str]:
         _macro("IVC_FAULT_COMMAND", 3), _macro("IVC_FAULT_SATURATION", 4),
         _macro("IVC_FAULT_TORQUE_LIMIT", 5, "a commanded torque beyond IVC_U_LIMIT"),
         _macro("IVC_FAULT_TORQUE_RATE", 6, "a torque step beyond IVC_DU_LIMIT in one tick"),
+        _macro("IVC_FAULT_IMPLAUSIBLE", 7, "robust: encoder counts off the path or moving faster than IVC_PLAUS_*"),
         _macro("IVC_CMD_FLAG_SAT", "1u", "ivc_command_t.flags: a value saturated this step"),
         _macro("IVC_CMD_FLAG_DIV0", "2u", "ivc_command_t.flags: a division by zero this step"),
         _macro("IVC_NUMERIC_Q31" if o.numeric == "q31" else "IVC_NUMERIC_FLOAT32", 1),
@@ -170,6 +171,11 @@ def render_all(c: Controller) -> dict[str, str]:
                      for j in range(2)]
         internal += [_macro("IVC_Z_START_2", 0, "payload estimate at init/enable: the model's payload")]
         pt = c.poses
+        pl = c.plausibility
+        internal += [_macro(f"IVC_PLAUS_OFF_{j}", pl.off_path_counts[j], f"joint {j + 1}: counts off the path beyond "
+                            "which a measurement is IMPLAUSIBLE (the law's envelope margin)") for j in range(2)]
+        internal += [_macro(f"IVC_PLAUS_STEP_{j}", pl.step_counts[j], f"joint {j + 1}: counts per tick beyond which a "
+                            "measurement is IMPLAUSIBLE (nominal rate + envelope margin)") for j in range(2)]
         bump = bump_shift(o.rate_hz, sv.bandwidth_hz)
         internal += [_macro("IVC_BUMP_SHIFT", bump, f"ENABLE's torque offset decays by 2^-{bump} per tick "
                             f"(time constant {2 ** bump / o.rate_hz * 1e3:.3g} ms; servo {sv.bandwidth_hz:g} Hz)")]
@@ -228,9 +234,14 @@ def torque_limits_raw(c: Controller) -> tuple[list[int], list[int]]:
                                 f"format holds (Q{31 - c.q_torque}.{c.q_torque}: {top / 2:.4g} N m, half its range so a step "
                                 f"between the limits fits too)")
         hold = max(abs(float(c.u_start[j])), abs(float(c.u_end[j])))
+        where = "at rest"
+        if c.poses is not None and o.safe_torque != "zero":
+            # FAULT ramps to the pose table's torques: each must be inside the limit
+            hold = max(hold, max(abs(u[j]) for u in c.poses.u_hold))
+            where = "at rest somewhere on the path (FAULT's hold torque)"
         if o.torque_limit_nm[j] <= hold:
             raise GenerateError(f"--torque-limit {o.torque_limit_nm[j]:g} N m (joint {j + 1}) is not above the joint's "
-                                f"holding torque at rest ({hold:.4g} N m): the arm could not even hold still")
+                                f"holding torque {where} ({hold:.4g} N m): the arm could not even hold still")
     return u_lim, du_lim
 
 

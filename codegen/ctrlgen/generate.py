@@ -124,6 +124,7 @@ class Controller:
     q_integrator: int = 0      # robust structure: fractional bits of the integrator state z
     q_payload: int = 0         # robust structure: fractional bits of the payload estimate (z[2])
     poses: object = None       # robust structure: robust.PoseTable (FAULT's hold torque, ENABLE's hold point)
+    plausibility: object = None  # robust structure: robust.Plausibility (input bounds, IMPLAUSIBLE)
 
     @property
     def structure(self) -> str:
@@ -221,5 +222,7 @@ def build_robust_controller(spec: DesignSpec, opts: Options, say=lambda s: None)
     u_start = static_equilibrium(model, spec.params, spec.path.eval(0.0)[0], spec.q_start)[1]
     poses = robust.pose_table(spec, tab)
     say(f"pose table: {poses.describe()}")
+    plaus = robust.plausibility(spec, x, opts.rate_hz)
     return Controller(spec, opts, spec.gains, tab, prog, fmt, q_t, np.asarray(u_start), spec.u_end, t, x,
-                      {"envelope_samples": len(smp["p"])}, q_integrator=q_z, q_payload=q_m, poses=poses)
+                      {"envelope_samples": len(smp["p"])}, q_integrator=q_z, q_payload=q_m, poses=poses,
+                      plausibility=plaus)

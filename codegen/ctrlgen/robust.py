@@ -380,3 +380,23 @@ def pose_table(spec: DesignSpec, tab: RefTables) -> PoseTable:
             raise GenerateError(f"pose table: segment {i} spans {d} counts, too many for the C's int64 "
                                 f"projection; use fewer encoder counts per revolution")
     return PoseTable(tuple(p_raw), tuple(enc), tuple(u), tol)
+
+
+@dataclass(frozen=True)
+class Plausibility:
+    """Bounds on the encoder inputs outside of which a step faults IMPLAUSIBLE before the law runs:
+    counts off the path (the law's envelope margin) and counts per tick (the nominal motion's
+    largest joint rate plus the envelope's rate margin)."""
+    off_path_counts: tuple[int, int]
+    step_counts: tuple[int, int]
+
+
+def plausibility(spec: DesignSpec, x: np.ndarray, rate_hz: float) -> Plausibility:
+    lsb = encoder_lsb(spec.encoder_counts_per_rev)
+    nq = spec.q_start.size
+    q_margin, qd_margin = joint_margins(spec)
+    thd = np.stack([x[:, nq], x[:, nq + 1] - x[:, nq]], axis=1)
+    vmax = np.max(np.abs(thd), axis=0) + qd_margin
+    off = tuple(int(math.ceil(q_margin[j] / lsb)) for j in range(2))
+    step = tuple(int(math.ceil(vmax[j] / rate_hz / lsb)) for j in range(2))
+    return Plausibility(off, step)
