@@ -106,6 +106,8 @@ def outcome_error(result: dict, fault: str | None, rate_hz: float, watchdog_tick
 
 #: --sequence: hold after the first move before STOP, FAULT before ENABLE, hold before the move back [s]
 SEQUENCE_HOLD_S, SEQUENCE_FAULT_S, SEQUENCE_ENABLED_S = 0.3, 0.05, 0.1
+#: --sequence: the run goes on this long after the move back (its end is judged over the last 0.5 s)
+SEQUENCE_SETTLE_S = 2.5
 SEQUENCE_STATES = ["IDLE", "MOVE", "HOLD", "FAULT", "HOLD", "MOVE", "HOLD"]
 
 
@@ -208,7 +210,10 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
     seq_at: dict[str, int] = {}
     if sequence:
         controls, seq_at = sequence_controls(ci.move_ticks, rate)
-        n_ticks = seq_at["start_back"] + ci.move_ticks + hold
+        # the move back settles from a hold that FAULT disturbed: its end is judged over the last 0.5 s
+        # of SEQUENCE_SETTLE_S after arrival (over 1.0-1.5 s the tip was 1.2e-4 m off on stiffness 0.9,
+        # payload 1.2, 1 tick of delay at 1 kHz; 1e-5 m at 1.5 s)
+        n_ticks = seq_at["start_back"] + ci.move_ticks + max(hold, int(round(SEQUENCE_SETTLE_S * rate)))
     if n_ticks <= START_TICK:
         raise HilError(f"--duration {duration} s is shorter than the {START_TICK} idle ticks before the start")
     # CAN FD carries the sensors at the controller's full int32 resolution (bus quantization would
