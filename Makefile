@@ -21,8 +21,8 @@ bench: setup
 
 # Long libFuzzer run of the node (firmware_c/ivc_node_fuzz.c) linked with the generated q31
 # controller of $(FUZZ_OUT) (designed and generated first when missing); findings in build/fuzz/artifacts.
-# The harness drives the exact law's 16-state sensor frame, so the design is the preset with
-# control.structure = "exact" (hil.fuzz refuses robust controllers by name).
+# The design is the preset with control.structure = "exact" (the exact law's 16-state frame: the
+# larger input space); hil.fuzz takes robust designs too (tests/test_hil_fuzz.py runs both).
 FUZZ_OUT ?= out/$(PRESET)-exact
 fuzz: setup
 	mkdir -p build

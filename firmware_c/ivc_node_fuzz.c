@@ -6,7 +6,8 @@
  *   op 0  raw frame: part (or an unknown id), length 0..64, bytes as given (mostly bad CRC/DLC)
  *   op 1  E2E-protected frame of one part with a fuzzer-chosen sequence number and payload
  *   op 2  sensor group in sequence (harness counter): a fuzzer-chosen sensor struct, or (mode bit
- *         0x20) the design's start state plus small fuzzer-chosen offsets; tick next or
+ *         0x20) the design's start state (exact: q, qd; robust: encoder counts) plus small
+ *         fuzzer-chosen offsets; tick next or
  *         arbitrary, some parts optionally withheld or sent twice, counter jumps
  *   op 3  control command in sequence (START/STOP/ENABLE/FAULT_RESET/NONE/unknown)
  *   op 4  time passes (0..65 ms, or up to 65 s)
@@ -15,7 +16,8 @@
  *   - every command group the node sends: each joint's torque within +-IVC_U_LIMIT and within
  *     IVC_DU_LIMIT of the previous command (no jump, in any state, across ENABLE too); in FAULT the
  *     torque is one ramp step from the previous command toward one of the controller's safe
- *     torques (ivc_safe_torque), the safe torque itself on the first command; outside FAULT inside
+ *     torques (exact: ivc_safe_torque; robust: ivc_poses' hold torques), the safe torque itself
+ *     on the first command; outside FAULT inside
  *     IVC_FUZZ_U_MIN..IVC_FUZZ_U_MAX raw (default: not on a saturation rail; a test plants a
  *     violation by making it empty)
  *   - the node only leaves FAULT while handling an accepted ENABLE control frame
@@ -31,6 +33,16 @@
 #include "ivc_fuzz_seed.h" /* ivc_fuzz_q0: the design's start state (hil/fuzz.py writes it) */
 #include "ivc_internal.h"
 #include "ivc_node.h"
+
+/* the FAULT torques the controller may ramp to: the exact structure's two ends, the robust
+ * structure's pose table (hold torque of the measured pose) */
+#ifdef IVC_N_JOINTS
+#define IVC_FUZZ_N_SAFE IVC_POSE_N
+#define IVC_FUZZ_SAFE(row, j) (ivc_poses[(row)].u_hold[(j)])
+#else
+#define IVC_FUZZ_N_SAFE 2
+#define IVC_FUZZ_SAFE(row, j) (ivc_safe_torque[(row)][(j)])
+#endif
 
 #ifndef IVC_FUZZ_U_MIN
 #define IVC_FUZZ_U_MIN (INT32_MIN + 1)
@@ -98,12 +110,12 @@ static void check_command(const ivc_command_t *c)
     }
     if (c->state == IVC_STATE_FAULT) {
         int row, ok = 0;
-        for (row = 0; row < 2; ++row) {
+        for (row = 0; row < IVC_FUZZ_N_SAFE; ++row) {
             int32_t want[2];
             int j;
             for (j = 0; j < 2; ++j) {
-                want[j] = g_have_prev ? ivc_step_toward(g_prev_u[j], ivc_safe_torque[row][j], g_du_limit[j])
-                                      : ivc_safe_torque[row][j];
+                want[j] = g_have_prev ? ivc_step_toward(g_prev_u[j], IVC_FUZZ_SAFE(row, j), g_du_limit[j])
+                                      : IVC_FUZZ_SAFE(row, j);
             }
             ok |= c->u[0] == want[0] && c->u[1] == want[1];
         }
@@ -217,10 +229,16 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             uint8_t withhold = take1(&r);
             if (mode & 0x20u) {
                 unsigned sh = 4u + 4u * (unsigned)(mode >> 6);
+#ifdef IVC_N_JOINTS
+                for (i = 0; i < IVC_N_JOINTS; ++i) {   /* robust: encoder counts about the start pose */
+                    s.enc[i] = (int32_t)((int64_t)ivc_fuzz_q0[i] + (int64_t)(int8_t)take1(&r) * ((int64_t)1 << sh));
+                }
+#else
                 for (i = 0; i < IVC_NX; ++i) {
                     s.q[i] = (int32_t)((int64_t)ivc_fuzz_q0[i] + (int64_t)(int8_t)take1(&r) * ((int64_t)1 << sh));
                     s.qd[i] = (int32_t)((int64_t)(int8_t)take1(&r) * ((int64_t)1 << sh));
                 }
+#endif
             } else {
                 take(&r, (uint8_t *)&s, sizeof s);
             }

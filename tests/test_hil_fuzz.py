@@ -44,6 +44,33 @@ def test_short_fuzz_run_finds_nothing(design_dir, clang, tmp_path):
     assert int(res["stats"]["number_of_executed_units"]) > 500
 
 
+@pytest.fixture(scope="module")
+def robust_dir(tmp_path_factory):
+    """The robust structure's controller, on test_gen_robust's config (6 periods)."""
+    from .cli_designs import design_from_config
+    from .test_gen_robust import CONFIG
+    d = design_from_config(tmp_path_factory, "fuzz_robust", CONFIG)
+    assert main(["generate", str(d), "--quiet"]) == 0
+    return d
+
+
+def test_short_fuzz_run_of_the_robust_controller_finds_nothing(robust_dir, clang, tmp_path):
+    """The default structure under the same invariants: FAULT torques are one ramp step toward a
+    pose-table hold torque, no torque beyond the limits, FAULT left only through ENABLE."""
+    fb = fuzz.build_fuzzer(robust_dir, tmp_path / "build", cc=clang)
+    assert fb.seed_offsets == 2
+    res = fuzz.run_fuzzer(fb, SHORT_S, tmp_path / "run", seed=2)
+    print(f"\nfuzz robust {SHORT_S} s: {res['stats']}")
+    assert res["rc"] == 0 and res["findings"] == [], res["log_tail"]
+    assert int(res["stats"]["number_of_executed_units"]) > 500
+    # live here too: the robust law's commands outside FAULT are reached (encoder counts near the start)
+    fb = fuzz.build_fuzzer(robust_dir, tmp_path / "planted", cc=clang,
+                           extra_cflags=("-DIVC_FUZZ_U_MIN=1", "-DIVC_FUZZ_U_MAX=0"))
+    res = fuzz.run_fuzzer(fb, 15, tmp_path / "run_planted", seed=1)
+    assert res["rc"] != 0 and any("outside the controller's output range" in v for v in res["violations"]), \
+        res["violations"]
+
+
 def test_harness_catches_a_planted_violation(design_dir, clang, tmp_path):
     """The invariants are live: with the allowed torque range made empty the fuzzer must report the
     first command outside FAULT (a harness that checks nothing would pass the run above)."""
