@@ -193,6 +193,22 @@ def test_e2e_node_c_on_robust_frame(iface, design_dir, tmp_path, fd):
     assert lib.tn_tick() == 5 and lib.tn_enc(0) == base[0] + 1 and lib.tn_cmds() == 6
     feed(fr)                                            # replayed
     assert lib.tn_rej_repeated() == len(fr) and lib.tn_cmds() == 6
+    # issue 9, finding 8, on the generated controller: FAULT_RESET clears the counters and stays in
+    # FAULT; ENABLE leaves it (to IDLE: the arm is at the start)
+    gc, cseq = proto.group("control"), 0
+
+    def control(name):
+        nonlocal cseq
+        frames = protocol.pack_group(gc, {"cmd": protocol.CONTROL_COMMANDS.get(name, 0), "arg": 0}, cseq)
+        cseq = e2e.next_seq(gc.profile, cseq)
+        return feed(frames)
+    control("none")                                     # the control receivers synchronise
+    control("stop")
+    assert lib.tn_state() == 3
+    control("fault_reset")
+    assert lib.tn_state() == 3 and lib.tn_rej_crc() == 0 and lib.tn_rej_repeated() == 0
+    control("enable")
+    assert lib.tn_state() == 0
 
 
 @pytest.mark.parametrize("fd", [True, False])
