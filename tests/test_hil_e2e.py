@@ -15,8 +15,8 @@ import pytest
 from codegen.resources import firmware_dir
 from hil import e2e, protocol
 
-# the oracle's top-level module is also called e2e: import its submodules without binding that name
-pytest.importorskip("e2e.p05", reason="needs the autosar-e2e package (pip install autosar-e2e; in the test extra)")
+# the oracle's top-level module is also called e2e: import its submodules without binding that name.
+# Not skipped when missing: scripts/setup.sh installs it (the test extra: pip install autosar-e2e)
 oracle_p01 = importlib.import_module("e2e.p01")
 oracle_p05 = importlib.import_module("e2e.p05")
 
