@@ -376,16 +376,6 @@ def test_first_measurement_off_the_path_is_implausible(design_dir, both_numerics
         assert y.step(ok, tick=0)[1:3] == (0, 0)
 
 
-def _sequence(c, rate_hz: float) -> tuple[dict[int, list[str]], int, dict[str, int]]:
-    """Controls of a move, a COMMAND fault in the hold, ENABLE, and the move back (ticks at rate_hz)."""
-    m = c.tables.move_ticks
-    at = {"fault": m + int(0.3 * rate_hz)}
-    at["enable"] = at["fault"] + int(0.05 * rate_hz)
-    at["start2"] = at["enable"] + int(0.1 * rate_hz)
-    ticks = at["start2"] + m + int(1.5 * rate_hz)
-    return {0: ["start"], at["fault"]: ["fault"], at["enable"]: ["enable"], at["start2"]: ["start"]}, ticks, at
-
-
 @pytest.mark.parametrize("numeric", ["q31", "float32"])
 @pytest.mark.parametrize("plant", ["nominal", "stiffness_scale=0.9,payload_scale=1.2,delay_ticks=1",
                                    "stiffness_scale=1.1,payload_scale=0.8,damping_scale=0.5"])
@@ -397,11 +387,11 @@ def test_move_fault_enable_move_back(design_dir, both_numerics, numeric, plant):
     step), START (the move back), and the arm arrives at the path's start; no command steps by more
     than the rate limit anywhere in the sequence."""
     from codegen.ctrlgen.plants import END_ERROR_BOUND_M, PlantSpec, parse_plant
-    from codegen.ctrlgen.verify_robust import closed_loop
+    from codegen.ctrlgen.verify_robust import closed_loop, sequence_schedule
     (ffi, lib), mac, _ = both_numerics[numeric]
     c, _ = _nominal_counts(design_dir)
     rate = c.opts.rate_hz
-    controls, ticks, at = _sequence(c, rate)
+    controls, ticks, at = sequence_schedule(c)
     ps = parse_plant(plant) if plant != "nominal" else PlantSpec()
     run = closed_loop(c, (ffi, lib), ps, ticks=ticks, controls=controls)
     assert not run["diverged"] and len(run["u"]) == ticks
@@ -418,7 +408,7 @@ def test_move_fault_enable_move_back(design_dir, both_numerics, numeric, plant):
     model, pp = run["model"], run["plant_params"]
     n = model.n
     start = c.spec.path.eval(0.0)[0]
-    settled = run["x"][at["start2"] + c.tables.move_ticks + int(1.0 * rate):, :n]
+    settled = run["x"][at["start_back"] + c.tables.move_ticks + int(1.0 * rate):, :n]
     err = max(float(np.linalg.norm(model.points(q, pp)["rigid_tip"] - start)) for q in settled[::20])
     assert err <= END_ERROR_BOUND_M, err
 

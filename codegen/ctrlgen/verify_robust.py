@@ -86,6 +86,19 @@ CONTROLS = {"start": lambda lib, c: lib.ivc_ctrl_start(c), "enable": lambda lib,
             "fault": lambda lib, c: (lib.ivc_ctrl_fault(c, 3), 0)[1]}
 
 
+def sequence_schedule(c: Controller, settle_s: float = 1.5) -> tuple[dict[int, list[str]], int, dict[str, int]]:
+    """closed_loop controls of a move, a COMMAND fault 0.3 s into the hold, ENABLE 50 ms later and
+    START (the move back) 0.1 s after that; (controls, ticks, tick of each event).  The run ends
+    ``settle_s`` after the move back."""
+    rate = c.opts.rate_hz
+    m = c.tables.move_ticks
+    at = {"fault": m + int(0.3 * rate)}
+    at["enable"] = at["fault"] + int(0.05 * rate)
+    at["start_back"] = at["enable"] + int(0.1 * rate)
+    ticks = at["start_back"] + m + int(settle_s * rate)
+    return {0: ["start"], at["fault"]: ["fault"], at["enable"]: ["enable"], at["start_back"]: ["start"]}, ticks, at
+
+
 def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None,
                 controls: dict[int, list[str]] | None = None) -> dict:
     """The C controller (either structure) on the plant ``ps``, ZOH at the design's rate, the
