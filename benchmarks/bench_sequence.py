@@ -30,7 +30,7 @@ def main() -> None:
     from codegen.ctrlgen.generate import Options, build_controller
     from codegen.ctrlgen.plants import PlantSpec, parse_plant
     from codegen.ctrlgen.verify import build
-    from codegen.ctrlgen.verify_robust import closed_loop, sequence_schedule
+    from codegen.ctrlgen.verify_robust import closed_loop, max_tip_distance, sequence_schedule
 
     d = Path(args.design_dir)
     c = build_controller(d, Options())
@@ -51,7 +51,7 @@ def main() -> None:
     start = c.spec.path.eval(0.0)[0]
     k1 = at["start_back"] + c.tables.move_ticks + int(c.opts.rate_hz)
     tail = run["x"][k1:, :model.n]
-    err = max(float(np.linalg.norm(model.points(q, pp)["rigid_tip"] - start)) for q in tail[::10]) if len(tail) else None
+    err = max_tip_distance(model, pp, tail[::10], start) if len(tail) else None
     print(f"plant {args.plant or 'nominal'}: {ticks} ticks at {c.opts.rate_hz:g} Hz ({wall:.1f} s); returns "
           f"{[r for _, _, r in run['control_returns']]}; diverged {run['diverged']}")
     print(f"states {changes} (0 IDLE, 1 MOVE, 2 HOLD, 3 FAULT)")

@@ -104,19 +104,17 @@ def outcome_error(result: dict, fault: str | None, rate_hz: float, watchdog_tick
     return None
 
 
-#: --sequence: hold after the first move before STOP, FAULT before ENABLE, hold before the move back [s]
-SEQUENCE_HOLD_S, SEQUENCE_FAULT_S, SEQUENCE_ENABLED_S = 0.3, 0.05, 0.1
 #: --sequence: the run goes on this long after the move back (its end is judged over the last 0.5 s)
 SEQUENCE_SETTLE_S = 2.5
 SEQUENCE_STATES = ["IDLE", "MOVE", "HOLD", "FAULT", "HOLD", "MOVE", "HOLD"]
 
 
 def sequence_controls(move_ticks: int, rate_hz: float) -> tuple[dict[int, list[str]], dict[str, int]]:
-    """The --sequence schedule: START, STOP in the hold (a COMMAND fault), ENABLE, START (the move back)."""
-    at = {"start": START_TICK}
-    at["stop"] = at["start"] + move_ticks + int(round(SEQUENCE_HOLD_S * rate_hz))
-    at["enable"] = at["stop"] + int(round(SEQUENCE_FAULT_S * rate_hz))
-    at["start_back"] = at["enable"] + int(round(SEQUENCE_ENABLED_S * rate_hz))
+    """The --sequence schedule (verify_robust.sequence_ticks after START_TICK): START, STOP in the hold
+    (a COMMAND fault), ENABLE, START (the move back)."""
+    from codegen.ctrlgen.verify_robust import sequence_ticks
+    ev = sequence_ticks(move_ticks, rate_hz, START_TICK)
+    at = {"start": ev["start"], "stop": ev["fault"], "enable": ev["enable"], "start_back": ev["start_back"]}
     return {at["start"]: ["start"], at["stop"]: ["stop"], at["enable"]: ["enable"], at["start_back"]: ["start"]}, at
 
 
@@ -134,11 +132,9 @@ def sequence_result(traj, at: dict[str, int], du_limit: list[float], model: ArmM
     limit, and the rigid tip's distance from the path's start over the last 0.5 s."""
     u = np.asarray(traj["u"], float)
     du = np.max(np.abs(np.diff(u, axis=0)), axis=0) if len(u) > 1 else np.zeros(2)
+    from codegen.ctrlgen.verify_robust import max_tip_distance
     x = np.asarray(traj["x"])
-    n = model.n
-    tail = x[-int(0.5 * rate_hz):, :n]
-    start = path.eval(0.0)[0]
-    err = max(float(np.linalg.norm(model.points(q, params)["rigid_tip"] - start)) for q in tail[::10])
+    err = max_tip_distance(model, params, x[-int(0.5 * rate_hz)::10, :model.n], path.eval(0.0)[0])
     states = [s for _, s in state_changes]
     return {"ticks": {k: int(v) for k, v in at.items()}, "states": states,
             "max_torque_step_nm": [float(v) for v in du], "torque_step_limit_nm": du_limit,

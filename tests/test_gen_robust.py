@@ -387,7 +387,7 @@ def test_move_fault_enable_move_back(design_dir, both_numerics, numeric, plant):
     step), START (the move back), and the arm arrives at the path's start; no command steps by more
     than the rate limit anywhere in the sequence."""
     from codegen.ctrlgen.plants import END_ERROR_BOUND_M, PlantSpec, parse_plant
-    from codegen.ctrlgen.verify_robust import closed_loop, sequence_schedule
+    from codegen.ctrlgen.verify_robust import closed_loop, max_tip_distance, sequence_schedule
     (ffi, lib), mac, _ = both_numerics[numeric]
     c, _ = _nominal_counts(design_dir)
     rate = c.opts.rate_hz
@@ -409,7 +409,7 @@ def test_move_fault_enable_move_back(design_dir, both_numerics, numeric, plant):
     n = model.n
     start = c.spec.path.eval(0.0)[0]
     settled = run["x"][at["start_back"] + c.tables.move_ticks + int(1.0 * rate):, :n]
-    err = max(float(np.linalg.norm(model.points(q, pp)["rigid_tip"] - start)) for q in settled[::20])
+    err = max_tip_distance(model, pp, settled[::20], start)
     assert err <= END_ERROR_BOUND_M, err
 
 

@@ -86,17 +86,31 @@ CONTROLS = {"start": lambda lib, c: lib.ivc_ctrl_start(c), "enable": lambda lib,
             "fault": lambda lib, c: (lib.ivc_ctrl_fault(c, 3), 0)[1]}
 
 
+#: the move-fault-ENABLE-move-back sequence: hold after the first move before the fault, FAULT before
+#: ENABLE, hold before the move back [s] (closed_loop's and invctl hil --sequence's schedule)
+SEQUENCE_HOLD_S, SEQUENCE_FAULT_S, SEQUENCE_ENABLED_S = 0.3, 0.05, 0.1
+
+
+def sequence_ticks(move_ticks: int, rate_hz: float, start_tick: int = 0) -> dict[str, int]:
+    """Ticks of the sequence's events: start, fault, enable, start_back."""
+    at = {"start": start_tick}
+    at["fault"] = at["start"] + move_ticks + int(round(SEQUENCE_HOLD_S * rate_hz))
+    at["enable"] = at["fault"] + int(round(SEQUENCE_FAULT_S * rate_hz))
+    at["start_back"] = at["enable"] + int(round(SEQUENCE_ENABLED_S * rate_hz))
+    return at
+
+
 def sequence_schedule(c: Controller, settle_s: float = 1.5) -> tuple[dict[int, list[str]], int, dict[str, int]]:
-    """closed_loop controls of a move, a COMMAND fault 0.3 s into the hold, ENABLE 50 ms later and
-    START (the move back) 0.1 s after that; (controls, ticks, tick of each event).  The run ends
-    ``settle_s`` after the move back."""
-    rate = c.opts.rate_hz
-    m = c.tables.move_ticks
-    at = {"fault": m + int(0.3 * rate)}
-    at["enable"] = at["fault"] + int(0.05 * rate)
-    at["start_back"] = at["enable"] + int(0.1 * rate)
-    ticks = at["start_back"] + m + int(settle_s * rate)
+    """closed_loop controls of the sequence (sequence_ticks; the fault is a COMMAND fault); (controls,
+    ticks, tick of each event).  The run ends ``settle_s`` after the move back."""
+    at = sequence_ticks(c.tables.move_ticks, c.opts.rate_hz)
+    ticks = at["start_back"] + c.tables.move_ticks + int(settle_s * c.opts.rate_hz)
     return {0: ["start"], at["fault"]: ["fault"], at["enable"]: ["enable"], at["start_back"]: ["start"]}, ticks, at
+
+
+def max_tip_distance(model: ArmModel, params: np.ndarray, q_rows: np.ndarray, point: np.ndarray) -> float:
+    """Largest distance of the rigid tip of configurations ``q_rows`` (..., n) from ``point`` [m]."""
+    return max(float(np.linalg.norm(model.points(q, params)["rigid_tip"] - point)) for q in q_rows)
 
 
 def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None,
