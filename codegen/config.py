@@ -152,6 +152,10 @@ class ControlConfig:
     # becomes a payload estimate whose torque follows the pose [s]; 0: plain PID
     payload_transfer_s: float = 0.25
     payload_limit_kg: float = 0.0             # bound of the payload estimate's deviation; 0: the model's payload mass
+    # strain-rate damping when [sensors] strain = true: u_j += gain * d(root strain_j)/dt [N m per strain/s];
+    # negative: chosen by build_servo (the largest of a grid whose sampled loop stays stable on the corner
+    # plants with the delay margin)
+    strain_rate_gain: float = -1.0
 
 
 @dataclass(frozen=True)
@@ -160,6 +164,11 @@ class SensorsConfig:
     # joint-side counts per revolution: a 20-bit motor encoder through the 1:50 gear of the preset's
     # reflected rotor inertia (2e-5 kg m^2 x 50^2); the residual's floor scales with its LSB
     encoder_counts_per_rev: int = 52428800
+    # root strain gauges, one per link (a bridge at the hub end): measured when strain = true
+    strain: bool = False
+    strain_gauge_offset_m: float = 0.005      # gauge distance from the link's neutral axis (half its depth)
+    strain_lsb: float = 1.0e-9                # strain per count of the bridge ADC (int32 on the bus)
+    strain_noise: float = 5.0e-8              # RMS noise of one sample [strain] (0.05 microstrain)
 
 
 @dataclass(frozen=True)
@@ -171,6 +180,8 @@ class PlantConfig:
     damping_scale: float = 1.0
     delay_ticks: int = 0                      # control ticks between the command and the applied torque
     encoder_counts_per_rev: int = 0           # the plant's encoder resolution; 0: [sensors]
+    strain_noise: float = -1.0                # the plant's strain noise RMS; negative: [sensors]
+    seed: int = 0                             # of the plant's encoder grid offset and strain noise
 
 
 @dataclass(frozen=True)
@@ -318,6 +329,16 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be in [0, 10000] N m (0: half the largest design torque)")
     if key == "encoder_counts_per_rev" and not (v == 0 and path.startswith("plant")) and not 16 <= v <= 2**30:
         bad("must be in [16, 2^30] counts per revolution" + (" (or 0: the [sensors] value)" if path.startswith("plant") else ""))
+    if key == "strain_gauge_offset_m" and not 0 < v <= 0.5:
+        bad("must be in (0, 0.5] m (the gauge's distance from the neutral axis)")
+    if key == "strain_lsb" and not 1e-12 <= v <= 1e-4:
+        bad("must be in [1e-12, 1e-4] strain per count")
+    if key == "strain_noise" and not (v < 0 and path.startswith("plant")) and not 0 <= v <= 1e-3:
+        bad("must be in [0, 1e-3] strain RMS" + (" (or negative: the [sensors] value)" if path.startswith("plant") else ""))
+    if key == "strain_rate_gain" and not v < 0 and not v <= 1e6:
+        bad("must be at most 1e6 N m per strain/s (negative: chosen automatically)")
+    if key == "seed" and not 0 <= v < 2**31:
+        bad("must be an integer in [0, 2^31)")
     if key in ("stiffness_scale", "payload_scale", "damping_scale") and not 0.1 <= v <= 10:
         bad("must be in [0.1, 10]")
     if key in ("delay_ticks", "delay_margin_ticks") and not isinstance(v, tuple) and not 0 <= v <= 16:

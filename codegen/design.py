@@ -19,7 +19,7 @@ from .natural_motion import peak_frequency
 from .optimize import OptimizerResult, optimize
 from .params import ArmParams
 from .path import ArcPath, radius_from_elbow, rigid_ik
-from .joint_servo import JointServo, ServoError, build_servo, loop_frequencies
+from .joint_servo import JointServo, ServoError, build_servo, loop_frequencies, strain_rows
 from .sim import MODE_JOINT, Run, SimResult, simulate
 from .statics import static_equilibrium
 from .trajectory import Harmonic, Quintic, Reference, periods_in_move, shaper_ei, shaper_zv, shaper_zvd
@@ -46,6 +46,8 @@ class Plant:
     damping_scale: float = 1.0
     delay_ticks: int = 0             # control ticks between command and applied torque (robust structure)
     encoder_lsb_rad: float = 0.0     # the plant's encoder resolution (robust structure; 0 = exact)
+    strain_noise: float = 0.0        # RMS noise of the root strain gauges ([sensors] strain)
+    seed: int = 0                    # of the strain noise
 
 
 @dataclass
@@ -76,17 +78,22 @@ class Problem:
         return simulate(self.model, runs, self.dt, n_steps, decimate, self.ctrl_substeps)
 
     def plant(self, stiffness: float = 1.0, payload: float = 1.0, damping: float = 1.0, delay_ticks: int = 0,
-              encoder_lsb_rad: float | None = None) -> Plant:
-        """A perturbed plant, at rest with the controlled point on the path at both ends."""
+              encoder_lsb_rad: float | None = None, strain_noise: float | None = None, seed: int = 0) -> Plant:
+        """A perturbed plant, at rest with the controlled point on the path at both ends. Exact
+        encoders (``encoder_lsb_rad = 0``) come with exact, noise-free strain gauges."""
         lsb = self.nominal.encoder_lsb_rad if encoder_lsb_rad is None else encoder_lsb_rad
-        if stiffness == 1.0 and payload == 1.0 and damping == 1.0 and delay_ticks == 0 and lsb == self.nominal.encoder_lsb_rad:
+        noise = self.nominal.strain_noise if strain_noise is None else strain_noise
+        if lsb == 0.0:
+            noise = 0.0
+        if stiffness == 1.0 and payload == 1.0 and damping == 1.0 and delay_ticks == 0 and \
+                lsb == self.nominal.encoder_lsb_rad and noise == self.nominal.strain_noise and seed == self.nominal.seed:
             return self.nominal
         pp = self.arm.scaled(stiffness, payload, damping).vector()
         q0, _ = static_equilibrium(self.model, pp, self.path.eval(0.0)[0], self.nominal.q_start)
         q1, u1 = static_equilibrium(self.model, pp, self.path.eval(self.path.length)[0], self.nominal.q_end)
         label = f"k{stiffness:g}-m{payload:g}" + (f"-c{damping:g}" if damping != 1.0 else "") + \
             (f"-d{delay_ticks}" if delay_ticks else "")
-        return Plant(label, stiffness, payload, pp, q0, q1, u1, damping, delay_ticks, lsb)
+        return Plant(label, stiffness, payload, pp, q0, q1, u1, damping, delay_ticks, lsb, noise, seed)
 
     def run(self, reference: Reference, plant: Plant | None = None) -> Run:
         """The design's reference on ``plant`` under the controller structure that will run.
@@ -102,8 +109,14 @@ class Problem:
         x0 = np.concatenate([plant.q_start, np.zeros(self.model.n)])
         if self.servo is not None:
             return Run(plant.params, self.params, self.path, reference, x0, self.gains, MODE_JOINT,
-                       self.servo.block(plant.encoder_lsb_rad, plant.delay_ticks))
+                       self.servo_block(plant))
         return Run(plant.params, plant.params, self.path, reference, x0, self.gains)
+
+    def servo_block(self, plant: Plant) -> np.ndarray:
+        """The kernel's joint-servo block for ``plant``'s sensing (encoders, strain gauges) and delay."""
+        exact = plant.encoder_lsb_rad == 0.0
+        strain_lsb = 0.0 if exact or self.servo.strain_rows is None else self.config.sensors.strain_lsb
+        return self.servo.block(plant.encoder_lsb_rad, plant.delay_ticks, strain_lsb, plant.strain_noise, plant.seed)
 
     def residuals(self, pairs: list[tuple[Reference, "Plant"]], objective: str = "lsq") -> np.ndarray:
         """``(len(pairs), n_res)`` residual vectors of each reference on its plant, one batched
@@ -333,7 +346,10 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
     x0 = np.concatenate([q_start, np.zeros(model.n)])
     dec = max(1, int(round(1e-3 / dtn)))
     nat_ref = Reference(Quintic(path.length, Tn))
-    nat_run = (Run(p, p, path, nat_ref, x0, gains, MODE_JOINT, servo.block(lsb, 0)) if servo
+    strain_on = servo is not None and servo.strain_rows is not None
+    strain_noise = cfg.sensors.strain_noise if strain_on else 0.0
+    nat_run = (Run(p, p, path, nat_ref, x0, gains, MODE_JOINT,
+                   servo.block(lsb, 0, cfg.sensors.strain_lsb if strain_on else 0.0, strain_noise)) if servo
                else Run(p, p, path, nat_ref, x0, gains))
     nat = simulate(model, [nat_run], dtn, nn, dec, cs)
     after = nat.t >= Tn + 0.5
@@ -364,7 +380,7 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
     else:
         n_move = int(math.ceil(duration / cfg.move.dt_s / lcm)) * lcm
         dt = duration / n_move
-    nominal = Plant("nominal", 1.0, 1.0, p, q_start, q_end, u_end, encoder_lsb_rad=lsb)
+    nominal = Plant("nominal", 1.0, 1.0, p, q_start, q_end, u_end, encoder_lsb_rad=lsb, strain_noise=strain_noise)
     problem = Problem(cfg, arm, model, p, arc, path, gains, f_n, zeta, duration, dt, n_move, nominal, cs, servo)
     diag = {
         "f_psd": f_n, "f_eigen": f_eig, "zeta": zeta, "spectrum": spec, "natural": nat,
@@ -393,10 +409,29 @@ def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_s
                             u_start, q_end, ctl.joint_bandwidth_hz, cfg.move.control_rate_hz,
                             ctl.integrator_limit_nm, float(max(np.max(np.abs(u_start)), np.max(np.abs(u_end)))),
                             ctl.delay_margin_ticks, ctl.payload_transfer_s, ctl.payload_limit_kg,
-                            _stability_plants(cfg, model, path, q_end))
+                            _stability_plants(cfg, model, path, q_end), _strain(cfg))
     except ServoError as e:
         raise DesignError(str(e)) from None
     return servo, 2 * math.pi / cfg.sensors.encoder_counts_per_rev
+
+
+def _strain_record(problem: Problem) -> dict | None:
+    """design.json's control.strain: the gauges the controller reads, or None without them."""
+    sv, s = problem.servo, problem.config.sensors
+    if sv is None or sv.strain_rows is None:
+        return None
+    return {"gauge_offset_m": s.strain_gauge_offset_m, "lsb": s.strain_lsb, "noise_rms": s.strain_noise,
+            "rate_gain": list(sv.strain_gain), "rows": sv.strain_rows.tolist()}
+
+
+def _strain(cfg: DesignConfig) -> tuple[np.ndarray, float] | None:
+    """The root strain gauges' rows and the configured strain-rate gain, or None without strain sensing."""
+    s, m = cfg.sensors, cfg.model
+    if not s.strain:
+        return None
+    n1, n2 = cfg.arm_params().n_modes
+    return (strain_rows(n1, n2, m.link1.length_m, m.link2.length_m, s.strain_gauge_offset_m),
+            cfg.control.strain_rate_gain)
 
 
 #: the plants the servo's sampled loop must be stable on (with the delay margin): the corners of
@@ -421,7 +456,8 @@ def configured_plant(problem: Problem) -> Plant:
         raise DesignError("plant.delay_ticks and plant.encoder_counts_per_rev need control.structure = \"robust\": "
                           "the exact structure's loop measures every state exactly and has no command delay")
     lsb = 2 * math.pi / pc.encoder_counts_per_rev if pc.encoder_counts_per_rev else None
-    return problem.plant(pc.stiffness_scale, pc.payload_scale, pc.damping_scale, pc.delay_ticks, lsb)
+    noise = pc.strain_noise if pc.strain_noise >= 0 else None
+    return problem.plant(pc.stiffness_scale, pc.payload_scale, pc.damping_scale, pc.delay_ticks, lsb, noise, pc.seed)
 
 
 def _period_counts(ks, field: str, cfg: DesignConfig, f_n: float, duration: float) -> list[int]:
@@ -678,6 +714,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
         "control": {"structure": problem.structure,
                     "servo": problem.servo.to_dict() if problem.servo is not None else None,
                     "encoder_counts_per_rev": cfg.sensors.encoder_counts_per_rev if problem.servo is not None else None,
+                    "strain": _strain_record(problem),
                     "tracking_kp": problem.gains[0], "tracking_kd": problem.gains[1],
                     "rate_hz": cfg.move.control_rate_hz, "substeps": problem.ctrl_substeps,
                     "sampling": ("zero-order hold; law at the state predicted to mid-tick (q + T/2 qd, "

@@ -61,6 +61,27 @@ MIN_DECAY_FRACTION = 0.5
 KD_FACTOR = 1.4
 #: position of the payload mass in the model's parameter vector (the kernel's jc[30])
 PAYLOAD_INDEX = SCALAR_PARAMS.index("m_p")
+#: coordinates the kernel's strain rows hold (IVM_STRAIN_MAXN)
+STRAIN_MAXN = 32
+#: strain-rate gains build_servo tries, largest first [N m per strain/s] (control.strain_rate_gain < 0).
+#: The backward-difference rate reaches the lightly damped high modes, which the delay margin's phase
+#: lag turns unstable: at 2 kHz with 2 ticks of margin the preset keeps 10, where 300 would raise the
+#: 31 Hz mode's damping ratio from 0.24 to 0.57 without delay (benchmarks/bench_strain_damping.py)
+STRAIN_GAINS = (2000.0, 1000.0, 500.0, 200.0, 100.0, 50.0, 20.0, 10.0, 5.0, 2.0, 1.0)
+
+
+def strain_rows(n1: int, n2: int, l1: float, l2: float, offset_m: float) -> np.ndarray:
+    """``(2, 2 + n1 + n2)``: surface strain at each link's root per coordinate, for a gauge
+    ``offset_m`` from the neutral axis: ``eps = offset w''(0)``, ``w(s) = L sum X_i(s/L) delta_i``, so
+    ``d eps / d delta_i = offset X_i''(0) / L`` (positive where the link bends towards positive
+    deflection)."""
+    from .beam_modes import shape
+    out = np.zeros((2, 2 + n1 + n2))
+    for i in range(n1):
+        out[0, 2 + i] = offset_m * float(shape(i, 0.0, 2)) / l1
+    for i in range(n2):
+        out[1, 2 + n1 + i] = offset_m * float(shape(i, 0.0, 2)) / l2
+    return out
 
 
 class ServoError(ValueError):
@@ -80,21 +101,31 @@ class JointServo:
     payload_gain: float = 0.0       # g of the payload transfer [kg / (N m)^2 per tick]; 0: none
     payload_limit_kg: float = 0.0   # bound of the payload estimate m (relative to the model's payload)
     phase_budget_rad: float = 0.0   # the derivative cap's phase budget build_servo chose (0: not recorded)
+    # root strain gauges ([sensors] strain): u_j += strain_gain_j * d(strain_j)/dt [N m per strain/s];
+    # strain_rows (2, n): each gauge's strain per coordinate q (strain_rows()); None: no strain sensing
+    strain_gain: tuple[float, float] = (0.0, 0.0)
+    strain_rows: np.ndarray | None = None
 
-    def block(self, encoder_lsb_rad: float = 0.0, delay_ticks: int = 0) -> np.ndarray:
-        """The kernel's IVM_JC parameter block for one run (sensing and delay are the plant's)."""
+    def block(self, encoder_lsb_rad: float = 0.0, delay_ticks: int = 0, strain_lsb: float = 0.0,
+              strain_noise: float = 0.0, seed: int = 0) -> np.ndarray:
+        """The kernel's IVM_JC parameter block for one run (sensing, noise and delay are the plant's)."""
         if not 0 <= delay_ticks <= 16:
             raise ServoError(f"delay_ticks must be in [0, 16], got {delay_ticks}")
         head = [*self.kp, *self.kd, *self.ki, *self.z_max, *self.z0, float(encoder_lsb_rad), float(delay_ticks)]
         tail = [self.payload_gain, self.payload_limit_kg, float(PAYLOAD_INDEX)]
-        return np.concatenate([head, self.ik.ravel(), tail])
+        rows = np.zeros((2, STRAIN_MAXN))
+        if self.strain_rows is not None:
+            rows[:, : self.strain_rows.shape[1]] = self.strain_rows
+        strain = [*self.strain_gain, float(strain_lsb), float(strain_noise), float(seed)]
+        return np.concatenate([head, self.ik.ravel(), tail, strain, rows.ravel()])
 
     def to_dict(self) -> dict:
         return {"kp": list(self.kp), "kd": list(self.kd), "ki": list(self.ki), "integrator_limit_nm": list(self.z_max),
                 "integrator_start_nm": list(self.z0), "bandwidth_hz": self.bandwidth_hz,
                 "inertia_kgm2": list(self.inertia), "ik_polynomial": self.ik.tolist(),
                 "payload_transfer_gain": self.payload_gain, "payload_limit_kg": self.payload_limit_kg,
-                "phase_budget_rad": self.phase_budget_rad}
+                "phase_budget_rad": self.phase_budget_rad, "strain_rate_gain": list(self.strain_gain),
+                "strain_rows": self.strain_rows.tolist() if self.strain_rows is not None else None}
 
 
 def joint_angles(phi: np.ndarray) -> np.ndarray:
@@ -166,7 +197,8 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
                 q_start: np.ndarray, u_start: np.ndarray, q_end: np.ndarray, bandwidth_hz: float, rate_hz: float,
                 integrator_limit_nm: float, u_scale_nm: float, delay_margin_ticks: int = 2,
                 payload_transfer_s: float = 0.0, payload_limit_kg: float = 0.0,
-                stability_plants: list[tuple[np.ndarray, np.ndarray]] = ()) -> JointServo:
+                stability_plants: list[tuple[np.ndarray, np.ndarray]] = (),
+                strain: tuple[np.ndarray, float] | None = None) -> JointServo:
     """Gains, joint reference and integrator start for the design's nominal model.
 
     Low frequencies: each joint's PID on the locked-mode inertia ``J``: ``Kp = J w^2``,
@@ -184,6 +216,11 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
     Payload transfer: ``g = T / (payload_transfer_s max|Y|^2)`` over the path at rest, so the
     integrator's payload component moves into ``m`` with that time constant (at most); 0 turns it off.
     ``payload_limit_kg`` bounds ``m`` (0: the model's payload mass, at least 0.1 kg).
+
+    Root strain gauges (``strain = (rows, gain)``, rows from :func:`strain_rows`): strain-rate
+    damping ``u_j += Ks d(strain_j)/dt`` with ``Ks = gain`` on both joints, or, for ``gain < 0``,
+    the largest of STRAIN_GAINS whose sampled loop meets the same decay limits on every stability
+    plant with 0 and ``delay_margin_ticks`` of delay (an explicit gain that does not: ServoError).
     """
     ik = fit_joint_reference(path, l1, l2, elbow_sign)
     J = locked_inertia(model, params, q_end)
@@ -227,6 +264,24 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
             f"loop stable on every stability plant with {delay_margin_ticks} ticks of delay (spectral radius "
             f"{worst:+.2e} above what the plant's own damping allows); lower the bandwidth or "
             f"control.delay_margin_ticks, or raise move.control_rate_hz")
+    ks, rows = (0.0, 0.0), None
+    if strain is not None:
+        rows, want = np.asarray(strain[0], float), float(strain[1])
+
+        def stable(g: float) -> bool:
+            return all(sampled_spectral_radius(model, pp, qq, kp, kd, ki, rate_hz, d, (g, g), rows) <= lim
+                       for (pp, qq), lim in zip(stability_plants, limits) for d in sorted({0, delay_margin_ticks}))
+
+        if want >= 0:
+            if want > 0 and not stable(want):
+                raise ServoError(
+                    f"control.strain_rate_gain = {want:g} N m per strain/s leaves the sampled loop unstable (or decaying "
+                    f"slower than the plant's own damping allows) on a stability plant with {delay_margin_ticks} ticks of "
+                    f"delay at {rate_hz:g} Hz; lower it, or set it negative to choose it automatically")
+            g = want
+        else:
+            g = next((c for c in STRAIN_GAINS if stable(c)), 0.0)
+        ks = (g, g)
     zmax = integrator_limit_nm if integrator_limit_nm > 0 else 0.5 * u_scale_nm
     inertia = (float(J[0]), float(J[1]))
     servo = JointServo(tuple(kp), tuple(kd), tuple(ki), (zmax, zmax), (0.0, 0.0), ik, bandwidth_hz, inertia)
@@ -242,7 +297,7 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
             gain = T / (payload_transfer_s * y2)
     m_lim = payload_limit_kg if payload_limit_kg > 0 else max(float(params[PAYLOAD_INDEX]), 0.1)
     return JointServo(tuple(kp), tuple(kd), tuple(ki), (zmax, zmax), (float(z0[0]), float(z0[1])), ik,
-                      bandwidth_hz, inertia, gain, m_lim if gain > 0 else 0.0, chosen)
+                      bandwidth_hz, inertia, gain, m_lim if gain > 0 else 0.0, chosen, ks, rows)
 
 
 def loop_frequencies(model: ArmModel, params: np.ndarray, q_end: np.ndarray, servo: JointServo) -> tuple[np.ndarray, np.ndarray]:
@@ -285,11 +340,12 @@ def clamped_modal_decay(model: ArmModel, params: np.ndarray, q_eq: np.ndarray) -
 
 
 def sampled_spectral_radius(model: ArmModel, params: np.ndarray, q_eq: np.ndarray, kp, kd, ki, rate_hz: float,
-                            delay_ticks: int) -> float:  # noqa: PLR0913
+                            delay_ticks: int, strain_gain=(0.0, 0.0), strain: np.ndarray | None = None) -> float:  # noqa: PLR0913
     """Spectral radius of the digital servo loop linearized at rest at ``q_eq`` on the plant ``params``:
     the plant discretized exactly under ZOH over T, the tick law of the kernel (backward-difference
-    velocity, mid-tick prediction, integrator; the payload transfer is bumpless and slow, left out)
-    and ``delay_ticks`` of command FIFO. < 1: the sampled loop is stable there."""
+    velocity, mid-tick prediction, integrator, strain-rate feedback through the gauges' rows
+    ``strain`` (2, n); the payload transfer is bumpless and slow, left out) and ``delay_ticks`` of
+    command FIFO. < 1: the sampled loop is stable there."""
     from scipy.linalg import expm
     from .statics import force_jacobians
     n = model.n
@@ -306,23 +362,29 @@ def sampled_spectral_radius(model: ArmModel, params: np.ndarray, q_eq: np.ndarra
     Phi, Gam = E[: 2 * n, : 2 * n], E[: 2 * n, 2 * n:]
     C = np.zeros((2, 2 * n))
     C[0, 0], C[1, 0], C[1, 1] = 1.0, -1.0, 1.0          # th = (phi1, phi2 - phi1)
-    Kp, Kd, KiT = np.diag(kp), np.diag(kd) / T, np.diag(ki) * T
-    Ux = -(1.5 * Kp + Kd + 1.5 * KiT) @ C               # u = Ux x + Up th_prev + z'
+    S = np.zeros((2, 2 * n))
+    if strain is not None:
+        S[:, :n] = strain
+    Kp, Kd, KiT, Ks = np.diag(kp), np.diag(kd) / T, np.diag(ki) * T, np.diag(strain_gain) / T
+    Ux = -(1.5 * Kp + Kd + 1.5 * KiT) @ C + Ks @ S     # u = Ux x + Up th_prev + Us s_prev + z'
     Up = 0.5 * Kp + Kd + 0.5 * KiT
     d = int(delay_ticks)
-    nx = 2 * n + 4 + 2 * d
-    ix, ip, iz = slice(0, 2 * n), slice(2 * n, 2 * n + 2), slice(2 * n + 2, 2 * n + 4)
+    nx = 2 * n + 6 + 2 * d
+    ix, ip, iz, is_ = (slice(0, 2 * n), slice(2 * n, 2 * n + 2), slice(2 * n + 2, 2 * n + 4),
+                       slice(2 * n + 4, 2 * n + 6))
+    f0 = 2 * n + 6                                      # first FIFO slot
     U = np.zeros((2, nx))                               # the command computed this tick
-    U[:, ix], U[:, ip], U[:, iz] = Ux, Up, np.eye(2)
+    U[:, ix], U[:, ip], U[:, iz], U[:, is_] = Ux, Up, np.eye(2), -Ks
     Acl = np.zeros((nx, nx))
-    applied = U if d == 0 else np.eye(nx)[2 * n + 4: 2 * n + 6]
+    applied = U if d == 0 else np.eye(nx)[f0: f0 + 2]
     Acl[ix] = Phi @ np.eye(nx)[ix] + Gam @ applied
     Acl[ip, ix] = C
+    Acl[is_, ix] = S[:, :]
     Acl[iz] = np.eye(nx)[iz]
     Acl[iz, ix] += -1.5 * KiT @ C
     Acl[iz, ip] += 0.5 * KiT
     for i in range(d - 1):                              # FIFO: slot i takes slot i + 1
-        Acl[2 * n + 4 + 2 * i: 2 * n + 6 + 2 * i] = np.eye(nx)[2 * n + 6 + 2 * i: 2 * n + 8 + 2 * i]
+        Acl[f0 + 2 * i: f0 + 2 + 2 * i] = np.eye(nx)[f0 + 2 + 2 * i: f0 + 4 + 2 * i]
     if d:
         Acl[nx - 2:] = U
     return float(np.max(np.abs(np.linalg.eigvals(Acl))))

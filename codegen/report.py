@@ -259,8 +259,19 @@ down to 0.1 of the rate) and an integrator dead band of 1–3 counts did not low
 throwaway probes, not kept); feedforward from a nominal model state propagated on board would run the 16-state model per tick in
 fixed point for the same torques the reference already gives; the harmonics through the uncut pseudo-inverse of the
 sensitivity (rcond 1e-6) bought 2 dB on the model and 30x computed torque's residual at 1.5x payload, hence the
-optimizer's cut (optimizer.rcond, 1e-2 for this structure).
-"""
+optimizer's cut (optimizer.rcond, 1e-2 for this structure); strain-rate damping from root strain gauges
+([sensors] strain, benchmarks/bench_strain_damping.py): the gain the 2-tick delay margin allows (20 N m per strain/s)
+costs 2.5 dB, larger ones diverge with the delay or lose the attenuation to the gauges' noise.
+{_strain_line(ctl)}"""
+
+
+def _strain_line(ctl: dict) -> str:
+    st = ctl.get("strain")
+    if not st:
+        return ""
+    return (f"\nThis design reads root strain gauges (offset {st['gauge_offset_m']:g} m, LSB {st['lsb']:g}, noise "
+            f"{st['noise_rms']:g} RMS) with strain-rate gains {st['rate_gain'][0]:g} / {st['rate_gain'][1]:g} N m per "
+            "strain/s in the design loop; invctl generate refuses it (the C reads encoders only).\n")
 
 
 def report_markdown(res: DesignResult) -> str:

@@ -449,3 +449,18 @@ def test_enable_is_refused_without_a_pose_or_off_the_path(design_dir, both_numer
         seq.append(u)
     assert np.all(np.abs(np.diff(np.array(seq), axis=0)) <= dlim)
     assert seq[k_f + 30] == seq[k_f + 29]
+
+
+def test_a_design_with_strain_gauges_is_refused_by_generate(design_dir, tmp_path, capsys):
+    """[sensors] strain = true is modelled in the design loop only (control.strain in design.json): the
+    C and its sensor frame carry encoders, so generate names the field and writes nothing."""
+    import shutil
+    d = tmp_path / "strained"
+    shutil.copytree(design_dir, d, ignore=shutil.ignore_patterns("c", "verify*.json", "generate.json"))
+    j = json.loads((d / "design.json").read_text())
+    j["control"]["strain"] = {"gauge_offset_m": 0.005, "lsb": 1e-9, "noise_rms": 5e-8, "rate_gain": [20.0, 20.0],
+                              "rows": [[0.0] * 8, [0.0] * 8]}
+    (d / "design.json").write_text(json.dumps(j))
+    assert main(["generate", str(d), "--quiet"]) != 0
+    assert "control.strain" in capsys.readouterr().err
+    assert not (d / "c").exists()

@@ -7,6 +7,7 @@
  * Trajectories of a batch are independent, so they run in parallel (OpenMP).
  */
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 #include "ivm_model.h"
@@ -14,6 +15,9 @@
 
 #define N IVM_N
 #define NS (2 * IVM_N)
+#if IVM_N > IVM_STRAIN_MAXN
+#error "more coordinates than the joint block's strain rows hold (IVM_STRAIN_MAXN)"
+#endif
 
 /* Cholesky solve of the SPD system A X = R (A n x n, R n x m, in place). Returns 0 if not SPD. */
 static int chol_solve(double *A, double *R, int n, int m)
@@ -161,23 +165,60 @@ int ivm_joint_ff(const double *jc, const double *pc, const double *ref, double *
  * of lagging behind it as a constant integrator would. */
 typedef struct {
     double th_prev[2];
+    double s_prev[2];           /* strain gauges at the previous tick */
     double z[2];
     double m;                   /* payload mass estimate, relative to the model's [kg] */
     int started;
+    uint64_t rng;               /* strain noise (splitmix64), seeded from jc[35] */
 } joint_state_t;
+
+static double uniform01(uint64_t *st)
+{
+    uint64_t z = (*st += 0x9E3779B97F4A7C15ull);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+    z ^= z >> 31;
+    return ((double)(z >> 11) + 0.5) * (1.0 / 9007199254740992.0);   /* (0, 1) */
+}
+
+/* root strain of each gauge: exact, plus Gaussian noise (Box-Muller), rounded to the LSB */
+static void strain_measure(const double *jc, const double *x, uint64_t *rng, double *s)
+{
+    const double lsb = jc[33], sigma = jc[34];
+    for (int j = 0; j < 2; ++j) {
+        const double *row = jc + 36 + j * IVM_STRAIN_MAXN;
+        double v = 0.0;
+        for (int i = 0; i < N; ++i) v += row[i] * x[i];
+        if (sigma > 0.0) {
+            const double u1 = uniform01(rng), u2 = uniform01(rng);
+            v += sigma * sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
+        }
+        s[j] = (lsb > 0.0) ? lsb * floor(v / lsb + 0.5) : v;
+    }
+}
 
 static int joint_law(const double *jc, const double *pc, const double *x, const double *rm, double rate,
                      joint_state_t *js, double *u)
 {
-    double thm[2], v[2], uff[2], thr[2], thdr[2];
+    double thm[2], v[2], uff[2], thr[2], thdr[2], sd[2] = {0.0, 0.0};
     const double lsb = jc[10];
     const double th[2] = {x[0], x[1] - x[0]};
+    const int strain = (jc[31] != 0.0 || jc[32] != 0.0);
     for (int j = 0; j < 2; ++j) {
         const double meas = (lsb > 0.0) ? lsb * floor(th[j] / lsb + 0.5) : th[j];
         if (!js->started) js->th_prev[j] = meas;
         v[j] = (meas - js->th_prev[j]) * rate;
         thm[j] = meas + 0.5 * v[j] / rate;
         js->th_prev[j] = meas;
+    }
+    if (strain) {
+        double s[2];
+        strain_measure(jc, x, &js->rng, s);
+        for (int j = 0; j < 2; ++j) {
+            if (!js->started) js->s_prev[j] = s[j];
+            sd[j] = (s[j] - js->s_prev[j]) * rate;      /* backward-difference strain rate */
+            js->s_prev[j] = s[j];
+        }
     }
     js->started = 1;
     if (!ivm_joint_ff(jc, pc, rm, uff, thr, thdr)) return 0;
@@ -188,7 +229,7 @@ static int joint_law(const double *jc, const double *pc, const double *x, const 
         if (z > zmax) z = zmax;
         if (z < -zmax) z = -zmax;
         js->z[j] = z;
-        u[j] = uff[j] + jc[j] * e + jc[2 + j] * ev + z;
+        u[j] = uff[j] + jc[j] * e + jc[2 + j] * ev + z + jc[31 + j] * sd[j];
     }
     if (jc[28] > 0.0) {
         double pc1[IVM_NP], u1[2], th1[2], thd1[2], Y[2];
@@ -261,7 +302,7 @@ static int simulate_one(const ivm_sim_t *s, int b)
     const double *uf = s->u_fixed ? s->u_fixed + (size_t)b * 2 : 0;
     const double *jc = s->joint ? s->joint + (size_t)b * IVM_JC : 0;
     const int joint = (s->mode == IVM_MODE_JOINT);
-    joint_state_t js = {{0.0, 0.0}, {0.0, 0.0}, 0.0, 0};
+    joint_state_t js = {{0.0, 0.0}, {0.0, 0.0}, {0.0, 0.0}, 0.0, 0, 0};
     double fifo[IVM_MAX_DELAY + 1][2];
     int delay = 0;
     double *out = s->out + (size_t)b * (size_t)s->n_rec * (NS + 2);
@@ -273,6 +314,7 @@ static int simulate_one(const ivm_sim_t *s, int b)
     if (joint) {
         js.z[0] = jc[8]; js.z[1] = jc[9];
         js.started = 0;
+        js.rng = (uint64_t)jc[35];
         delay = (int)jc[11];
         if (delay < 0 || delay > IVM_MAX_DELAY) return -1;
     }

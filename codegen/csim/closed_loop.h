@@ -9,9 +9,13 @@
  *   [8..9] integrator start value [N m], [10] encoder LSB [rad] (0: exact), [11] delay [ticks],
  *   [12 .. 12 + 2 * (IVM_JC_DEG + 1)) joint reference polynomials phi_i(p) = sum c_ij p^j (c_i0 first),
  *   [28] payload transfer gain [kg/(N m)^2 per tick] (0: none), [29] payload estimate bound [kg],
- *   [30] index of the payload mass in the parameter vector. */
+ *   [30] index of the payload mass in the parameter vector,
+ *   root strain gauges ([sensors] strain): [31..32] strain-rate gains Ks [N m per strain/s] (0: no strain
+ *   feedback; u_j += Ks_j ds_j/dt), [33] strain LSB [strain] (0: exact), [34] strain noise RMS [strain],
+ *   [35] noise seed, [36 .. 36 + 2 * IVM_STRAIN_MAXN) strain of each gauge per coordinate q (two rows). */
 #define IVM_JC_DEG 7
-#define IVM_JC 31               /* 12 + 2 * (IVM_JC_DEG + 1) + 3 */
+#define IVM_STRAIN_MAXN 32
+#define IVM_JC 100              /* 12 + 2 * (IVM_JC_DEG + 1) + 3 + 5 + 2 * IVM_STRAIN_MAXN */
 #define IVM_MAX_DELAY 16
 
 typedef struct {

@@ -191,6 +191,12 @@ def _servo(ctl: dict) -> tuple[JointServo, int]:
     sv = _get(ctl, "servo")
     if not isinstance(sv, dict):
         raise GenerateError("design.json: control.servo must be an object for control.structure = \"robust\"")
+    if ctl.get("strain") is not None:
+        # the design loop models the gauges (codegen.joint_servo); the C and the bus carry encoders only
+        raise GenerateError("design.json: control.strain is set ([sensors] strain = true): root strain gauges are "
+                            "modelled in the design loop only; the generated controller and its sensor frame carry "
+                            "joint encoders, so design with [sensors] strain = false to generate C "
+                            "(benchmarks/bench_strain_damping.py measures what the gauges would bring)")
     two = {k: _floats(_get(sv, k), f"control.servo.{k}", 2)
            for k in ("kp", "kd", "ki", "integrator_limit_nm", "integrator_start_nm", "inertia_kgm2")}
     for k in ("kp", "kd", "ki", "integrator_limit_nm"):
