@@ -395,6 +395,9 @@ def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_s
     """The robust structure's joint servo and the encoder LSB [rad]; (None, 0) for the exact law."""
     ctl = cfg.control
     if ctl.structure == "exact":
+        if cfg.sensors.strain:
+            raise DesignError("sensors.strain = true needs control.structure = \"robust\": the exact structure "
+                              "measures every modal coordinate already and has no strain-rate term")
         return None, 0.0
     if cfg.move.control_rate_hz <= 0:
         raise DesignError("control.structure = \"robust\" is a digital controller: move.control_rate_hz must be > 0 "

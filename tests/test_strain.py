@@ -131,3 +131,11 @@ def test_an_explicit_gain_that_destabilizes_the_loop_is_refused():
                               control=dataclasses.replace(cfg.control, strain_rate_gain=600.0))
     with pytest.raises(DesignError, match="control.strain_rate_gain = 600"):
         prepare(cfg)
+
+
+def test_strain_gauges_with_the_exact_structure_are_refused():
+    cfg = load_preset("neusser2022")
+    cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(cfg.sensors, strain=True),
+                              control=dataclasses.replace(cfg.control, structure="exact"))
+    with pytest.raises(DesignError, match="sensors.strain"):
+        prepare(cfg)
