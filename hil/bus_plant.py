@@ -358,7 +358,8 @@ class _StampedBus:
 
 def _stats_us(xs: Sequence[float]) -> dict:
     us = [x * 1e6 for x in xs]
-    return {"p50": _percentile(us, 50), "p99": _percentile(us, 99), "max": max(us) if us else math.nan}
+    return {"min": min(us) if us else math.nan, "p50": _percentile(us, 50), "p99": _percentile(us, 99),
+            "max": max(us) if us else math.nan}
 
 
 def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopConfig,

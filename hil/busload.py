@@ -1,6 +1,8 @@
 """Worst-case bus load of a protocol at a control rate, classic CAN and CAN FD (11-bit ids).
 
-Classic CAN, worst-case stuffing (Davis et al.): 8n + 44 + floor((34 + 8n - 1) / 4) bits.
+Classic CAN, worst-case stuffing (Davis, Burns, Bril, Lukkien 2007): 8n + 47 + floor((34 + 8n - 1) / 4)
+bits = 55 + 10n: 44 + 8n frame bits (SOF .. EOF), the 3-bit interframe space, and a stuff bit for
+every 4 of the 34 + 8n bits from SOF to the CRC.
 
 CAN FD (ISO 11898-1:2015), split into the two bit rates:
 * nominal (arbitration) phase: SOF, 11-bit id, RRS, IDE, FDF, res, BRS = 17 bits with up to
@@ -28,7 +30,7 @@ def classic_frame_bits(n: int) -> int:
     """Worst-case bits of a classic 11-bit-id data frame with n data bytes (incl. 3-bit IFS)."""
     if not 0 <= n <= 8:
         raise ValueError(f"classic CAN frame length {n} not in 0..8")
-    return 8 * n + 44 + (34 + 8 * n - 1) // 4
+    return 8 * n + 44 + 3 + (34 + 8 * n - 1) // 4
 
 
 def fd_frame_bits(n: int) -> tuple[int, int]:

@@ -23,10 +23,11 @@ def test_design_meets_targets(design_result):
     assert abs(s["residual"]["zvd"]["duration_s"] - s["move"]["duration_s"] - 1 / f) < 1e-3
     scales = {(r["stiffness_scale"], r["method"]) for r in s["robustness"]}
     assert {(k, "invariant") for k in (0.8, 0.9, 1.1, 1.2)} <= scales
-    assert s["optimizer"]["simulations"] > 0 and s["optimizer"]["wall_s"] > 0
+    # finite differences: at least one simulation per amplitude plus the base point
+    assert s["optimizer"]["simulations"] >= sum(counts) + 1
 
 
-def test_smooth_basis_has_smaller_torque_steps(preset):
+def test_smooth_basis_has_smaller_torque_steps(preset, design_result):
     from dataclasses import replace
     from codegen.design import design
     cfg = replace(preset, harmonics=replace(preset.harmonics, basis="smooth"),
@@ -34,9 +35,15 @@ def test_smooth_basis_has_smaller_torque_steps(preset):
     r = design(cfg)
     assert r.summary["attenuation_db"] >= 40
     assert r.summary["invariance_error"]["p_end"] < 1e-9
-    # the smooth basis is zero at period ends: no torque jump at t = 0+
-    inv = r.run("invariant")
-    assert abs(inv.u[1, 0] - inv.u[0, 0]) < 0.05
+    # the paper's basis jumps in acceleration at every period boundary, the smooth one is zero there: the
+    # harmonics' own torque (invariant minus computed torque) steps less between records (preset: 0.0050
+    # against 0.0063 N m) and not at all at t = 0+ (1.6e-6 against 1.3e-4 N m)
+    def harmonic_steps(res):
+        du = np.abs(np.diff(res.run("invariant").u - res.run("computed_torque").u, axis=0))
+        return float(np.max(du)), float(np.max(du[0]))
+    smooth, smooth0 = harmonic_steps(r)
+    paper, paper0 = harmonic_steps(design_result)
+    assert smooth < paper and smooth0 < 0.1 * paper0, (smooth, paper, smooth0, paper0)
 
 
 def test_cli_design_writes_all_outputs(tmp_path):

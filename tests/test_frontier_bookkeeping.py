@@ -1,5 +1,6 @@
 """Frontier bookkeeping: harmonics that fit, shortest-time-below-bound logic, JSON keys, CLI errors."""
 import json
+import math
 import subprocess
 import sys
 from dataclasses import replace
@@ -83,11 +84,15 @@ def test_small_frontier_end_to_end(tmp_path):
     for p in data["points"]:
         T = p["move_time_s"]
         assert abs(T - p["periods"] / f) < 1e-12
+        # arrival = move time + the shaper's own length from f_N (ZV half a period, ZVD and EI one)
+        shaper = {"computed_torque": 0.0, "invariant": 0.0, "robust": 0.0, "zv": 0.5 / f, "zvd": 1 / f, "ei": 1 / f}
         for m in METHODS:
             v = p["methods"][m]
-            assert abs(v["arrival_s"] - (T + v["shaper_s"])) < 1e-12
+            assert abs(v["arrival_s"] - (T + shaper[m])) < 1e-9, m
             assert set(v["plants"]) == {"0.9", "1", "1.1"}
-            assert v["ratio_worst_band"] >= v["ratio_nominal"] > 0
+            # the summary ratios are the nominal plant's and the worst of the band's rows
+            assert v["ratio_nominal"] == v["plants"]["1"] and v["ratio_worst_band"] == max(v["plants"].values())
+            assert all(0 < r < math.inf for r in v["plants"].values())
         assert abs(p["methods"]["zvd"]["shaper_s"] - 1 / f) < 1e-9
         assert abs(p["methods"]["zv"]["shaper_s"] - 0.5 / f) < 1e-9
     assert data["points"][1]["harmonics_k"] == [1.0, 2.0]      # only the k with 3 k integral

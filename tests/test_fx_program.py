@@ -85,11 +85,11 @@ def test_out_of_envelope_sets_saturation_flag():
     assert flags.any()
 
 
-def test_generated_program_ubsan_clean():
+def test_generated_program_ubsan_clean(tmp_path):
     prog, fmt, s, _ = _pipeline(fx_models.spd8, fx_models.spd_samples)
     build_program(prog, fmt, name="ivc_spd8_san", sanitize=True)
-    np.savez(os.path.join(ROOT, ".invctl_cache", "spd8_san_inputs.npz"),
-             **evaluate.quantize_inputs(prog, fmt, fx_models.spd_samples(500, 5)))
+    inputs = tmp_path / "spd8_san_inputs.npz"
+    np.savez(inputs, **evaluate.quantize_inputs(prog, fmt, fx_models.spd_samples(500, 5)))
     # the child re-runs the (deterministic) analysis and loads the sanitized build from the cache
     script = """
 import numpy as np
@@ -101,7 +101,7 @@ b, _ = fx_models.spd8()
 prog = b.program
 fmt = ranges.analyze(prog, fx_models.spd_samples(20_000, 1))
 ffi, lib = load_module(build_program(prog, fmt, name="ivc_spd8_san", sanitize=True))
-d = np.load(".invctl_cache/spd8_san_inputs.npz")
+d = np.load(INPUTS)
 x = np.ascontiguousarray(np.stack([d[k] for k in prog.inputs], axis=1).astype(np.int32))
 x = np.concatenate([x, np.full_like(x, 2**31 - 1), np.full_like(x, -2**31)])  # saturating extremes too
 out = np.zeros((len(x), len(prog.outputs)), dtype=np.int32)
@@ -110,7 +110,7 @@ lib.ivc_spd8_san_fx_batch(ffi.cast("int32_t *", ffi.from_buffer(x)), ffi.cast("i
                           ffi.cast("uint32_t *", ffi.from_buffer(fl)), len(x))
 print("ran", len(x), "saturated", int((fl != 0).sum()))
 """
-    res = cbuild.run_sanitized(script, cwd=ROOT)
+    res = cbuild.run_sanitized(script.replace("INPUTS", repr(str(inputs))), cwd=ROOT)
     assert "ran 1500" in res.stdout
 
 

@@ -107,6 +107,7 @@ def test_realtime_mode_measures_latency(design_dir):
     print(f"\nreal-time at {r['rate_hz']:g} Hz via {r['vcan']}: latency us {lat}, "
           f"missed {r['missed_deadlines']}/{r['n_ticks']}, achieved {r['achieved_rate_hz']} Hz")
     assert r["replies"] > 0.5 * r["n_ticks"]
-    assert 0 < lat["p50"] <= lat["p99"] <= lat["max"]
+    # causal (no reply before its sensor group: one clock for both stamps) and within the run's own span
+    assert 0 < lat["min"] and lat["max"] < 1e6 * (r["n_ticks"] / r["rate_hz"] + 5.0)
     assert 0 <= r["missed_deadlines"] <= r["n_ticks"]
     assert r["node_exit"]["rc"] == 0

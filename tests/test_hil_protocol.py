@@ -65,7 +65,10 @@ def test_busload_figures_and_refusal():
     fd = protocol.build_protocol(fd=True)
     bl = busload.check_bus_load(fd, 1000, 1e6, 5e6)
     assert 0.2 < bl.load < 0.3
-    assert busload.classic_frame_bits(8) == 8 * 8 + 44 + (34 + 64 - 1) // 4
+    # the published worst case of an 11-bit-id frame with its interframe space (Davis et al. 2007): 55 + 10 n,
+    # 135 bits for 8 bytes
+    assert [busload.classic_frame_bits(n) for n in range(9)] == [55 + 10 * n for n in range(9)]
+    assert busload.classic_frame_bits(8) == 135
     classic = protocol.build_protocol(fd=False)
     with pytest.raises(busload.BusLoadError, match=r"load 1\d\d\.\d% exceeds the 80% limit"):
         busload.check_bus_load(classic, 1000, 1e6, None)

@@ -147,5 +147,6 @@ def test_realtime_measured(hil, name):
     print(f"\n{name} via {hil['_run']['path']} at {r['rate_hz']:g} Hz: latency us {r['latency_us']}, "
           f"missed {r['missed_deadlines']}/{r['n_ticks']}, send lateness us {r['send_jitter_us']}")
     assert r["replies"] > 0
-    assert 0 < r["latency_us"]["p50"] <= r["latency_us"]["p99"] <= r["latency_us"]["max"]
+    lat = r["latency_us"]
+    assert 0 < lat["min"] and lat["max"] < 1e6 * (r["n_ticks"] / r["rate_hz"] + 5.0)   # causal, within the run
     assert r["node"]["rc"] == 0

@@ -291,7 +291,6 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
         say("sanitizer build (-fsanitize=undefined,address) over the same vectors")
         result["sanitizer"] = sanitizer_run(files, X[:2000].astype(np.int64), k)
     checks = {
-        "compiled_strict": True,
         "closed_loop_path_error_below_0.1mm": m_c["max_path_error_m"] < 1e-4,
         "closed_loop_deflection_within_3db_of_design": db <= 3.0,
         "in_envelope_no_saturation": result["saturated_random_states"] == 0,
@@ -300,6 +299,7 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
     if c.opts.numeric == "q31":
         checks["bit_exact"] = result["bit_exact_mismatches"] == 0
         checks["torque_error_below_1e-4_of_range"] = result["max_rel_error"] < 1e-4
+    result["compiled_with"] = list(cbuild.STRICT_CFLAGS)   # the build raises on any warning
     result["checks"] = checks
     result["ok"] = all(checks.values())
     return result

@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from codegen import cbuild
 from codegen.model import ArmModel
 from codegen.sim import MODE_JOINT, Run, SimulationError, simulate
 from codegen.statics import static_equilibrium
@@ -372,7 +373,6 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
         say("sanitizer build (-fsanitize=undefined,address) over the same vectors")
         result["sanitizer"] = sanitizer_run(files, X[:2000].astype(np.int64), k, SANITIZER_SCRIPT)
     checks = {
-        "compiled_strict": True,
         # the servo tracks the joints, not the controlled point: its path error is the design's
         # own float loop's, so the C loop is held to that within 10 %
         "closed_loop_path_error_within_10pct_of_float_loop":
@@ -391,6 +391,7 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
         checks["mismatch_all_stable"] = summary["all_stable"]
         checks["mismatch_none_faulted"] = summary["none_faulted"]
         checks["mismatch_end_error_below_bound"] = summary["end_error_within_bound"]
+    result["compiled_with"] = list(cbuild.STRICT_CFLAGS)   # the build raises on any warning
     result["checks"] = checks
     result["ok"] = all(checks.values())
     result["seconds"] = time.perf_counter() - t_start
