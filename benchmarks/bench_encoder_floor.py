@@ -9,7 +9,6 @@ behind README's "at the encoders' floor" (each count a joint crosses steps the t
 """
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
@@ -17,20 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from robust_config import robust_config  # noqa: E402
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--preset", default="neusser2022")
-    ap.add_argument("--config", help="a config file instead of the preset")
-    args = ap.parse_args()
-    from codegen.config import load_config, load_preset
+    cfg = robust_config("bench_encoder_floor", "the encoder floor")
     from codegen.design import Reference, design, run_methods, tip_deflection_m
 
-    cfg = load_config(args.config) if args.config else load_preset(args.preset)
-    if cfg.control.structure != "robust":
-        sys.exit("bench_encoder_floor: the encoder floor is the robust structure's (control.structure = \"robust\")")
     t = time.perf_counter()
     res = design(cfg)
     pr = res.problem

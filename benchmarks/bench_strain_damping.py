@@ -12,7 +12,6 @@ deflection over the hold and the sampled loop's spectral radius on the nominal p
 """
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
@@ -21,22 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from robust_config import robust_config  # noqa: E402
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--preset", default="neusser2022")
-    ap.add_argument("--config", help="a config file instead of the preset")
-    args = ap.parse_args()
-    from codegen.config import load_config, load_preset
+    cfg = robust_config("bench_strain_damping", "strain-rate damping")
     from codegen.design import Reference, design, prepare, run_methods
     from codegen.joint_servo import sampled_spectral_radius
     from codegen.sim import SimulationError
 
-    cfg = load_config(args.config) if args.config else load_preset(args.preset)
-    if cfg.control.structure != "robust":
-        sys.exit("bench_strain_damping: strain-rate damping is the robust structure's (control.structure = \"robust\")")
     t0 = time.perf_counter()
     res = design(replace(cfg, sensors=replace(cfg.sensors, strain=False)))
     pr = res.problem
