@@ -301,7 +301,9 @@ def test_classic_can_lockstep(design_dir, perturbed):
     assert main(["hil", str(design_dir), "--classic", "--duration", "0.5", "--quiet"]) == 0
     r = json.loads((design_dir / "hil" / "hil.json").read_text())
     assert r["bus"] == "classic CAN" and [p["length"] for p in r["sensor_frame"]] == [6, 6, 6]
-    assert r["bus_load"] == pytest.approx(0.664, abs=5e-4)
+    # 3 sensor parts of 6 bytes (115 bits each), 2 command parts of 8 (135) and the status every 10 ticks, at
+    # 55 + 10 n worst-case bits per frame: 68.05 % at 1 kHz (test_robust_frame_bus_load derives it)
+    assert r["bus_load"] == pytest.approx(0.6805, abs=5e-4)
     assert r["first_fault"] is None and r["frames"]["missing_replies"] == 0
     assert r["node_status"]["rej_crc"] == r["node_status"]["incomplete"] == 0
     assert r["log_check"]["failures"] == []
