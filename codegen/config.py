@@ -181,7 +181,7 @@ class PlantConfig:
     delay_ticks: int = 0                      # control ticks between the command and the applied torque
     encoder_counts_per_rev: int = 0           # the plant's encoder resolution; 0: [sensors]
     strain_noise: float = -1.0                # the plant's strain noise RMS; negative: [sensors]
-    seed: int = 0                             # of the plant's encoder grid offset and strain noise
+    seed: int = 0                             # of the design loop's strain noise (verify/hil --plant take their own)
 
 
 @dataclass(frozen=True)

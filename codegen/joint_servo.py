@@ -65,7 +65,7 @@ PAYLOAD_INDEX = SCALAR_PARAMS.index("m_p")
 STRAIN_MAXN = 32
 #: strain-rate gains build_servo tries, largest first [N m per strain/s] (control.strain_rate_gain < 0).
 #: The backward-difference rate reaches the lightly damped high modes, which the delay margin's phase
-#: lag turns unstable: at 2 kHz with 2 ticks of margin the preset keeps 10, where 300 would raise the
+#: lag turns unstable: at 2 kHz with 2 ticks of margin the preset keeps 20, where 300 would raise the
 #: 31 Hz mode's damping ratio from 0.24 to 0.57 without delay (benchmarks/bench_strain_damping.py)
 STRAIN_GAINS = (2000.0, 1000.0, 500.0, 200.0, 100.0, 50.0, 20.0, 10.0, 5.0, 2.0, 1.0)
 
@@ -234,6 +234,13 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
     kp = [float(J[i] * w * w) for i in range(2)]
     ki = [kp[i] * w / 4 for i in range(2)]
     limits = [math.exp(-MIN_DECAY_FRACTION * clamped_modal_decay(model, pp, qq) * T) for pp, qq in stability_plants]
+
+    def excess(kd_, strain_gain=(0.0, 0.0), rows_=None) -> float:
+        # how far the slowest stability plant's radius is above what it must reach (<= 0: all good)
+        return max((sampled_spectral_radius(model, pp, qq, kp, kd_, ki, rate_hz, d, strain_gain, rows_) - lim
+                    for (pp, qq), lim in zip(stability_plants, limits) for d in sorted({0, delay_margin_ticks})),
+                   default=-1.0)
+
     kd, worst = None, None
     for budget in DELAY_PHASE_BUDGETS_RAD:
         cand = []
@@ -251,10 +258,7 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
                     f"modes free is {j_fast[i]:.3g} kg m^2); lower the bandwidth, raise move.control_rate_hz or lower "
                     f"control.delay_margin_ticks")
             cand.append(float(kdi))
-        # margin: how far the slowest plant's radius is above what it must reach (<= 0: all good)
-        worst = max((sampled_spectral_radius(model, pp, qq, kp, cand, ki, rate_hz, d) - lim
-                     for (pp, qq), lim in zip(stability_plants, limits) for d in sorted({0, delay_margin_ticks})),
-                    default=-1.0)
+        worst = excess(cand)
         if worst <= 0.0:
             kd, chosen = cand, budget
             break
@@ -269,8 +273,7 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
         rows, want = np.asarray(strain[0], float), float(strain[1])
 
         def stable(g: float) -> bool:
-            return all(sampled_spectral_radius(model, pp, qq, kp, kd, ki, rate_hz, d, (g, g), rows) <= lim
-                       for (pp, qq), lim in zip(stability_plants, limits) for d in sorted({0, delay_margin_ticks}))
+            return excess(kd, (g, g), rows) <= 0.0
 
         if want >= 0:
             if want > 0 and not stable(want):
