@@ -65,8 +65,8 @@ PAYLOAD_INDEX = SCALAR_PARAMS.index("m_p")
 STRAIN_MAXN = 32
 #: strain-rate gains build_servo tries, largest first [N m per strain/s] (control.strain_rate_gain < 0).
 #: The backward-difference rate reaches the lightly damped high modes, which the delay margin's phase
-#: lag turns unstable: at 2 kHz with 2 ticks of margin the preset keeps 20, where 300 would raise the
-#: 31 Hz mode's damping ratio from 0.24 to 0.57 without delay (benchmarks/bench_strain_damping.py)
+#: lag turns unstable: at 2 kHz with 2 ticks of margin the preset keeps 20; 200 and 600 diverge with
+#: 2 ticks of delay (benchmarks/bench_strain_damping.py prints the radii and residuals)
 STRAIN_GAINS = (2000.0, 1000.0, 500.0, 200.0, 100.0, 50.0, 20.0, 10.0, 5.0, 2.0, 1.0)
 
 
