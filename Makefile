@@ -19,7 +19,7 @@ test: setup
 bench: setup
 	python3 benchmarks/bench_design.py
 
-# Long libFuzzer run of the node (firmware_c/ivc_node_fuzz.c) linked with the generated q31
+# Long libFuzzer run of the node (firmware_c/node/ivc_node_fuzz.c) linked with the generated q31
 # controller of $(FUZZ_OUT) (designed and generated first when missing); findings in build/fuzz/artifacts.
 # The design is the preset with control.structure = "exact" (the exact law's 16-state frame: the
 # larger input space); hil.fuzz takes robust designs too (tests/test_hil_fuzz.py runs both).

@@ -62,8 +62,8 @@ def main() -> None:
         q0 = [int(round(v * 2.0 ** k)) for v, k in zip(spec.q_start, shifts)]  # IDLE at the start's rest state
         res[variant] = (instructions(out, 2 * n, q0) - instructions(out, n, q0)) / n
     from codegen.ctrlgen.spec import load_spec
-    from codegen.control_law import law_eq28
-    from codegen.model import ArmModel
+    from codegen.control.law import law_eq28
+    from codegen.model.arm import ArmModel
     s = load_spec(design)
     m = ArmModel.get(*s.n_modes)
     t = time.perf_counter()

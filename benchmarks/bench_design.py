@@ -24,10 +24,10 @@ def main() -> None:
     args = ap.parse_args()
     if args.cold:
         os.environ["INVCTL_CACHE_DIR"] = tempfile.mkdtemp(prefix="invctl-bench-")
-    from codegen.config import load_preset
-    from codegen.design import design
-    from codegen.model import ArmModel
-    from codegen.report import write_design
+    from codegen.design.config import load_preset
+    from codegen.design.pipeline import design
+    from codegen.model.arm import ArmModel
+    from codegen.report.design_report import write_design
 
     cfg = load_preset(args.preset)
     t0 = time.perf_counter()
@@ -45,6 +45,7 @@ def main() -> None:
     print(f"  model derivation + C kernel load : {t_model:7.2f} s")
     for k, v in res.timings.items():
         print(f"  {k:33s}: {v:7.2f} s")
+    print(f"  design() as a whole              : {t_design:7.2f} s")
     print(f"  figures and report               : {t_report:7.2f} s")
     print(f"  total                            : {total:7.2f} s")
     print(f"  optimizer: {res.summary['optimizer']['simulations']} simulations; attenuation "

@@ -22,7 +22,8 @@ from robust_config import robust_config  # noqa: E402
 
 def main() -> None:
     cfg = robust_config("bench_encoder_floor", "the encoder floor")
-    from codegen.design import Reference, design, run_methods, tip_deflection_m
+    from codegen.design.problem import Reference, run_methods, tip_deflection_m
+    from codegen.design.pipeline import design
 
     t = time.perf_counter()
     res = design(cfg)

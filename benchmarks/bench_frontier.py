@@ -18,8 +18,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("INVCTL_CACHE_DIR", str(ROOT / ".invctl_cache"))
 
-from codegen.config import load_preset  # noqa: E402
-from codegen.frontier import run_frontier  # noqa: E402
+from codegen.design.config import load_preset  # noqa: E402
+from codegen.design.frontier import run_frontier  # noqa: E402
 
 
 def main() -> None:
@@ -30,7 +30,7 @@ def main() -> None:
     args = ap.parse_args()
     cfg = load_preset(args.preset)
     cfg = replace(cfg, frontier=replace(cfg.frontier, periods=tuple(args.periods)))
-    from codegen.model import ArmModel
+    from codegen.model.arm import ArmModel
     ArmModel.get(*cfg.arm_params().n_modes)          # derivation and compilation are not part of the timing
     for workers in (1, 2):
         t = time.perf_counter()

@@ -4,7 +4,7 @@
 
 Designs the harmonics once (robust structure, encoders only), then runs computed torque and the
 invariant harmonics in the design's sampled loop with strain-rate damping ``u_j += Ks d(strain_j)/dt``
-added (codegen.joint_servo, kernel jc[31..]): Ks = 0, the gain ``control.strain_rate_gain < 0`` picks
+added (codegen.control.joint_servo, kernel jc[31..]): Ks = 0, the gain ``control.strain_rate_gain < 0`` picks
 (the largest of STRAIN_GAINS whose sampled loop stays stable on the corner plants with the delay
 margin) and two larger ones, each with noise-free gauges and with the configured noise, on the
 nominal plant with 0 and ``control.delay_margin_ticks`` ticks of delay. Prints the peak residual tip
@@ -26,9 +26,10 @@ from robust_config import robust_config  # noqa: E402
 
 def main() -> None:
     cfg = robust_config("bench_strain_damping", "strain-rate damping")
-    from codegen.design import Reference, design, prepare, run_methods
-    from codegen.joint_servo import sampled_spectral_radius
-    from codegen.sim import SimulationError
+    from codegen.design.problem import Reference, prepare, run_methods
+    from codegen.design.pipeline import design
+    from codegen.control.joint_servo import sampled_spectral_radius
+    from codegen.control.sim import SimulationError
 
     t0 = time.perf_counter()
     res = design(replace(cfg, sensors=replace(cfg.sensors, strain=False)))
@@ -62,7 +63,7 @@ def main() -> None:
 
 
 def _peak(problem, r) -> float:
-    from codegen.design import tip_deflection_m
+    from codegen.design.problem import tip_deflection_m
     T = r.duration
     after = (r.t >= T) & (r.t <= T + problem.config.move.hold_s)
     d = tip_deflection_m(problem, r.x[:, :problem.model.n]) - tip_deflection_m(problem, r.plant.q_end)

@@ -14,7 +14,7 @@ def robust_config(prog: str, what: str):
     ap.add_argument("--preset", default="neusser2022")
     ap.add_argument("--config", help="a config file instead of the preset")
     args = ap.parse_args()
-    from codegen.config import ConfigError, load_config, load_preset
+    from codegen.design.config import ConfigError, load_config, load_preset
     try:
         cfg = load_config(args.config) if args.config else load_preset(args.preset)
     except ConfigError as e:

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import __version__
+from codegen import __version__
 
 
 def _progress(quiet: bool):
@@ -21,16 +21,16 @@ def _progress(quiet: bool):
 
 
 def _load_cfg(args):
-    from .config import load_config, load_preset
+    from codegen.design.config import load_config, load_preset
     if args.config and args.preset:
         raise SystemExit("invctl: give either --preset or --config, not both")
     return load_config(args.config) if args.config else load_preset(args.preset or "neusser2022")
 
 
 def cmd_design(args) -> int:
-    from .atomic import atomic_directory
-    from .design import design
-    from .report import write_design
+    from codegen.common.atomic import atomic_directory
+    from codegen.design.pipeline import design
+    from codegen.report.design_report import write_design
     cfg = _load_cfg(args)
     if getattr(args, "robust", False):
         from dataclasses import replace
@@ -62,8 +62,8 @@ def _joint_pair(option: str):
 
 
 def cmd_generate(args) -> int:
-    from .ctrlgen.commands import generate, print_ops
-    from .ctrlgen.generate import Options
+    from codegen.ctrlgen.commands import generate, print_ops
+    from codegen.ctrlgen.generate import Options
     opts = Options(args.numeric, args.rate_hz, args.target, args.safe_torque, args.specialize, args.harmonics,
                    args.max_gap_ticks, args.torque_limit, args.torque_rate_limit)
     out, ops, used = generate(args.design_dir, args.out, opts, _progress(args.quiet))
@@ -73,7 +73,7 @@ def cmd_generate(args) -> int:
 
 
 def cmd_verify(args) -> int:
-    from .ctrlgen.commands import verify, verify_plant
+    from codegen.ctrlgen.commands import verify, verify_plant
     if args.plant is not None:
         res = verify_plant(args.design_dir, args.c_dir, args.plant, _progress(args.quiet))
         r = res["plant"]
@@ -101,9 +101,9 @@ def cmd_verify(args) -> int:
 
 
 def cmd_frontier(args) -> int:
-    from .atomic import atomic_directory
-    from .frontier import run_frontier
-    from .frontier_report import write_frontier
+    from codegen.common.atomic import atomic_directory
+    from codegen.design.frontier import run_frontier
+    from codegen.report.frontier_report import write_frontier
     cfg = _load_cfg(args)
     say = _progress(args.quiet)
     data = run_frontier(cfg, args.workers, say)
@@ -246,11 +246,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .config import ConfigError
-    from .design import DesignError
-    from .zero_dynamics import UnstableZeroDynamics
-    from .ctrlgen.spec import GenerateError
-    from .sim import SimulationError
+    from codegen.design.config import ConfigError
+    from codegen.design.problem import DesignError
+    from codegen.model.zero_dynamics import UnstableZeroDynamics
+    from codegen.ctrlgen.spec import GenerateError
+    from codegen.control.sim import SimulationError
     from hil.busload import BusLoadError
     from hil.build_node import BuildError
     from hil.ctrl_header import HeaderError

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from codegen.model import ArmModel
-from codegen.path import ArcPath
-from codegen.trajectory import Reference
+from codegen.model.arm import ArmModel
+from codegen.motion.path import ArcPath
+from codegen.motion.trajectory import Reference
 
 
 def move_start_tick(state_changes: list) -> int | None:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from codegen.resources import firmware_dir
+from codegen.common.resources import firmware_dir
 
 from .codegen_bus import write_bus_sources
 from .protocol import BusProtocol
@@ -39,7 +39,7 @@ def build_node(proto: BusProtocol, ctrl_sources: Sequence[str | Path], ctrl_incl
     out = Path(out_dir)
     bus_dir = out / "bus"
     write_bus_sources(proto, bus_dir)
-    fw = firmware_dir()
+    fw = firmware_dir("node")
     exe = out / name
     cmd = [cc, *CFLAGS, *extra_cflags, f"-I{bus_dir}", f"-I{fw}",
            *[f"-I{Path(d)}" for d in ctrl_include_dirs],

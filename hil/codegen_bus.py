@@ -11,7 +11,7 @@ from pathlib import Path
 
 import jinja2
 
-from codegen.resources import templates_dir
+from codegen.common.resources import templates_dir
 
 from .protocol import CONTROL_COMMANDS, STATUS_COUNTERS, BusProtocol
 

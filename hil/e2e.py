@@ -33,7 +33,7 @@ number, so a receiver can tell the parts of one tick from stale parts of an earl
 Profile 5: the 8-bit counter itself (modulo 256).  Profile 1: counter + 15 * (byte 1 bits
 4..7), modulo 240.  Both periods exceed the node's largest watchdog span in ticks.
 
-Receiver (mirrors ``firmware_c/ivc_e2e.c``; the tests run both on the same sequences), the
+Receiver (mirrors ``firmware_c/node/ivc_e2e.c``; the tests run both on the same sequences), the
 check status of AUTOSAR E2E Profiles 1/5:
 
 * NO_NEW_DATA: no frame (``check(None)``); state unchanged.
@@ -60,7 +60,7 @@ SYNC_INIT = 1            # in-sequence frames needed after WRONG_SEQUENCE before
 
 
 class E2EStatus(IntEnum):
-    # Values shared with firmware_c/ivc_e2e.h
+    # Values shared with firmware_c/node/ivc_e2e.h
     OK = 0
     REPEATED = 1
     WRONG_SEQUENCE = 2

@@ -21,7 +21,7 @@ from codegen.ctrlgen.plant import ZohPlant
 from codegen.ctrlgen.plants import PlantSpec
 from codegen.ctrlgen.robust import encoder_lsb
 from codegen.ctrlgen.verify_robust import measured_joint_angles
-from codegen.model import ArmModel
+from codegen.model.arm import ArmModel
 
 
 @dataclass(frozen=True)

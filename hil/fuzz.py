@@ -1,4 +1,4 @@
-"""Build and run the libFuzzer harness of the node (firmware_c/ivc_node_fuzz.c).
+"""Build and run the libFuzzer harness of the node (firmware_c/node/ivc_node_fuzz.c).
 
 The harness links the node logic, the generated bus code (CAN FD layout with int32 signals, as
 ``invctl hil`` uses) and the generated q31 controller of a design (DESIGN_DIR/c, from
@@ -19,7 +19,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from codegen.resources import firmware_dir
+from codegen.common.resources import firmware_dir
 
 from .codegen_bus import write_bus_sources
 from .ctrl_header import HeaderError, read_interface
@@ -63,7 +63,7 @@ def build_fuzzer(design_dir: str | Path, out_dir: str | Path, cc: str | None = N
     bus = out / "bus"
     write_bus_sources(proto, bus)
     write_seed_header(design_dir, ci, bus / "ivc_fuzz_seed.h")
-    fw = firmware_dir()
+    fw = firmware_dir("node")
     exe = out / "ivc_node_fuzz"
     obj = out / "obj"
     obj.mkdir(parents=True, exist_ok=True)

@@ -28,9 +28,10 @@ from typing import Callable
 
 import numpy as np
 
-from codegen.atomic import atomic_directory
+from codegen.common.atomic import atomic_directory
+from codegen.common.resources import repo_root
 from codegen.ctrlgen.spec import load_spec
-from codegen.model import ArmModel
+from codegen.model.arm import ArmModel
 
 from .analysis import move_start_tick, run_metrics
 from .build_node import build_node
@@ -161,7 +162,7 @@ def _finite_or_none(d: dict) -> dict:
 
 def _design_float_run(spec, design: dict, n_ticks: int, k0: int) -> dict:
     """The offline design's sampled closed loop on the same tick grid (for the plots)."""
-    from codegen.sim import Run, simulate
+    from codegen.control.sim import Run, simulate
     model = ArmModel.get(*spec.n_modes)
     rate = float(design["control"]["rate_hz"])
     cs = int(design["control"]["substeps"])
@@ -247,7 +248,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         (work / "job.json").write_text(json.dumps(job))
         say(f"running {mode} HIL for {n_ticks} ticks at {rate:g} Hz")
         r = run_in_vcan([sys.executable, "-m", "hil.session", "--job", str(work / "job.json")],
-                        cwd=str(Path(__file__).resolve().parent.parent), timeout=900, channel=channel, fd=fd)
+                        cwd=str(repo_root()), timeout=900, channel=channel, fd=fd)
         say(f"vcan: {r.path} (boot {r.boot_s} s, wall {r.wall_s:.1f} s)")
         sess_file = work / "run" / "session.json"
         if not sess_file.is_file():

@@ -57,7 +57,7 @@ def hold_ticks(view: VerifyView, ps: PlantSpec) -> int:
 def plant_metrics(view: VerifyView, setup: PlantSetup, x: np.ndarray, diverged: bool = False) -> dict:
     """verify's plant figures (peak residual deflection, path error, final position error,
     stable) of the plant trajectory ``x`` sampled at ticks from the move start."""
-    from codegen.model import ArmModel
+    from codegen.model.arm import ArmModel
     model = ArmModel.get(*view.spec.n_modes)
     t = np.arange(len(x)) / view.opts.rate_hz
     run = {"t": t, "x": x, "diverged": diverged, "q_end_static": setup.q_end_static, "model": model,

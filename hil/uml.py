@@ -4,7 +4,7 @@ The guest mounts the host's whole filesystem as its root (hostfs), so the worklo
 same files, Python and build products.  A generated init script sets up the environment,
 loads can, can-raw, can-dev, vcan, creates the interface, runs the workload and writes its
 stdout, stderr and exit status to a host directory, then powers off.  See
-/work/shared/notes/vcan-without-kernel-can.md and firmware_c/ivc_uml_helper.c for the two
+/work/shared/notes/vcan-without-kernel-can.md and firmware_c/uml/ivc_uml_helper.c for the two
 workarounds this needs on some hosts (seccomp FP-regset probe, init_module instead of kmod).
 """
 from __future__ import annotations
@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
 
-from codegen.resources import firmware_dir
+from codegen.common.resources import firmware_dir
 
 FIX_CMD = "apt-get install -y user-mode-linux kmod can-utils"
 MODULES = ("net/can/can.ko", "net/can/can-raw.ko", "drivers/net/can/dev/can-dev.ko", "drivers/net/can/vcan.ko")
@@ -80,7 +80,7 @@ def modules_dir(version: str) -> Path:
 
 def _build_cached(src_name: str, out_stem: str, flags: Sequence[str]) -> Path:
     """Compile a firmware_c helper once per source version into a per-user cache dir."""
-    src = firmware_dir() / src_name
+    src = firmware_dir("uml") / src_name
     digest = hashlib.sha256(src.read_bytes()).hexdigest()[:12]
     cache = Path(tempfile.gettempdir()) / f"invctl-hil-{os.getuid()}"
     cache.mkdir(parents=True, exist_ok=True)
@@ -98,12 +98,12 @@ def _build_cached(src_name: str, out_stem: str, flags: Sequence[str]) -> Path:
 
 
 def helper_binary() -> Path:
-    """Guest-side module loader (firmware_c/ivc_uml_helper.c)."""
+    """Guest-side module loader (firmware_c/uml/ivc_uml_helper.c)."""
     return _build_cached("ivc_uml_helper.c", "ivc_uml_helper", [])
 
 
 def fpfix_library() -> Path:
-    """LD_PRELOAD shim for linux.uml on hosts with a large XSAVE area (firmware_c/ivc_uml_fpfix.c)."""
+    """LD_PRELOAD shim for linux.uml on hosts with a large XSAVE area (firmware_c/uml/ivc_uml_fpfix.c)."""
     return _build_cached("ivc_uml_fpfix.c", "ivc_uml_fpfix.so", ["-shared", "-fPIC", "-ldl"])
 
 
@@ -188,12 +188,12 @@ def run_in_uml(argv: Sequence[str], cwd: str | Path | None = None, env: Mapping[
 
 def default_env() -> dict[str, str]:
     """Environment for a guest workload: this Python first on PATH, the repo importable."""
-    from codegen.resources import _ROOT  # repository root in a checkout
+    from codegen.common.resources import repo_root
 
     keep = ("HOME", "LANG", "LC_ALL", "VIRTUAL_ENV", "PYENV_ROOT", "PYENV_VERSION", "TMPDIR")
     env = {k: os.environ[k] for k in keep if k in os.environ}
     env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), GUEST_PATH, os.environ.get("PATH", "")])
-    pp = [str(_ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])
+    pp = [str(repo_root())] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])
     env["PYTHONPATH"] = os.pathsep.join(pp)
     env["PYTHONUNBUFFERED"] = "1"
     return env

@@ -9,7 +9,7 @@ os.environ.setdefault("INVCTL_CACHE_DIR", str(ROOT / ".invctl_cache"))
 
 import pytest  # noqa: E402
 
-from codegen.config import load_preset  # noqa: E402
+from codegen.design.config import load_preset  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -24,7 +24,7 @@ def preset():
 
 @pytest.fixture(scope="session")
 def model():
-    from codegen.model import ArmModel
+    from codegen.model.arm import ArmModel
     return ArmModel.get(3, 3)
 
 
@@ -35,11 +35,11 @@ def arm(preset):
 
 @pytest.fixture(scope="session")
 def design_result(preset):
-    from codegen.design import design
+    from codegen.design.pipeline import design
     return design(preset)
 
 
 @pytest.fixture(scope="session")
 def problem(preset):
-    from codegen.design import prepare
+    from codegen.design.problem import prepare
     return prepare(preset)

@@ -1,8 +1,8 @@
 """Batched C entry points over the runtime primitives, shared by the tests."""
 from __future__ import annotations
 
-from codegen.cbuild import compile_module, load_module
-from codegen.resources import firmware_dir
+from codegen.common.cbuild import compile_module, load_module
+from codegen.common.resources import firmware_dir
 
 OPS2 = ("add_q", "sub_q", "mul_q", "div_q")
 OPS1 = ("rescale_q", "neg_q")
@@ -45,7 +45,7 @@ _H += [c for c in _CDEF]
 
 
 def sources() -> dict[str, str]:
-    fw = firmware_dir()
+    fw = firmware_dir("runtime")
     return {
         "ivc_fixmath.h": (fw / "ivc_fixmath.h").read_text(),
         "ivc_trig.h": (fw / "ivc_trig.h").read_text(),

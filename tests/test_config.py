@@ -4,7 +4,7 @@ import textwrap
 import pytest
 
 from codegen.cli import main
-from codegen.config import ConfigError, config_from_dict
+from codegen.design.config import ConfigError, config_from_dict
 
 
 @pytest.mark.parametrize("data, match", [

@@ -1,8 +1,8 @@
 """Eq. (28) and the reduced eq. (12) give the same torques; closed loop stays on the path."""
 import numpy as np
 
-from codegen.control_law import kernel_law, law_eq12, law_eq28
-from codegen.sim import simulate
+from codegen.control.law import kernel_law, law_eq12, law_eq28
+from codegen.control.sim import simulate
 
 
 def _states(problem, n=40, seed=3):
@@ -42,7 +42,7 @@ def test_closed_loop_stays_on_path(design_result, preset):
     # the continuous-time law (eq. 28), without the PD, keeps the controlled point on the path
     # exactly, harmonics included (grid aligned with their period boundaries)
     from dataclasses import replace
-    from codegen.design import invariant_reference, prepare
+    from codegen.design.problem import invariant_reference, prepare
     pr, _ = prepare(replace(preset, move=replace(preset.move, control_rate_hz=0.0)))
     assert pr.ctrl_substeps == 0
     base = invariant_reference(pr)

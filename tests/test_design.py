@@ -29,7 +29,7 @@ def test_design_meets_targets(design_result):
 
 def test_smooth_basis_has_smaller_torque_steps(preset, design_result):
     from dataclasses import replace
-    from codegen.design import design
+    from codegen.design.pipeline import design
     cfg = replace(preset, harmonics=replace(preset.harmonics, basis="smooth"),
                   evaluation=replace(preset.evaluation, stiffness_scales=(), shapers=()))
     r = design(cfg)
@@ -77,7 +77,7 @@ def _quick(cfg, **sections):
 
 
 def test_static_sag_precompensation_puts_true_endpoint_on_arc(preset):
-    from codegen.design import prepare
+    from codegen.design.problem import prepare
     pr, _ = prepare(_quick(preset, path={"compensate_static_sag": True}))
     for q, s in ((pr.nominal.q_start, 0.0), (pr.nominal.q_end, pr.arc.length)):
         tip = pr.model.points(q, pr.params)["tip"]
@@ -88,7 +88,7 @@ def test_static_sag_precompensation_puts_true_endpoint_on_arc(preset):
 
 
 def test_paper_l1_objective(preset):
-    from codegen.design import design
+    from codegen.design.pipeline import design
     r = design(_quick(preset, optimizer={"objective": "l1"}))
     s = r.summary
     assert s["optimizer"]["objective"] == "l1"

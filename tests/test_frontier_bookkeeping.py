@@ -7,8 +7,8 @@ from dataclasses import replace
 
 import pytest
 
-from codegen.config import ConfigError, config_from_dict
-from codegen.frontier import METHODS, fitting_ks, point_config, shortest_below, summarize
+from codegen.design.config import ConfigError, config_from_dict
+from codegen.design.frontier import METHODS, fitting_ks, point_config, shortest_below, summarize
 
 
 def test_fitting_ks_keeps_integral_period_counts():

@@ -1,12 +1,12 @@
-"""codegen.cbuild: cached cffi builds, sanitizer child runs, Cortex-M4 cross builds."""
+"""codegen.common.cbuild: cached cffi builds, sanitizer child runs, Cortex-M4 cross builds."""
 from __future__ import annotations
 
 import os
 
 import pytest
 
-from codegen import cbuild
-from codegen.resources import firmware_dir
+from codegen.common import cbuild
+from codegen.common.resources import firmware_dir
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -19,7 +19,7 @@ OVERFLOW_SRC = {
 OVERFLOW_CDEF = "int32_t ovf_add(int32_t a, int32_t b);\nint32_t ok_add(int32_t a, int32_t b);"
 
 _CHILD = """
-from codegen.cbuild import build_module
+from codegen.common.cbuild import build_module
 import tests.test_fx_cbuild as t
 ffi, lib = build_module(t.OVERFLOW_SRC, t.OVERFLOW_CDEF, sanitize=True)
 print(lib.{fn}(2147483647, 1))
@@ -72,7 +72,7 @@ def test_sanitizer_catches_out_of_bounds():
     src = {"oob.h": "int oob(int i);\n",
            "oob.c": '#include <stdlib.h>\n#include "oob.h"\n'
                     "int oob(int i) { int *p = malloc(4 * sizeof *p); int v; p[0] = 1; v = p[i]; free(p); return v; }\n"}
-    script = ("from codegen.cbuild import build_module\n"
+    script = ("from codegen.common.cbuild import build_module\n"
               f"ffi, lib = build_module({src!r}, 'int oob(int i);', sanitize=True)\n"
               "print(lib.oob(0)); print(lib.oob(6))\n")
     with pytest.raises(cbuild.SanitizerError, match="AddressSanitizer|runtime error"):
@@ -80,7 +80,7 @@ def test_sanitizer_catches_out_of_bounds():
 
 
 def test_cortex_m4_runtime_has_no_float():
-    fw = firmware_dir()
+    fw = firmware_dir("runtime")
     build = cbuild.cross_compile_cortex_m4([fw / n for n in ("ivc_fixmath.h", "ivc_trig.h", "ivc_trig.c",
                                                             "ivc_trig_table.c")])
     cbuild.check_no_float(build)

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests import fx_harness
-from codegen.cbuild import run_sanitized
+from codegen.common.cbuild import run_sanitized
 from codegen.fixedpoint import fxmodel as fm
 
 I32 = st.integers(fm.INT32_MIN, fm.INT32_MAX)
@@ -160,7 +160,7 @@ import itertools, sys
 
 import numpy as np
 from tests import fx_harness
-from codegen.cbuild import load_module
+from codegen.common.cbuild import load_module
 ffi, lib = load_module(fx_harness.compile_harness(sanitize=True))
 from tests.test_fx_primitives import EDGE, FORMATS, RESULT_FORMATS
 a, b = zip(*itertools.product(EDGE, EDGE))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from codegen import cbuild
+from codegen.common import cbuild
 from codegen.fixedpoint import cprint, evaluate, ranges
 from codegen.fixedpoint.builder import ProgramBuilder
 from codegen.fixedpoint.cverify import CProgram, build_program, program_sources
@@ -96,7 +96,7 @@ import numpy as np
 from tests import fx_models
 from codegen.fixedpoint import ranges, evaluate
 from codegen.fixedpoint.cverify import build_program
-from codegen.cbuild import load_module
+from codegen.common.cbuild import load_module
 b, _ = fx_models.spd8()
 prog = b.program
 fmt = ranges.analyze(prog, fx_models.spd_samples(20_000, 1))

@@ -6,7 +6,7 @@ import pytest
 
 from codegen.fixedpoint import fxmodel as fm
 from codegen.fixedpoint import trig_table
-from codegen.resources import firmware_dir
+from codegen.common.resources import firmware_dir
 from tests import fx_harness
 
 # Measured (see test_error_bound_full_circle): 2.06e-9 for K = 14.  The
@@ -20,11 +20,11 @@ def c_lib():
 
 
 def test_table_file_is_regenerated_exactly():
-    assert (firmware_dir() / "ivc_trig_table.c").read_text() == trig_table.table_c_source()
+    assert (firmware_dir("runtime") / "ivc_trig_table.c").read_text() == trig_table.table_c_source()
 
 
 def test_table_header_matches_generator():
-    text = (firmware_dir() / "ivc_trig.h").read_text()
+    text = (firmware_dir("runtime") / "ivc_trig.h").read_text()
     assert f"#define IVC_TRIG_K {trig_table.TRIG_K}\n" in text
     assert f"#define IVC_RAD_FX_MIN ({trig_table.RAD_FX_MIN})\n" in text
     assert f"#define IVC_RAD_FX_MAX {trig_table.RAD_FX_MAX}\n" in text

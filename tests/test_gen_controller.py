@@ -10,7 +10,7 @@ import os
 import numpy as np
 import pytest
 
-from codegen import cbuild
+from codegen.common import cbuild
 from codegen.cli import main
 
 from .c_macros import c_macros
@@ -20,7 +20,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.fixture(scope="session")
 def design_dir(tmp_path_factory, design_result):
-    from codegen.report import write_design
+    from codegen.report.design_report import write_design
     d = tmp_path_factory.mktemp("gen") / "design"
     d.mkdir()
     write_design(design_result, d)
@@ -265,6 +265,8 @@ def test_cortex_m4_no_float(design_dir, tmp_path):
     out = tmp_path / "m4"
     assert main(["generate", str(design_dir), "--target", "cortex-m4", "--out", str(out), "--quiet"]) == 0
     assert (out / "Makefile").is_file()
+    cflags = [ln for ln in (out / "Makefile").read_text().splitlines() if ln.startswith("CFLAGS = ")]
+    assert cflags == ["CFLAGS = " + " ".join(cbuild.CORTEX_M4_FLAGS)]
     srcs = [out / n for n in os.listdir(out) if n.endswith(".h") or n in FIRMWARE_SOURCES]
     build = cbuild.cross_compile_cortex_m4(srcs)
     cbuild.check_no_float(build)

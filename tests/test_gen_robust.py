@@ -133,7 +133,7 @@ def test_mismatch_grid_has_every_corner_and_the_nominal():
 
 
 def test_clamp_op_bit_exact_at_and_beyond_bounds():
-    from codegen.fixedpoint import evaluate, ranges
+    from codegen.fixedpoint import evaluate, formats, ranges
     from codegen.fixedpoint.cverify import CProgram
     from codegen.fixedpoint.ir import Program
     prog = Program()
@@ -158,7 +158,7 @@ def test_clamp_op_bit_exact_at_and_beyond_bounds():
         np.testing.assert_array_equal(c[k], py[k], err_msg=k)
     np.testing.assert_array_equal(cf, pf)
     qc = fmt.q(prog.outputs["c"])
-    lo_i, hi_i = ranges.clamp_bounds((lo, hi), qc)
+    lo_i, hi_i = formats.clamp_bounds((lo, hi), qc)
     assert py["c"].min() == lo_i and py["c"].max() == hi_i           # both bounds are reached
     assert lo_i * 2.0**-qc >= float(lo) and hi_i * 2.0**-qc <= float(hi)
     assert not pf.any()                                              # the clamp never flags

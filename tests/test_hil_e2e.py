@@ -1,7 +1,7 @@
 """E2E profiles against an independent oracle, and their error detection on our frame sizes.
 
 The oracle is the ``autosar-e2e`` PyPI package (module ``e2e``, a C implementation of the AUTOSAR
-E2E library); ours are hil/e2e.py and firmware_c/ivc_e2e.c (through cffi).
+E2E library); ours are hil/e2e.py and firmware_c/node/ivc_e2e.c (through cffi).
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import random
 import cffi
 import pytest
 
-from codegen.resources import firmware_dir
+from codegen.common.resources import firmware_dir
 from hil import e2e, protocol
 
 # the oracle's top-level module is also called e2e: import its submodules without binding that name.
@@ -34,7 +34,7 @@ def clib(tmp_path_factory):
     out = tmp_path_factory.mktemp("cffi_e2e")
     ffi = cffi.FFI()
     ffi.cdef(CDEF)
-    fw = firmware_dir()
+    fw = firmware_dir("node")
     ffi.set_source("_ivc_e2e_only", '#include "ivc_e2e.h"', sources=[str(fw / "ivc_e2e.c")],
                    include_dirs=[str(fw)], extra_compile_args=["-std=c99", "-Wall", "-Werror"])
     path = ffi.compile(tmpdir=str(out))

@@ -25,7 +25,7 @@ def design_dir(tmp_path_factory, request):
     if given:
         shutil.copytree(given, d, ignore=shutil.ignore_patterns("hil", "c"))
     else:
-        from codegen.report import write_design
+        from codegen.report.design_report import write_design
         write_design(request.getfixturevalue("design_result"), d)
     assert main(["generate", str(d), "--quiet"]) == 0
     return d

@@ -21,7 +21,7 @@ def design_dir(tmp_path_factory, request):
     given = os.environ.get("INVCTL_TEST_DESIGN_DIR")
     if given:
         return Path(given)
-    from codegen.report import write_design
+    from codegen.report.design_report import write_design
     d = tmp_path_factory.mktemp("fuzz_design") / "design"
     write_design(request.getfixturevalue("design_result"), d)
     assert main(["generate", str(d), "--quiet"]) == 0

@@ -1,4 +1,4 @@
-"""The node logic (firmware_c/ivc_node.c) driven frame by frame through cffi, no CAN needed.
+"""The node logic (firmware_c/node/ivc_node.c) driven frame by frame through cffi, no CAN needed.
 
 Built with the stub controller (tests/fixtures/stub_ctrl) and the generated bus code of each
 layout.  Cases are generated from seeded RNGs; each test names the audit finding it covers.
@@ -13,7 +13,7 @@ from pathlib import Path
 import cffi
 import pytest
 
-from codegen.resources import firmware_dir
+from codegen.common.resources import firmware_dir
 from hil import build_node, e2e, protocol
 from hil.codegen_bus import write_bus_sources
 
@@ -114,7 +114,7 @@ def _compile(tmp: Path, name: str, proto) -> object:
     write_bus_sources(proto, tmp)
     ffi = cffi.FFI()
     ffi.cdef(CDEF)
-    fw = firmware_dir()
+    fw = firmware_dir("node")
     first_cmd = proto.group("command").parts[0].name.upper()
     helper = HELPER.replace("IVC_BUS_PARTS_FIRST_COMMAND_ID", f"IVC_BUS_{first_cmd}_ID")
     if len(proto.group("command").parts) > 1:

@@ -8,7 +8,7 @@ import cantools
 import cffi
 import pytest
 
-from codegen.resources import firmware_dir
+from codegen.common.resources import firmware_dir
 from hil import busload, dbc, e2e, protocol
 from hil.codegen_bus import render_bus_sources, write_bus_sources
 from hil.faults import FaultInjector, FaultSpecError, parse_spec
@@ -119,7 +119,7 @@ def clib(request, tmp_path_factory):
     write_bus_sources(proto, out)
     ffi = cffi.FFI()
     ffi.cdef(CDEF)
-    fw = firmware_dir()
+    fw = firmware_dir("node")
     ffi.set_source(f"_ivc_bus_{'fd' if fd else 'classic'}", '#include "ivc_bus.h"\n#include "ivc_e2e.h"',
                    sources=[str(out / "ivc_bus.c"), str(fw / "ivc_e2e.c")],
                    include_dirs=[str(out), str(fw), str(STUB)], extra_compile_args=["-std=c99", "-Wall", "-Werror"])

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from codegen.cli import main
-from codegen.resources import firmware_dir
+from codegen.common.resources import firmware_dir
 from hil import e2e, protocol
 from hil.busload import BusLoadError, bus_load, check_bus_load
 from hil.codegen_bus import write_bus_sources
@@ -142,13 +142,13 @@ uint16_t tn_rej_crc(void); uint16_t tn_rej_repeated(void);
 
 @pytest.mark.parametrize("fd", [True, False])
 def test_e2e_node_c_on_robust_frame(iface, design_dir, tmp_path, fd):
-    """The node (firmware_c/ivc_node.c + generated bus code + the generated robust controller,
+    """The node (firmware_c/node/ivc_node.c + generated bus code + the generated robust controller,
     strict C99 flags) takes the counts of an intact group and rejects a corrupted or replayed one."""
     from codegen.ctrlgen.robust import encoder_lsb
     from codegen.ctrlgen.spec import load_spec
     proto = _proto(iface, fd)
     write_bus_sources(proto, tmp_path)
-    fw = firmware_dir()
+    fw = firmware_dir("node")
     name = f"_tn_robust_{'fd' if fd else 'classic'}"
     ffi = cffi.FFI()
     ffi.cdef(CDEF)

@@ -1,4 +1,4 @@
-"""firmware_c/ivc_uml_helper.c releases its fd and buffer on every path (valgrind).
+"""firmware_c/uml/ivc_uml_helper.c releases its fd and buffer on every path (valgrind).
 
 Audit: `insmod` leaked the buffer when the read came up short and the fd when fstat failed.
 Every error path the helper can take without loading a module is driven here; valgrind must
@@ -12,7 +12,7 @@ import subprocess
 
 import pytest
 
-from codegen.resources import firmware_dir
+from codegen.common.resources import firmware_dir
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +21,7 @@ def helper(tmp_path_factory):
         pytest.fail("valgrind missing: apt-get install -y valgrind (scripts/setup.sh installs it)")
     exe = tmp_path_factory.mktemp("uml_helper") / "ivc_uml_helper"
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-g", "-O0",
-                    str(firmware_dir() / "ivc_uml_helper.c"), "-o", str(exe)], check=True)
+                    str(firmware_dir("uml") / "ivc_uml_helper.c"), "-o", str(exe)], check=True)
     return exe
 
 

@@ -1,4 +1,4 @@
-"""The robust structure's pieces (codegen.joint_servo, kernel IVM_MODE_JOINT) against independent references,
+"""The robust structure's pieces (codegen.control.joint_servo, kernel IVM_MODE_JOINT) against independent references,
 and its closed loop on plants that are not the model."""
 from __future__ import annotations
 
@@ -8,12 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from codegen import design as D
-from codegen.config import load_preset
-from codegen.joint_servo import (DELAY_PHASE_BUDGETS_RAD, ServoError, build_servo, feedforward, fit_joint_reference)
-from codegen.model import ArmModel
-from codegen.path import ArcPath
-from codegen.statics import static_equilibrium
+from codegen.design import problem as D
+from codegen.design.pipeline import design
+from codegen.design.config import load_preset
+from codegen.control.joint_servo import (DELAY_PHASE_BUDGETS_RAD, ServoError, build_servo, feedforward,
+                                         fit_joint_reference)
+from codegen.model.arm import ArmModel
+from codegen.motion.path import ArcPath
+from codegen.model.statics import static_equilibrium
 
 
 def _robust(cfg, **control):
@@ -51,7 +53,7 @@ def test_feedforward_at_rest_is_the_holding_torque_of_the_locked_arm():
     arm = cfg.arm_params()
     model = ArmModel.get(*arm.n_modes)
     p = arm.vector()
-    path = D._arc(cfg)
+    path = D.arc_path(cfg)
     stiff = arm.scaled(1e6).vector()
     q0, u0 = static_equilibrium(model, p, path.eval(0.0)[0], None)
     q1, _ = static_equilibrium(model, p, path.eval(path.length)[0], None)
@@ -71,7 +73,7 @@ def test_gains_respect_the_delay_margin_and_refuse_what_cannot_be_damped():
     arm = cfg.arm_params()
     model = ArmModel.get(*arm.n_modes)
     p = arm.vector()
-    path = D._arc(cfg)
+    path = D.arc_path(cfg)
     q0, u0 = static_equilibrium(model, p, path.eval(0.0)[0], None)
     q1, _ = static_equilibrium(model, p, path.eval(path.length)[0], None)
     M = model.mass(q1, p)
@@ -146,7 +148,7 @@ def test_nominal_law_on_a_1_percent_stiffer_plant_is_unstable_but_the_joint_serv
     """Why the robust structure exists: on the preset, the sampled law of eq. (28) on the nominal model,
     applied to a 1 % stiffer plant, drags the joints off by centiradians within half a second while it
     should hold still; the servo's real loop on a 1 % stiffer plant settles on the path."""
-    from codegen.sim import Run
+    from codegen.control.sim import Run
     cfg = load_preset("neusser2022")
     exact, _ = D.prepare(dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, structure="exact")))
     assert exact.servo is None
@@ -197,7 +199,7 @@ def test_preset_robust_design_beats_computed_torque_and_arrives_on_corner_plants
     cfg = dataclasses.replace(cfg, evaluation=dataclasses.replace(cfg.evaluation, stiffness_scales=(0.9,), shapers=("zvd",),
                                                                    damping_scales=(0.5,), delay_ticks=(2,)),
                               plant=dataclasses.replace(cfg.plant, stiffness_scale=1.1, payload_scale=1.2, delay_ticks=1))
-    res = D.design(cfg)
+    res = design(cfg)
     s = res.summary
     mine = [r for r in s["robustness"] if r["configured_plant"]]
     assert {(r["stiffness_scale"], r["payload_scale"], r["delay_ticks"]) for r in mine} == {(1.1, 1.2, 1)}
@@ -246,7 +248,7 @@ def test_harmonics_of_a_non_preset_robust_design_keep_mismatched_plants_near_com
 
 
 def test_plant_section_is_validated_and_needs_the_robust_structure_for_delay():
-    from codegen.config import ConfigError, config_from_dict
+    from codegen.design.config import ConfigError, config_from_dict
     for bad, field in (({"plant": {"delay_ticks": 17}}, "plant.delay_ticks"), ({"plant": {"stiffness_scale": 0.0}}, "plant.stiffness_scale"),
                        ({"plant": {"encoder_counts_per_rev": 3}}, "plant.encoder_counts_per_rev"),
                        ({"control": {"structure": "pid"}}, "control.structure"), ({"plant": {"mass": 1}}, "plant: unknown"),
@@ -255,7 +257,7 @@ def test_plant_section_is_validated_and_needs_the_robust_structure_for_delay():
             config_from_dict(bad)
     cfg = config_from_dict({"plant": {"delay_ticks": 1}, "control": {"structure": "exact"}})
     with pytest.raises(D.DesignError, match="plant.delay_ticks"):
-        D.design(cfg)
+        design(cfg)
     assert config_from_dict({}).control.structure == "robust"          # what invctl emits by default
 
 
@@ -296,7 +298,7 @@ def test_derivative_gain_is_chosen_by_the_sampled_loops_stability(rate, top):
     mismatch grid's corners with half the damping, with 0 and the delay margin's ticks of delay. At 1 kHz the top budget would leave the lightly damped high modes growing with 2 ticks of
     delay (the C rang to 596 N m); a lower one is taken, and the kernel's real loop on such a corner
     stays bounded. At 2 kHz the top budget is stable and kept."""
-    from codegen.joint_servo import MIN_DECAY_FRACTION, clamped_modal_decay, sampled_spectral_radius
+    from codegen.control.joint_servo import MIN_DECAY_FRACTION, clamped_modal_decay, sampled_spectral_radius
     cfg = _robust(load_preset("neusser2022"))
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, payload_mass_kg=0.5),
                               path=dataclasses.replace(cfg.path, span_rad=1.2),

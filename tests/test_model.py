@@ -4,11 +4,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from codegen.beam_modes import cantilever_beta, modal_integrals
-from codegen.params import ArmParams, LinkParams
-from codegen.path import ArcPath
-from codegen.sim import MODE_ZERO_U, Run, simulate
-from codegen.trajectory import Quintic, Reference
+from codegen.model.beam_modes import cantilever_beta, modal_integrals
+from codegen.model.params import ArmParams, LinkParams
+from codegen.motion.path import ArcPath
+from codegen.control.sim import MODE_ZERO_U, Run, simulate
+from codegen.motion.trajectory import Quintic, Reference
 
 
 def test_cantilever_roots():
@@ -99,7 +99,7 @@ def test_single_cantilever_frequencies(model):
                   payload_mass_kg=0.0, payload_inertia_kgm2=0.0, gravity_mps2=0.0)
     p = a.vector()
     q = np.zeros(8)
-    from codegen.statics import force_jacobians
+    from codegen.model.statics import force_jacobians
     K, _ = force_jacobians(model, q, np.zeros(8), p)
     M = model.mass(q, p)
     z = slice(2, 5)
@@ -109,5 +109,5 @@ def test_single_cantilever_frequencies(model):
 
 
 def test_derivation_is_cached(model):
-    from codegen.model import _symbolic_path
+    from codegen.model.arm import _symbolic_path
     assert _symbolic_path(3, 3).exists()

@@ -4,30 +4,30 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from codegen.config import ConfigError, config_from_dict
+from codegen.design.config import ConfigError, config_from_dict
 
 
 @pytest.fixture(scope="module")
 def short(preset):
     """An 8-period move (half the default) keeps the sensitivities cheap."""
-    from codegen.design import prepare
+    from codegen.design.problem import prepare
     cfg = replace(preset, move=replace(preset.move, periods=8, dt_s=5e-4, hold_s=2.0))
     return prepare(cfg)[0]
 
 
 @pytest.fixture(scope="module")
 def robust_short(short):
-    from codegen.robust import robust_design
+    from codegen.design.robust import robust_design
     rc = replace(short.config.robust, stiffness_scales=(0.9, 1.0, 1.1), payload_scales=(1.0,), exchange_rounds=1,
                  extra_k=(1.5,))
     cfg = replace(short.config, robust=replace(rc, enabled=True))
-    from codegen.design import prepare
+    from codegen.design.problem import prepare
     problem = prepare(cfg)[0]
     return problem, robust_design(problem, cfg.robust)
 
 
 def test_robust_beats_nominal_on_perturbed_plants(robust_short):
-    from codegen.design import metrics, optimize_harmonics, run_methods
+    from codegen.design.problem import metrics, optimize_harmonics, run_methods
     problem, rob = robust_short
     nominal_ref, _ = optimize_harmonics(problem)
     plants = [problem.plant(0.95), problem.plant(1.08)]
@@ -38,7 +38,7 @@ def test_robust_beats_nominal_on_perturbed_plants(robust_short):
 
 
 def test_robust_keeps_invariance_and_move_time(robust_short):
-    from codegen.design import Reference
+    from codegen.design.problem import Reference
     problem, rob = robust_short
     ref = rob.reference
     assert 1.5 in [h.k for h in ref.harmonics]                    # extra harmonic offered ...
@@ -60,8 +60,8 @@ def test_robust_keeps_invariance_and_move_time(robust_short):
 
 
 def test_robust_design_json_and_report(short, tmp_path):
-    from codegen.design import design
-    from codegen.report import write_design
+    from codegen.design.pipeline import design
+    from codegen.report.design_report import write_design
     cfg = replace(short.config,
                   evaluation=replace(short.config.evaluation, stiffness_scales=(), shapers=()),
                   robust=replace(short.config.robust, enabled=True, stiffness_scales=(0.9, 1.0, 1.1), payload_scales=(1.0,),
@@ -100,7 +100,7 @@ def test_robust_config_validation():
 
 
 def test_robust_extra_k_must_fit(preset):
-    from codegen.design import DesignError, prepare
+    from codegen.design.problem import DesignError, prepare
     cfg = replace(preset, move=replace(preset.move, periods=3), harmonics=replace(preset.harmonics, k=(1.0,)),
                   robust=replace(preset.robust, enabled=True, extra_k=(0.5,)))
     with pytest.raises(DesignError, match="robust.extra_k"):

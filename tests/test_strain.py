@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from codegen.beam_modes import shape
-from codegen.config import ConfigError, config_from_dict, load_preset
-from codegen.design import DesignError, _stability_plants, prepare
-from codegen.joint_servo import (STRAIN_GAINS, clamped_modal_decay, sampled_spectral_radius, strain_rows)
-from codegen.sim import SimulationError
-from codegen.trajectory import Reference
+from codegen.model.beam_modes import shape
+from codegen.design.config import ConfigError, config_from_dict, load_preset
+from codegen.design.problem import DesignError, _stability_plants, prepare
+from codegen.control.joint_servo import STRAIN_GAINS, clamped_modal_decay, sampled_spectral_radius, strain_rows
+from codegen.control.sim import SimulationError
+from codegen.motion.trajectory import Reference
 
 
 @pytest.mark.parametrize("section,key,value", [

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from codegen.trajectory import PAPER, SMOOTH, Harmonic, Quintic, Reference, periods_in_move
+from codegen.motion.trajectory import PAPER, SMOOTH, Harmonic, Quintic, Reference, periods_in_move
 
 
 @pytest.mark.parametrize("basis", [PAPER, SMOOTH])

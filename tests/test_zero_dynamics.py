@@ -3,8 +3,8 @@ from dataclasses import replace
 
 import pytest
 
-from codegen.design import prepare
-from codegen.zero_dynamics import UnstableZeroDynamics
+from codegen.design.problem import prepare
+from codegen.model.zero_dynamics import UnstableZeroDynamics
 
 
 def test_true_endpoint_output_is_refused(preset):
@@ -22,7 +22,7 @@ def test_natural_frequency_psd_matches_eigen(problem):
 
 
 def test_preset_calibration(preset):
-    from codegen.calibrate import calibrate_stiffness, first_mode_hz
+    from codegen.design.calibrate import calibrate_stiffness, first_mode_hz
     assert abs(first_mode_hz(preset) - 4.2915) / 4.2915 < 1e-3
     cal = calibrate_stiffness(preset, 4.2915)
     assert abs(cal.model.link1.EI_Nm2 - preset.model.link1.EI_Nm2) / preset.model.link1.EI_Nm2 < 1e-4

@@ -5,14 +5,14 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
-from .spec import GenerateError
+from codegen.ctrlgen.spec import GenerateError
 
 OPTIONS_FILE = "generate.json"
 
 
 def generate(design_dir: str, out: str | None, opts, say) -> tuple[Path, dict]:
-    from .emit import render_all, write_output
-    from .generate import build_controller
+    from codegen.ctrlgen.emit import render_all, write_output
+    from codegen.ctrlgen.generate import build_controller
     c = build_controller(design_dir, opts, say)
     files = render_all(c)
     files[OPTIONS_FILE] = json.dumps({"options": asdict(c.opts), "design_sha256": c.spec.design_hash,
@@ -24,8 +24,8 @@ def generate(design_dir: str, out: str | None, opts, say) -> tuple[Path, dict]:
 
 def _fresh_controller(design_dir: str, c_dir: str | None, say):
     """The controller of DESIGN_DIR/c's generate.json options, checked against the sources there."""
-    from .emit import render_all
-    from .generate import Options, build_controller
+    from codegen.ctrlgen.emit import render_all
+    from codegen.ctrlgen.generate import Options, build_controller
     cdir = Path(c_dir) if c_dir else Path(design_dir) / "c"
     of = cdir / OPTIONS_FILE
     if not of.is_file():
@@ -49,8 +49,8 @@ def _write_json(path: Path, res: dict) -> None:
 def verify(design_dir: str, c_dir: str | None, say, sanitize: bool = True, mismatch: bool | None = None) -> dict:
     """Full verification -> DESIGN_DIR/verify.json.  ``mismatch``: run the mismatch grid (default:
     robust designs only; the exact law faults on any perturbed plant, see the README)."""
-    from . import verify as v
-    from . import verify_robust as vr
+    from codegen.ctrlgen import verify as v
+    from codegen.ctrlgen import verify_robust as vr
     c, files = _fresh_controller(design_dir, c_dir, say)
     if c.structure == "robust":
         res = vr.verify(c, files, say, sanitize=sanitize, mismatch=True if mismatch is None else mismatch)
@@ -70,9 +70,9 @@ def verify(design_dir: str, c_dir: str | None, say, sanitize: bool = True, misma
 def verify_plant(design_dir: str, c_dir: str | None, plant: str, say) -> dict:
     """``invctl verify --plant``: the C closed loop on one perturbed plant -> DESIGN_DIR/verify_plant.json.
     The plant string is parsed first: a bad one raises GenerateError and writes nothing."""
-    from . import verify as v
-    from . import verify_robust as vr
-    from .plants import parse_plant
+    from codegen.ctrlgen import verify as v
+    from codegen.ctrlgen import verify_robust as vr
+    from codegen.ctrlgen.plants import parse_plant
     ps = parse_plant(plant)
     c, files = _fresh_controller(design_dir, c_dir, say)
     say(f"closed loop on the plant {plant!r} ({c.structure} structure)")

@@ -13,12 +13,12 @@ import math
 
 import numpy as np
 
-from codegen.model import ArmModel
-from codegen.sim import Run, simulate
+from codegen.model.arm import ArmModel
+from codegen.control.sim import Run, simulate
 
-from .law import prev_name
-from .reference import RefTables, eval_ref
-from .spec import DesignSpec
+from codegen.ctrlgen.law import prev_name
+from codegen.ctrlgen.reference import RefTables, eval_ref
+from codegen.ctrlgen.spec import DesignSpec
 
 JOINT_Q_MARGIN = 5e-3        # rad
 JOINT_QD_MARGIN = 0.05       # rad/s
@@ -41,7 +41,7 @@ def nominal_trajectory(spec: DesignSpec, gains, rate_hz: float, hold_s: float) -
 
 def samples(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, seed: int) -> dict[str, np.ndarray]:
     """n envelope samples: nominal tick states (random ticks) with random margins."""
-    from codegen.model import symbolic_arm
+    from codegen.model.arm import symbolic_arm
     arm = symbolic_arm(*spec.n_modes)
     nq = len(arm.q)
     rng = np.random.default_rng(seed)

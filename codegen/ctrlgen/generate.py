@@ -9,13 +9,13 @@ import numpy as np
 
 from codegen.fixedpoint import evaluate, ranges
 from codegen.fixedpoint.ir import Program
-from codegen.fixedpoint.ranges import Formats, qformat_for
-from codegen.statics import static_equilibrium
+from codegen.fixedpoint.formats import Formats, qformat_for
+from codegen.model.statics import static_equilibrium
 
-from . import envelope
-from .law import build_law
-from .reference import RefTables, build_tables
-from .spec import HARMONIC_SETS, DesignSpec, GenerateError, load_spec
+from codegen.ctrlgen import envelope
+from codegen.ctrlgen.law import build_law
+from codegen.ctrlgen.reference import RefTables, build_tables
+from codegen.ctrlgen.spec import HARMONIC_SETS, DesignSpec, GenerateError, load_spec
 
 NUMERICS = ("q31", "float32")
 TARGETS = ("host", "cortex-m4")
@@ -144,7 +144,7 @@ def _pair(v) -> str:
 
 def check_hold_reference(tab: RefTables) -> None:
     """HOLD commands (span, 0, 0) directly: the integer reference must already be there."""
-    from .reference import eval_ref
+    from codegen.ctrlgen.reference import eval_ref
     p, pd, pdd, fl = eval_ref(tab, np.array([tab.move_ticks]))
     if (int(p[0]), int(pd[0]), int(pdd[0]), int(fl[0])) != (tab.span, 0, 0, 0):
         raise GenerateError(f"integer reference at the first HOLD tick is ({p[0]}, {pd[0]}, {pdd[0]}), "
@@ -196,7 +196,7 @@ def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) 
     prog.output("u1", prog.node(lp.u_nodes[1]), q=q_t)
     say(f"ranges: analysing {len(prog.ops)} values over {N_RANGE_SAMPLES} envelope samples")
     fmt = ranges.analyze(prog, smp, headroom=VALUE_HEADROOM)
-    from codegen.model import ArmModel
+    from codegen.model.arm import ArmModel
     model = ArmModel.get(*spec.n_modes)
     u_start = static_equilibrium(model, spec.params, spec.path.eval(0.0)[0], spec.q_start)[1]
     return Controller(spec, opts, gains, tab, prog, fmt, q_t, np.asarray(u_start), spec.u_end, t, x,
@@ -205,7 +205,7 @@ def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) 
 
 def build_robust_controller(spec: DesignSpec, opts: Options, say=lambda s: None) -> Controller:
     """control.structure = "robust": feedforward + joint PID on encoder counts (robust.py)."""
-    from . import robust
+    from codegen.ctrlgen import robust
     tab = build_tables(spec.reference, opts.rate_hz)
     check_hold_reference(tab)
     say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz (mid-tick), {len(tab.terms)} harmonic table terms")
@@ -217,7 +217,7 @@ def build_robust_controller(spec: DesignSpec, opts: Options, say=lambda s: None)
     q_t, q_z, q_m = robust.attach(prog, ids, tab, spec, smp, TORQUE_HEADROOM)
     say(f"ranges: analysing {len(prog.ops)} values over {len(smp['p'])} envelope samples")
     fmt = ranges.analyze(prog, smp, headroom=VALUE_HEADROOM)
-    from codegen.model import ArmModel
+    from codegen.model.arm import ArmModel
     model = ArmModel.get(*spec.n_modes)
     u_start = static_equilibrium(model, spec.params, spec.path.eval(0.0)[0], spec.q_start)[1]
     poses = robust.pose_table(spec, tab)

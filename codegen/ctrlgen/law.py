@@ -29,9 +29,9 @@ import sympy as sp
 
 from codegen.fixedpoint.builder import ProgramBuilder
 from codegen.fixedpoint.ir import Program
-from codegen.model import symbolic_arm
-from codegen.native import cache_dir, file_lock
-from codegen.path import ArcPath
+from codegen.model.arm import symbolic_arm
+from codegen.common.native import cache_dir, file_lock
+from codegen.motion.path import ArcPath
 
 #: part of the cache key of the built IR: bump when the lowering changes
 LAW_IR_VERSION = 2
@@ -107,7 +107,7 @@ def _build(n1: int, n2: int, params: np.ndarray, path: ArcPath, gains: tuple[flo
 def build_law(n1: int, n2: int, params: np.ndarray, path: ArcPath, gains: tuple[float, float],
               rate_hz: float) -> LawProgram:
     """The sampled law's IR (cached on disk: sympy cse of the 8-dof model takes a while)."""
-    from codegen import derive
+    from codegen.model import derive
     key = hashlib.sha256(pickle.dumps((LAW_IR_VERSION, derive.DERIVATION_VERSION, n1, n2,
                                        [float(v) for v in params], [float(v) for v in path.coefficients()],
                                        [float(g) for g in gains], float(rate_hz)))).hexdigest()[:20]

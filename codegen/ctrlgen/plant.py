@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from codegen.model import ArmModel
-from codegen.sim import MODE_FIXED_U
+from codegen.model.arm import ArmModel
+from codegen.control.sim import MODE_FIXED_U
 
 
 class ZohPlant:

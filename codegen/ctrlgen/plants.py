@@ -4,7 +4,7 @@ A plant is the design's arm with ``ArmParams.scaled(stiffness, payload, damping)
 delay of ``delay_ticks`` control ticks (a FIFO of commands), optionally a coarser encoder
 (``encoder_counts_per_rev``: th is rounded to that LSB before the controller's counts are formed;
 ``seed`` then shifts that grid by a random fraction of its LSB), started at its own static
-equilibrium with the rigid endpoint on the path start (codegen.statics.static_equilibrium).
+equilibrium with the rigid endpoint on the path start (codegen.model.statics.static_equilibrium).
 """
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from codegen.params import ArmParams, LinkParams
+from codegen.model.params import ArmParams, LinkParams
 
-from .spec import DesignSpec, GenerateError
+from codegen.ctrlgen.spec import DesignSpec, GenerateError
 
 KEYS = ("stiffness_scale", "payload_scale", "damping_scale", "delay_ticks", "encoder_counts_per_rev", "seed")
 MAX_DELAY = 16

@@ -31,10 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from codegen.fixedpoint import fxmodel as fm
-from codegen.fixedpoint.ranges import const_format, qformat_for
-from codegen.trajectory import PAPER, Reference
+from codegen.fixedpoint.formats import const_format, qformat_for
+from codegen.motion.trajectory import PAPER, Reference
 
-from .spec import GenerateError
+from codegen.ctrlgen.spec import GenerateError
 
 PHASE_BITS = 48          # 2^48 = one turn in the accumulator
 S_FRAC = 16              # extra fraction bits of the quintic's s increment

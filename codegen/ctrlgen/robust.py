@@ -34,15 +34,15 @@ import sympy as sp
 from codegen.fixedpoint import evaluate
 from codegen.fixedpoint.builder import ProgramBuilder
 from codegen.fixedpoint.ir import Node, Program
-from codegen.fixedpoint.ranges import qformat_for
-from codegen.joint_servo import PAYLOAD_INDEX, JointServo, feedforward, payload_regressor
-from codegen.model import ArmModel, symbolic_arm
-from codegen.native import cache_dir, file_lock
-from codegen.sim import MODE_JOINT, Run, simulate
-from codegen.statics import static_equilibrium
+from codegen.fixedpoint.formats import qformat_for
+from codegen.control.joint_servo import PAYLOAD_INDEX, JointServo, feedforward, payload_regressor
+from codegen.model.arm import ArmModel, symbolic_arm
+from codegen.common.native import cache_dir, file_lock
+from codegen.control.sim import MODE_JOINT, Run, simulate
+from codegen.model.statics import static_equilibrium
 
-from .reference import RefTables, eval_ref
-from .spec import DesignSpec, GenerateError
+from codegen.ctrlgen.reference import RefTables, eval_ref
+from codegen.ctrlgen.spec import DesignSpec, GenerateError
 
 #: part of the cache key of the built IR: bump when the lowering changes
 ROBUST_IR_VERSION = 2
@@ -158,7 +158,7 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
 def build_robust_law(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_rev: int,
                      rate_hz: float) -> tuple[Program, dict[str, int]]:
     """The robust law's IR and its value ids (cached on disk: sympy cse of M, F)."""
-    from codegen import derive
+    from codegen.model import derive
     key = hashlib.sha256(pickle.dumps((ROBUST_IR_VERSION, derive.DERIVATION_VERSION, n1, n2,
                                        [float(v) for v in params], pickle.dumps(servo.to_dict()),
                                        int(counts_per_rev), float(rate_hz)))).hexdigest()[:20]
@@ -177,7 +177,7 @@ def build_robust_law(n1: int, n2: int, params: np.ndarray, servo: JointServo, co
 
 def kernel_run(spec: DesignSpec, plant_params: np.ndarray, x0: np.ndarray, reference, lsb: float,
                delay_ticks: int = 0) -> Run:
-    """The design kernel's robust loop (Problem.run of codegen.design) on a plant."""
+    """The design kernel's robust loop (Problem.run of codegen.design.problem) on a plant."""
     return Run(plant_params, spec.params, spec.path, reference, x0, spec.gains, MODE_JOINT,
                spec.servo.block(lsb, delay_ticks))
 
@@ -205,7 +205,7 @@ def joint_margins(spec: DesignSpec) -> tuple[np.ndarray, np.ndarray]:
     JOINT_Q_MARGIN / JOINT_QD_MARGIN, and twice the static joint error that a payload off by
     PAYLOAD_ENVELOPE_SCALE leaves under Kp (gravity torque change over the path at rest / Kp), with the
     rate that error has at the servo's bandwidth."""
-    from codegen.joint_servo import PAYLOAD_INDEX, payload_regressor
+    from codegen.control.joint_servo import PAYLOAD_INDEX, payload_regressor
     sv = spec.servo
     model = ArmModel.get(*spec.n_modes)
     m_p = float(spec.params[PAYLOAD_INDEX])
@@ -277,7 +277,7 @@ def _samples_forward(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, se
 
 def float_law(spec: DesignSpec, rate_hz: float, smp: dict[str, np.ndarray]) -> np.ndarray:
     """float64 reference (n, 5): u0, u1, z0_next, z1_next, z2_next from the kernel's feedforward
-    (codegen.joint_servo.feedforward, payload_regressor) and the PID and payload transfer of its
+    (codegen.control.joint_servo.feedforward, payload_regressor) and the PID and payload transfer of its
     joint_law, at the same inputs."""
     model = ArmModel.get(*spec.n_modes)
     sv = spec.servo

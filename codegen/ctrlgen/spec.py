@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.joint_servo import DEGREE, JointServo
-from codegen.path import ArcPath
-from codegen.trajectory import BASES, Harmonic, Quintic, Reference
+from codegen.control.joint_servo import DEGREE, JointServo
+from codegen.motion.path import ArcPath
+from codegen.motion.trajectory import BASES, Harmonic, Quintic, Reference
 
 
 class GenerateError(ValueError):
@@ -114,7 +114,7 @@ def load_spec(design_dir: str | Path, harmonics: str = "nominal") -> DesignSpec:
     cfg_model = _get(d, "config", "model")
     n1 = len(_get(cfg_model, "link1", "damping_ratio"))
     n2 = len(_get(cfg_model, "link2", "damping_ratio"))
-    from codegen.derive import param_names
+    from codegen.model.derive import param_names
     params = _floats(_get(model, "param_vector"), "model.param_vector", len(param_names(n1, n2)))
     n = 2 + n1 + n2
     q_start = _floats(_get(model, "q_start"), "model.q_start", n)
@@ -192,7 +192,7 @@ def _servo(ctl: dict) -> tuple[JointServo, int]:
     if not isinstance(sv, dict):
         raise GenerateError("design.json: control.servo must be an object for control.structure = \"robust\"")
     if ctl.get("strain") is not None:
-        # the design loop models the gauges (codegen.joint_servo); the C and the bus carry encoders only
+        # the design loop models the gauges (codegen.control.joint_servo); the C and the bus carry encoders only
         raise GenerateError("design.json: control.strain is set ([sensors] strain = true): root strain gauges are "
                             "modelled in the design loop only; the generated controller and its sensor frame carry "
                             "joint encoders, so design with [sensors] strain = false to generate C "

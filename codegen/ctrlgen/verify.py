@@ -15,17 +15,18 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen import cbuild
-from codegen.control_law import law_eq28
+from codegen.common import cbuild
+from codegen.common.resources import repo_root
+from codegen.control.law import law_eq28
 from codegen.fixedpoint import evaluate
-from codegen.model import ArmModel
+from codegen.model.arm import ArmModel
 
-from . import envelope
-from .emit import HOST_SOURCES, cdef_text
-from .generate import Controller
-from .law import predict_float
-from .plant import ZohPlant
-from .reference import eval_ref
+from codegen.ctrlgen import envelope
+from codegen.ctrlgen.emit import HOST_SOURCES, cdef_text
+from codegen.ctrlgen.generate import Controller
+from codegen.ctrlgen.law import predict_float
+from codegen.ctrlgen.plant import ZohPlant
+from codegen.ctrlgen.reference import eval_ref
 
 N_RANDOM = 10_000
 PREAMBLE = '#include "ivc_ctrl.h"\n#include "ivc_hooks.h"'
@@ -208,7 +209,7 @@ def loop_metrics(c: Controller, run: dict) -> dict:
 #: extremes, and a state-machine run ending on a saturated input
 SANITIZER_SCRIPT = """
 import json, numpy as np
-from codegen.cbuild import build_module
+from codegen.common.cbuild import build_module
 from codegen.ctrlgen.verify import CController, PREAMBLE
 ffi, lib = build_module(json.load(open({src!r})), open({cdef!r}).read(), sanitize=True, preamble=PREAMBLE)
 d = np.load({vec!r})
@@ -237,7 +238,7 @@ def sanitizer_run(files: dict[str, str], x_in: np.ndarray, ticks: np.ndarray, sc
         vec = Path(tmp) / "vec.npz"
         np.savez(vec, x=x_in, k=ticks)
         res = cbuild.run_sanitized(script.format(src=str(src), cdef=str(cdef), vec=str(vec)),
-                                   cwd=str(Path(__file__).resolve().parents[2]))
+                                   cwd=str(repo_root()))
         return res.stdout.strip()
 
 

@@ -4,7 +4,7 @@ either structure on a perturbed plant (``--plant``, the mismatch grid).
 Robust verification: the generated C through cffi against the Python integer model of the same
 IR (random envelope samples, every reference tick, every closed-loop step including the
 integrator state), the torques against the float64 reference (the kernel's feedforward
-``codegen.joint_servo.feedforward`` plus the PID of its joint_law), the closed loop (C on
+``codegen.control.joint_servo.feedforward`` plus the PID of its joint_law), the closed loop (C on
 ``ZohPlant`` at the design's rate and substeps, encoder counts from the plant state) against the
 design's residual, and the sanitizer build.
 """
@@ -15,18 +15,18 @@ import time
 
 import numpy as np
 
-from codegen import cbuild
-from codegen.model import ArmModel
-from codegen.sim import MODE_JOINT, Run, SimulationError, simulate
-from codegen.statics import static_equilibrium
-from codegen.trajectory import Quintic, Reference
+from codegen.common import cbuild
+from codegen.model.arm import ArmModel
+from codegen.control.sim import MODE_JOINT, Run, SimulationError, simulate
+from codegen.model.statics import static_equilibrium
+from codegen.motion.trajectory import Quintic, Reference
 
-from . import robust
-from .generate import Controller
-from .plant import ZohPlant
-from .plants import END_ERROR_BOUND_M, SETTLE_S, PlantSpec, arm_params, grid
-from .reference import eval_ref
-from .verify import STATE_NAMES, CController, build, loop_metrics, sanitizer_run
+from codegen.ctrlgen import robust
+from codegen.ctrlgen.generate import Controller
+from codegen.ctrlgen.plant import ZohPlant
+from codegen.ctrlgen.plants import END_ERROR_BOUND_M, SETTLE_S, PlantSpec, arm_params, grid
+from codegen.ctrlgen.reference import eval_ref
+from codegen.ctrlgen.verify import STATE_NAMES, CController, build, loop_metrics, sanitizer_run
 
 N_RANDOM = 10_000
 FAULT = 3
@@ -294,7 +294,7 @@ def loop_inputs(c: Controller, run: dict) -> dict[str, np.ndarray]:
 
 SANITIZER_SCRIPT = """
 import json, numpy as np
-from codegen.cbuild import build_module
+from codegen.common.cbuild import build_module
 from codegen.ctrlgen.verify import PREAMBLE
 from codegen.ctrlgen.verify_robust import RobustCController
 ffi, lib = build_module(json.load(open({src!r})), open({cdef!r}).read(), sanitize=True, preamble=PREAMBLE)

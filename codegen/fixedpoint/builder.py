@@ -17,7 +17,7 @@ from typing import Any
 
 import sympy
 
-from .ir import Node, Operand, Program, to_fraction
+from codegen.fixedpoint.ir import Node, Operand, Program, to_fraction
 
 Matrix = list[list[Node]]
 

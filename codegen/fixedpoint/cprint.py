@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .ir import Program
-from .ranges import Formats, clamp_bounds
+from codegen.fixedpoint.ir import Program
+from codegen.fixedpoint.formats import Formats, clamp_bounds
 
 
 @dataclass

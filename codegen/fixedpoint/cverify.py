@@ -10,19 +10,19 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from codegen.cbuild import compile_module, load_module
-from codegen.resources import firmware_dir
+from codegen.common.cbuild import compile_module, load_module
+from codegen.common.resources import firmware_dir
 
-from .cprint import print_fixed, print_float
-from .ir import Program
-from .ranges import Formats
-from .render import render_function
+from codegen.fixedpoint.cprint import print_fixed, print_float
+from codegen.fixedpoint.ir import Program
+from codegen.fixedpoint.formats import Formats
+from codegen.fixedpoint.render import render_function
 
 RUNTIME_FILES = ("ivc_fixmath.h", "ivc_trig.h", "ivc_trig.c", "ivc_trig_table.c")
 
 
 def runtime_sources() -> dict[str, str]:
-    fw = firmware_dir()
+    fw = firmware_dir("runtime")
     return {n: (fw / n).read_text() for n in RUNTIME_FILES}
 
 

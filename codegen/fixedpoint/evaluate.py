@@ -13,11 +13,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import fxmodel as fm
-from .ir import Op, Program
+from codegen.fixedpoint import fxmodel as fm
+from codegen.fixedpoint.ir import Op, Program
 
 if TYPE_CHECKING:
-    from .ranges import Formats
+    from codegen.fixedpoint.formats import Formats
 
 
 def float_op(op: Op, args: list[np.ndarray], dtype=np.float64):
@@ -121,7 +121,7 @@ def eval_int(prog: Program, fmt: "Formats", inputs: Mapping[str, np.ndarray]
         elif k == "rescale":
             v = fm.np_rescale_q(vals[a[0]], q(a[0]), q(i), flags)
         elif k == "clamp":
-            from .ranges import clamp_bounds
+            from codegen.fixedpoint.formats import clamp_bounds
             lo, hi = clamp_bounds(op.param, q(i))
             v = np.clip(vals[a[0]], lo, hi)
         elif k == "angle":

@@ -1,4 +1,4 @@
-"""Python models of the C primitives in firmware_c/ivc_fixmath.h and ivc_trig.c.
+"""Python models of the C primitives in firmware_c/runtime/ivc_fixmath.h and ivc_trig.c.
 
 Two independent models, each checked against the C code by the tests:
 
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .trig_table import RAD_FX_MAX, RAD_FX_MIN, TRIG_K, rad_to_ba_constants, sine_table
+from codegen.fixedpoint.trig_table import RAD_FX_MAX, RAD_FX_MIN, TRIG_K, rad_to_ba_constants, sine_table
 
 INT32_MIN = -(1 << 31)
 INT32_MAX = (1 << 31) - 1

@@ -10,18 +10,18 @@ from dataclasses import replace
 
 from scipy.optimize import brentq
 
-from .config import DesignConfig
-from .design import _arc
-from .model import ArmModel
-from .statics import static_equilibrium
-from .zero_dynamics import linearize
+from codegen.design.config import DesignConfig
+from codegen.design.problem import arc_path
+from codegen.model.arm import ArmModel
+from codegen.model.statics import static_equilibrium
+from codegen.model.zero_dynamics import linearize
 
 
 def first_mode_hz(cfg: DesignConfig) -> float:
     arm = cfg.arm_params()
     model = ArmModel.get(*arm.n_modes)
     p = arm.vector()
-    arc = _arc(cfg)
+    arc = arc_path(cfg)
     q, _ = static_equilibrium(model, p, arc.eval(arc.length)[0], None, cfg.path.elbow_sign)
     return float(linearize(model, p, q).frequencies_hz()[0])
 

@@ -5,9 +5,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import ArmModel
-from .path import ArcPath
-from .trajectory import Reference
+from codegen.model.arm import ArmModel
+from codegen.motion.path import ArcPath
+from codegen.motion.trajectory import Reference
 
 MODE_LAW, MODE_ZERO_U, MODE_FIXED_U, MODE_JOINT = 0, 1, 2, 3
 

@@ -31,8 +31,8 @@ from typing import Callable
 import numpy as np
 from scipy.optimize import linprog
 
-from .sim import simulate
-from .trajectory import Harmonic, Reference, periods_in_move
+from codegen.control.sim import simulate
+from codegen.motion.trajectory import Harmonic, Reference, periods_in_move
 
 Progress = Callable[[str], None]
 
@@ -100,7 +100,7 @@ class _Models:
     """Per-model offsets, sensitivities and weights, extended model by model."""
 
     def __init__(self, problem, base: Reference, dt: float, n_steps: int, step: float):
-        from .design import end_residual, residual_weights
+        from codegen.design.problem import end_residual, residual_weights
         self.problem, self.base, self.dt, self.n, self.step = problem, base, dt, n_steps, step
         self._end_residual, self._weights = end_residual, residual_weights
         self.n_amp = len(base.amplitude_vector())
@@ -197,7 +197,7 @@ def _nominal_bounded(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.n
 
 
 def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult:
-    """Amplitudes against the plant set of ``rc`` (a :class:`codegen.config.RobustConfig`)."""
+    """Amplitudes against the plant set of ``rc`` (a :class:`codegen.design.config.RobustConfig`)."""
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
     ks = robust_harmonic_ks(problem, rc)
@@ -287,7 +287,7 @@ def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult
 def robust_summary(problem, rob: RobustResult, runs: list) -> dict:
     """design.json ``robust``: the model set, what the optimizer chose, and its verification
     at the design step with the full hold on the screening grid (computed torque vs robust)."""
-    from .design import Reference as _Ref, metrics, run_methods
+    from codegen.design.problem import Reference as _Ref, metrics, run_methods
     cfg = problem.config
     rc, hold = cfg.robust, cfg.move.hold_s
     nominal = {r.name: r for r in runs if r.plant is problem.nominal}

@@ -9,8 +9,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .frontier import METHODS  # noqa: E402
-from .report import METHOD_LABEL  # noqa: E402
+from codegen.design.frontier import METHODS  # noqa: E402
+from codegen.report.design_report import METHOD_LABEL  # noqa: E402
 
 
 def _fig(data: dict, path: Path) -> None:

@@ -19,8 +19,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from .params import ArmParams, LinkParams
-from .trajectory import BASES
+from codegen.model.params import ArmParams, LinkParams
+from codegen.motion.trajectory import BASES
 
 
 class ConfigError(ValueError):
@@ -102,7 +102,7 @@ class EvaluationConfig:
 
 @dataclass(frozen=True)
 class RobustConfig:
-    """``[robust]``: amplitudes designed against a set of plant models (codegen.robust)."""
+    """``[robust]``: amplitudes designed against a set of plant models (codegen.design.robust)."""
     enabled: bool = False                     # also: invctl design --robust
     stiffness_scales: tuple[float, ...] = (0.9, 1.0, 1.1)
     payload_scales: tuple[float, ...] = (0.8, 1.0, 1.2)
@@ -125,7 +125,7 @@ class RobustConfig:
 
 @dataclass(frozen=True)
 class FrontierConfig:
-    """``[frontier]``: the move-time sweep of ``invctl frontier`` (codegen.frontier)."""
+    """``[frontier]``: the move-time sweep of ``invctl frontier`` (codegen.design.frontier)."""
     periods: tuple[int, ...] = (2, 3, 4, 5, 6, 8, 12, 16)          # move times n / f_N
     k_candidates: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5)    # kept where k * n is integral
     band_stiffness_scales: tuple[float, ...] = (0.9, 0.95, 1.05, 1.1)
@@ -140,15 +140,15 @@ STRUCTURES = ("robust", "exact")
 
 @dataclass(frozen=True)
 class ControlConfig:
-    """``[control]``: the controller structure the C runs (codegen.joint_servo)."""
+    """``[control]``: the controller structure the C runs (codegen.control.joint_servo)."""
     # "robust": feedforward + collocated joint PID with payload transfer on joint encoders
-    # (codegen.joint_servo), what invctl emits by default; "exact": eq. (28) on all 16 states, the paper's
+    # (codegen.control.joint_servo), what invctl emits by default; "exact": eq. (28) on all 16 states, the paper's
     # law, kept for the comparison (stable only on an exact twin of its model)
     structure: str = "robust"
-    joint_bandwidth_hz: float = 2.0           # each joint's PID on its locked-mode inertia (codegen.joint_servo)
+    joint_bandwidth_hz: float = 2.0           # each joint's PID on its locked-mode inertia (codegen.control.joint_servo)
     delay_margin_ticks: int = 2               # transport delay the derivative gain must tolerate
     integrator_limit_nm: float = 0.0          # anti-windup bound of each joint's integrator; 0: half the largest design torque
-    # payload transfer (codegen.joint_servo): time constant with which the integrator's payload component
+    # payload transfer (codegen.control.joint_servo): time constant with which the integrator's payload component
     # becomes a payload estimate whose torque follows the pose [s]; 0: plain PID
     payload_transfer_s: float = 0.25
     payload_limit_kg: float = 0.0             # bound of the payload estimate's deviation; 0: the model's payload mass

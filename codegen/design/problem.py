@@ -1,29 +1,29 @@
-"""The offline design pipeline: model -> path and move -> natural motion -> invariant harmonics -> evaluation.
+"""The design problem: the model on its path and move, the plants it runs on, and how a method is judged.
 
-``design(config)`` returns a :class:`DesignResult` (serializable to design.json);
-nothing here writes files (see :mod:`codegen.report` and the CLI).
+:func:`prepare` builds a :class:`Problem` from a configuration (model, path, move, natural motion,
+servo); the functions below run references on plants and measure them. The pipeline that strings
+them together is :mod:`codegen.design.pipeline`; the robust optimizer, :mod:`codegen.design.robust`.
 """
 from __future__ import annotations
 
 import math
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from .config import DesignConfig
-from .control_law import kernel_law
-from .model import ArmModel
-from .natural_motion import peak_frequency
-from .optimize import OptimizerResult, optimize
-from .params import ArmParams
-from .path import ArcPath, radius_from_elbow, rigid_ik
-from .joint_servo import JointServo, ServoError, build_servo, loop_frequencies, strain_rows
-from .sim import MODE_JOINT, Run, SimResult, simulate
-from .statics import static_equilibrium
-from .trajectory import Harmonic, Quintic, Reference, periods_in_move, shaper_ei, shaper_zv, shaper_zvd
-from .zero_dynamics import ZeroDynamics, check_stable, linearize
+from codegen.design.config import DesignConfig
+from codegen.control.law import kernel_law
+from codegen.model.arm import ArmModel
+from codegen.design.natural_motion import peak_frequency
+from codegen.design.optimize import OptimizerResult, optimize
+from codegen.model.params import ArmParams
+from codegen.motion.path import ArcPath, radius_from_elbow, rigid_ik
+from codegen.control.joint_servo import JointServo, ServoError, build_servo, loop_frequencies, strain_rows
+from codegen.control.sim import MODE_JOINT, Run, SimResult, simulate
+from codegen.model.statics import static_equilibrium
+from codegen.motion.trajectory import Harmonic, Quintic, Reference, periods_in_move, shaper_ei, shaper_zv, shaper_zvd
+from codegen.model.zero_dynamics import ZeroDynamics, check_stable, linearize
 
 Progress = Callable[[str], None]
 
@@ -98,7 +98,7 @@ class Problem:
     def run(self, reference: Reference, plant: Plant | None = None) -> Run:
         """The design's reference on ``plant`` under the controller structure that will run.
 
-        Robust structure: the nominal model's feedforward and the joint PID (codegen.joint_servo)
+        Robust structure: the nominal model's feedforward and the joint PID (codegen.control.joint_servo)
         on the plant, sampled like the C, with the plant's encoder resolution and delay: the real
         loop. Exact structure (eq. 28): the linearizing law is built on the plant's own model
         (ideal output tracking), so only the zero dynamics see the perturbation; the nominal law
@@ -149,7 +149,7 @@ class Problem:
 
 
 # --- geometry and statics ----------------------------------------------------------------
-def _arc(cfg: DesignConfig) -> ArcPath:
+def arc_path(cfg: DesignConfig) -> ArcPath:
     m, pc = cfg.model, cfg.path
     l1, l2 = m.link1.length_m, m.link2.length_m
     r = pc.radius_m or radius_from_elbow(l1, l2, pc.elbow_angle_rad)
@@ -298,7 +298,7 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
     say(f"model: {arm.n_modes[0]}+{arm.n_modes[1]} assumed modes (derivation and C kernel cached)")
     model = ArmModel.get(*arm.n_modes)
     p = arm.vector()
-    arc = _arc(cfg)
+    arc = arc_path(cfg)
     sign = cfg.path.elbow_sign
     _check_path(model, p, arc, sign)
 
@@ -418,7 +418,7 @@ def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_s
     return servo, 2 * math.pi / cfg.sensors.encoder_counts_per_rev
 
 
-def _strain_record(problem: Problem) -> dict | None:
+def strain_record(problem: Problem) -> dict | None:
     """design.json's control.strain: the gauges the controller reads, or None without them."""
     sv, s = problem.servo, problem.config.sensors
     if sv is None or sv.strain_rows is None:
@@ -524,7 +524,7 @@ def residual_weights(problem: Problem, plant: Plant | None = None) -> tuple[np.n
     with a sampled controller their small tracking error is the output loop's to remove
     (slowly, far below the first mode), not the harmonics'.
     """
-    from .statics import force_jacobians
+    from codegen.model.statics import force_jacobians
     plant = plant or problem.nominal
     m = problem.model
     z = slice(2, m.n)
@@ -598,154 +598,3 @@ def run_methods(problem: Problem, refs: dict[str, Reference], plants: list[Plant
     combos = [(name, ref, pl) for pl in plants for name, ref in refs.items()]
     res = problem.simulate([problem.run(ref, pl) for _, ref, pl in combos], n_steps, dec)
     return [MethodRun(name, pl, ref, res.t, res.x[i], res.u[i]) for i, (name, ref, pl) in enumerate(combos)]
-
-
-@dataclass
-class DesignResult:
-    """The design and its evaluation; ``to_json()`` is design.json."""
-
-    problem: Problem
-    reference: Reference
-    optimizer: OptimizerResult
-    diagnostics: dict
-    runs: list[MethodRun]
-    summary: dict
-    timings: dict = field(default_factory=dict)
-
-    def run(self, method: str, plant_label: str = "nominal") -> MethodRun:
-        for r in self.runs:
-            if r.name == method and r.plant.label == plant_label:
-                return r
-        raise KeyError((method, plant_label))
-
-    def to_json(self) -> dict:
-        return self.summary
-
-
-def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
-    """Run the whole offline design on ``cfg``."""
-    from . import __version__
-    say = progress or (lambda s: None)
-    timings = {}
-    t = time.perf_counter()
-    problem, diag = prepare(cfg, say)
-    configured = configured_plant(problem)     # before any long work: a bad [plant] fails fast
-    timings["model_and_natural_motion_s"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    say(f"invariant control: optimizing {sum(diag['period_counts'])} amplitudes ({cfg.optimizer.objective})")
-    ref_inv, opt = optimize_harmonics(problem, say)
-    timings["optimizer_s"] = time.perf_counter() - t
-
-    rob = None
-    if cfg.robust.enabled:
-        from .robust import robust_design
-        t = time.perf_counter()
-        rob = robust_design(problem, cfg.robust, say)
-        timings["robust_s"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    say("evaluating computed torque, invariant and input-shaping baselines, and the robustness sweep")
-    refs = {"computed_torque": Reference(problem.quintic()), "invariant": ref_inv}
-    shapers = list(cfg.evaluation.shapers)
-    if rob is not None:
-        refs["robust"] = rob.reference
-        shapers += [s for s in ("zvd", "ei") if s not in shapers]   # the robust baselines to beat
-    for s in shapers:
-        refs[s] = shaped_reference(problem, s)
-    plants = [problem.nominal] + [problem.plant(k) for k in cfg.evaluation.stiffness_scales]
-    if problem.servo is not None:
-        plants += [problem.plant(damping=c) for c in cfg.evaluation.damping_scales]
-        plants += [problem.plant(delay_ticks=int(d)) for d in cfg.evaluation.delay_ticks]
-    if configured is not problem.nominal:
-        plants.append(configured)
-    if rob is not None:
-        seen = {(p.stiffness_scale, p.payload_scale) for p in plants}
-        for k in cfg.robust.sweep_stiffness_scales:
-            for m in cfg.robust.sweep_payload_scales:
-                if (k, m) not in seen:
-                    seen.add((k, m))
-                    plants.append(problem.plant(k, m))
-    runs = run_methods(problem, refs, plants, cfg.move.hold_s)
-    timings["evaluation_s"] = time.perf_counter() - t
-
-    nominal = {r.name: r for r in runs if r.plant is problem.nominal}
-    residual = {name: metrics(problem, r, cfg.move.hold_s) for name, r in nominal.items()}
-    ct, inv = nominal["computed_torque"], nominal["invariant"]
-    move = ct.t <= problem.duration + 1e-12
-    du = np.max(np.abs(inv.u[move] - ct.u[move]))
-    torque_change = float(du / np.max(np.abs(ct.u[move])))
-    att = 20 * math.log10(residual["computed_torque"]["peak_beam_deflection_m"] / max(residual["invariant"]["peak_beam_deflection_m"], 1e-300))
-
-    # invariance: p(T), pdot(T) with and without w_I
-    pT = ref_inv.eval(np.array([problem.duration]))
-    pA = Reference(problem.quintic()).eval(np.array([problem.duration]))
-    inv_err = {"p_end": float(abs(pT[0][0] - pA[0][0])), "pdot_end": float(abs(pT[1][0] - pA[1][0]))}
-    errs = {name: path_errors(problem, r, stride=4) for name, r in nominal.items()}
-    robustness = [
-        {"stiffness_scale": r.plant.stiffness_scale, "payload_scale": r.plant.payload_scale,
-         "damping_scale": r.plant.damping_scale, "delay_ticks": r.plant.delay_ticks, "method": r.name,
-         "loop": "real" if problem.servo is not None else "ideal_output_tracking",
-         "configured_plant": r.plant is configured and configured is not problem.nominal,
-         "peak_beam_deflection_m": metrics(problem, r, cfg.move.hold_s)["peak_beam_deflection_m"]}
-        for r in runs
-    ]
-    largest_step = {}
-    for name, r in nominal.items():
-        largest_step[name] = float(np.max(np.abs(np.diff(r.u, axis=0))))
-    # per joint, over every method on every evaluated plant: what the generated controller's torque
-    # limits are derived from (invctl generate --torque-limit)
-    envelope = np.max([np.max(np.abs(r.u), axis=0) for r in runs], axis=0)
-    zd = diag["zero_dynamics_end"]
-    summary = {
-        "generator": {"name": "invctl", "version": __version__},
-        "preset": cfg.name,
-        "config": cfg.to_dict(),
-        "natural_frequency_hz": {"psd": diag["f_psd"], "eigen": diag["f_eigen"],
-                                 "relative_difference": abs(diag["f_psd"] - diag["f_eigen"]) / diag["f_eigen"]},
-        "zero_dynamics": {
-            "output_lambda": problem.arm.output_lambda,
-            "max_real_part_along_path": max(v for _, v in diag["zero_dynamics_path"]),
-            "frequencies_hz_at_end": [float(f) for f in zd.frequencies_hz()],
-            "damping_ratio_first_mode": diag["zeta"],
-            "lambda_stability_limit": lambda_stability_limit(problem.model, problem.arm, problem.arc, cfg.path.elbow_sign),
-        },
-        "move": {"duration_s": problem.duration, "arc_rad": problem.arc.span_rad, "radius_m": problem.arc.radius,
-                 "start_angle_rad": problem.arc.start_rad, "dt_s": problem.dt, "steps": problem.n_move,
-                 "path_coefficients": [float(v) for v in problem.path.coefficients()],
-                 "static_sag_compensated": cfg.path.compensate_static_sag},
-        "control": {"structure": problem.structure,
-                    "servo": problem.servo.to_dict() if problem.servo is not None else None,
-                    "encoder_counts_per_rev": cfg.sensors.encoder_counts_per_rev if problem.servo is not None else None,
-                    "strain": _strain_record(problem),
-                    "tracking_kp": problem.gains[0], "tracking_kd": problem.gains[1],
-                    "rate_hz": cfg.move.control_rate_hz, "substeps": problem.ctrl_substeps,
-                    "sampling": ("zero-order hold; law at the state predicted to mid-tick (q + T/2 qd, "
-                                 "qd + (qd - qd_prev)/2) and the reference at mid-tick") if problem.ctrl_substeps else "continuous"},
-        "model": {"params": problem.arm.to_dict(), "param_vector": [float(v) for v in problem.params],
-                  "q_start": [float(v) for v in problem.nominal.q_start],
-                  "q_end": [float(v) for v in problem.nominal.q_end],
-                  "u_end_nm": [float(v) for v in problem.nominal.u_end]},
-        "harmonics": [{"k": h.k, "frequency_hz": h.k * h.f_n, "phase_rad": h.phase, "basis": h.basis,
-                       "periods": len(h.amplitudes), "amplitudes": list(h.amplitudes)} for h in ref_inv.harmonics],
-        "invariance_error": inv_err,
-        "residual": residual,
-        "attenuation_db": att,
-        "torque_change_ratio": torque_change,
-        "largest_torque_step_nm": largest_step,
-        "torque_envelope_nm": {"max_abs": [float(v) for v in envelope], "runs": len(runs),
-                               "plants": len({id(r.plant) for r in runs})},
-        "path_error": {k: {a: b for a, b in v.items() if not a.startswith("_")} for k, v in errs.items()},
-        "robustness": robustness,
-        "optimizer": {"objective": cfg.optimizer.objective, "rcond": optimizer_rcond(problem), "wall_s": opt.wall_s, "simulations": opt.simulations,
-                      "iterations": opt.iterations, "initial_residual": opt.initial_residual_norm,
-                      "final_residual": opt.residual_norm, "history": opt.history},
-    }
-    if rob is not None:
-        from .robust import robust_summary
-        t = time.perf_counter()
-        say("robust: verifying on the screening grid at the design step")
-        summary["robust"] = robust_summary(problem, rob, runs)
-        timings["robust_verification_s"] = time.perf_counter() - t
-    diag["path_errors"] = errs
-    return DesignResult(problem, ref_inv, opt, diag, runs, summary, timings)

@@ -37,9 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .derive import SCALAR_PARAMS
-from .model import ArmModel
-from .path import ArcPath, rigid_ik
+from codegen.model.derive import SCALAR_PARAMS
+from codegen.model.arm import ArmModel
+from codegen.motion.path import ArcPath, rigid_ik
 
 #: polynomial degree of the joint reference c(p) (IVM_JC_DEG of the kernel)
 DEGREE = 7
@@ -75,7 +75,7 @@ def strain_rows(n1: int, n2: int, l1: float, l2: float, offset_m: float) -> np.n
     ``offset_m`` from the neutral axis: ``eps = offset w''(0)``, ``w(s) = L sum X_i(s/L) delta_i``, so
     ``d eps / d delta_i = offset X_i''(0) / L`` (positive where the link bends towards positive
     deflection)."""
-    from .beam_modes import shape
+    from codegen.model.beam_modes import shape
     out = np.zeros((2, 2 + n1 + n2))
     for i in range(n1):
         out[0, 2 + i] = offset_m * float(shape(i, 0.0, 2)) / l1
@@ -307,7 +307,7 @@ def loop_frequencies(model: ArmModel, params: np.ndarray, q_end: np.ndarray, ser
     """Oscillatory modes of the servoed arm at rest at the end (continuous-time PID on the
     linearized plant): frequencies [Hz] and damping ratios, ascending. The first one is what the
     natural motion's PSD should find."""
-    from .statics import force_jacobians
+    from codegen.model.statics import force_jacobians
     n = model.n
     Kq, Kv = force_jacobians(model, q_end, np.zeros(n), params)
     M = model.mass(q_end, params)
@@ -332,7 +332,7 @@ def loop_frequencies(model: ArmModel, params: np.ndarray, q_end: np.ndarray, ser
 def clamped_modal_decay(model: ArmModel, params: np.ndarray, q_eq: np.ndarray) -> float:
     """Slowest decay rate [1/s] of the plant's flexible modes at rest at ``q_eq`` with the joints
     clamped: what the arm's own structural damping gives, the yardstick of the servo loop's decay."""
-    from .statics import force_jacobians
+    from codegen.model.statics import force_jacobians
     n = model.n
     Kq, Kv = force_jacobians(model, q_eq, np.zeros(n), params)
     z = slice(2, n)
@@ -350,7 +350,7 @@ def sampled_spectral_radius(model: ArmModel, params: np.ndarray, q_eq: np.ndarra
     ``strain`` (2, n); the payload transfer is bumpless and slow, left out) and ``delay_ticks`` of
     command FIFO. < 1: the sampled loop is stable there."""
     from scipy.linalg import expm
-    from .statics import force_jacobians
+    from codegen.model.statics import force_jacobians
     n = model.n
     T = 1.0 / rate_hz
     Kq, Kv = force_jacobians(model, q_eq, np.zeros(n), params)

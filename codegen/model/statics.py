@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import ArmModel
-from .path import rigid_ik
+from codegen.model.arm import ArmModel
+from codegen.motion.path import rigid_ik
 
 
 class StaticsError(RuntimeError):

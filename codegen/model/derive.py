@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from .beam_modes import modal_integrals
+from codegen.model.beam_modes import modal_integrals
 
 #: Bump when the derivation changes: it is part of the cache key.
 DERIVATION_VERSION = 4
@@ -171,7 +171,6 @@ def derive(n1: int = 3, n2: int = 3) -> SymbolicArm:
     V += sp.Rational(1, 2) * sum(EI2 / L2 * i2.beta[i] ** 4 * d2[i] ** 2 for i in range(n2))
 
     # Coriolis/centrifugal: F_i = 1/2 qd^T dM/dq_i qd - sum_k d(M qd)_i/dq_k qd_k
-    h = M * qdm
     n = len(q)
     dM = [M.diff(qi) for qi in q]
     Fc = sp.zeros(n, 1)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
-from .derive import SymbolicArm
+from codegen.model.derive import SymbolicArm
 
 PREFIX = "ivm_"
 

@@ -11,7 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .design import DesignResult, tip_deflection_m  # noqa: E402
+from codegen.design.problem import tip_deflection_m
+from codegen.design.pipeline import DesignResult  # noqa: E402
 
 METHOD_LABEL = {"computed_torque": "computed torque", "invariant": "invariant (harmonics)",
                 "zv": "ZV shaper", "zvd": "ZVD shaper", "ei": "EI shaper", "robust": "robust invariant"}

@@ -19,7 +19,7 @@ import time
 from dataclasses import replace
 from typing import Callable
 
-from .config import ConfigError, DesignConfig
+from codegen.design.config import ConfigError, DesignConfig
 
 METHODS = ("computed_torque", "zv", "zvd", "ei", "invariant", "robust")
 Progress = Callable[[str], None]
@@ -45,8 +45,8 @@ def point_config(cfg: DesignConfig, periods: int) -> DesignConfig:
 
 def frontier_point(cfg: DesignConfig, periods: int) -> dict:
     """One move time: every method on the nominal plant and the stiffness band (picklable)."""
-    from .design import Reference, metrics, optimize_harmonics, prepare, run_methods, shaped_reference
-    from .robust import robust_design
+    from codegen.design.problem import Reference, metrics, optimize_harmonics, prepare, run_methods, shaped_reference
+    from codegen.design.robust import robust_design
     t0 = time.perf_counter()
     pc = point_config(cfg, periods)
     problem, _ = prepare(pc)

@@ -175,7 +175,7 @@ def load_module(built: BuiltModule) -> tuple[Any, Any]:
     """Import a built module; returns (ffi, lib)."""
     if built.sanitize and "libasan" not in os.environ.get("LD_PRELOAD", ""):
         raise RuntimeError("an ASan-instrumented module can only be loaded in a process started with "
-                           "LD_PRELOAD=libasan.so; use codegen.cbuild.run_sanitized")
+                           "LD_PRELOAD=libasan.so; use codegen.common.cbuild.run_sanitized")
     if built.name in sys.modules:
         mod = sys.modules[built.name]
     else:
@@ -226,7 +226,8 @@ def run_sanitized(script: str, *, cwd: str | os.PathLike | None = None, timeout:
     child_env["LD_PRELOAD"] = asan_runtime()
     child_env["ASAN_OPTIONS"] = "detect_leaks=0:abort_on_error=0"
     child_env["UBSAN_OPTIONS"] = "print_stacktrace=1:halt_on_error=1"
-    root = str(Path(__file__).resolve().parent.parent)
+    from codegen.common.resources import repo_root
+    root = str(repo_root())
     child_env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [child_env.get("PYTHONPATH")])])
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          cwd=cwd, env=child_env, timeout=timeout)

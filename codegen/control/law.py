@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import ArmModel
-from .path import ArcPath
+from codegen.model.arm import ArmModel
+from codegen.motion.path import ArcPath
 
 
 def desired_output_accel(model: ArmModel, q, qd, pc, path: ArcPath, ref, gains) -> np.ndarray:

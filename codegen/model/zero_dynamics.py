@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import null_space
 
-from .model import ArmModel
-from .statics import force_jacobians
+from codegen.model.arm import ArmModel
+from codegen.model.statics import force_jacobians
 
 
 @dataclass(frozen=True)

@@ -12,10 +12,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import derive as _derive
-from .csource import model_c_source
-from .native import build_and_load, cache_dir, file_lock
-from .resources import package_file
+from codegen.model import derive as _derive
+from codegen.model.csource import model_c_source
+from codegen.common.native import build_and_load, cache_dir, file_lock
+from codegen.common.resources import package_file
 
 
 def _symbolic_path(n1: int, n2: int):
@@ -65,8 +65,8 @@ class ArmModel:
     @lru_cache(maxsize=None)
     def get(n1: int = 3, n2: int = 3) -> "ArmModel":
         model_src, model_cdef = _kernel_source(n1, n2)
-        header = package_file("csim", "closed_loop.h").read_text()
-        kernel = package_file("csim", "closed_loop.c").read_text()
+        header = package_file("model", "csim", "closed_loop.h").read_text()
+        kernel = package_file("model", "csim", "closed_loop.c").read_text()
         proto = "\n".join(line for line in model_src.splitlines() if line.startswith("void ivm_"))
         model_h = (
             f"#ifndef IVM_MODEL_H\n#define IVM_MODEL_H\n#define IVM_N {2 + n1 + n2}\n"
@@ -149,7 +149,7 @@ class ArmModel:
     def tip_deflections(self, q) -> np.ndarray:
         """Tip deflection of each link, ``d_k = sum Phi_ki delta_ki``, divided by L_k
         (multiply by the lengths for metres; see :meth:`tip_deflections_m`)."""
-        from .beam_modes import modal_integrals
+        from codegen.model.beam_modes import modal_integrals
         q = np.asarray(q)
         t1 = np.array(modal_integrals(self.n1).tip)
         t2 = np.array(modal_integrals(self.n2).tip)

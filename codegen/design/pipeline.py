@@ -1,0 +1,170 @@
+"""The offline design pipeline: model -> path and move -> natural motion -> invariant harmonics -> evaluation.
+
+``design(config)`` returns a :class:`DesignResult` (serializable to design.json); nothing here writes
+files (see :mod:`codegen.report.design_report` and the CLI). The pieces it runs live below it:
+:mod:`codegen.design.problem` (the design problem, its plants and metrics), :mod:`codegen.design.robust`.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from codegen import __version__
+from codegen.design.config import DesignConfig
+from codegen.design.optimize import OptimizerResult
+from codegen.design.problem import (MethodRun, Problem, Progress, strain_record, configured_plant,
+                                    lambda_stability_limit, metrics, optimize_harmonics, optimizer_rcond, path_errors,
+                                    prepare, run_methods, shaped_reference)
+from codegen.design.robust import robust_design, robust_summary
+from codegen.motion.trajectory import Reference
+
+
+@dataclass
+class DesignResult:
+    """The design and its evaluation; ``to_json()`` is design.json."""
+
+    problem: Problem
+    reference: Reference
+    optimizer: OptimizerResult
+    diagnostics: dict
+    runs: list[MethodRun]
+    summary: dict
+    timings: dict = field(default_factory=dict)
+
+    def run(self, method: str, plant_label: str = "nominal") -> MethodRun:
+        for r in self.runs:
+            if r.name == method and r.plant.label == plant_label:
+                return r
+        raise KeyError((method, plant_label))
+
+    def to_json(self) -> dict:
+        return self.summary
+
+
+def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
+    """Run the whole offline design on ``cfg``."""
+    say = progress or (lambda s: None)
+    timings = {}
+    t = time.perf_counter()
+    problem, diag = prepare(cfg, say)
+    configured = configured_plant(problem)     # before any long work: a bad [plant] fails fast
+    timings["model_and_natural_motion_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    say(f"invariant control: optimizing {sum(diag['period_counts'])} amplitudes ({cfg.optimizer.objective})")
+    ref_inv, opt = optimize_harmonics(problem, say)
+    timings["optimizer_s"] = time.perf_counter() - t
+
+    rob = None
+    if cfg.robust.enabled:
+        t = time.perf_counter()
+        rob = robust_design(problem, cfg.robust, say)
+        timings["robust_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    say("evaluating computed torque, invariant and input-shaping baselines, and the robustness sweep")
+    refs = {"computed_torque": Reference(problem.quintic()), "invariant": ref_inv}
+    shapers = list(cfg.evaluation.shapers)
+    if rob is not None:
+        refs["robust"] = rob.reference
+        shapers += [s for s in ("zvd", "ei") if s not in shapers]   # the robust baselines to beat
+    for s in shapers:
+        refs[s] = shaped_reference(problem, s)
+    plants = [problem.nominal] + [problem.plant(k) for k in cfg.evaluation.stiffness_scales]
+    if problem.servo is not None:
+        plants += [problem.plant(damping=c) for c in cfg.evaluation.damping_scales]
+        plants += [problem.plant(delay_ticks=int(d)) for d in cfg.evaluation.delay_ticks]
+    if configured is not problem.nominal:
+        plants.append(configured)
+    if rob is not None:
+        seen = {(p.stiffness_scale, p.payload_scale) for p in plants}
+        for k in cfg.robust.sweep_stiffness_scales:
+            for m in cfg.robust.sweep_payload_scales:
+                if (k, m) not in seen:
+                    seen.add((k, m))
+                    plants.append(problem.plant(k, m))
+    runs = run_methods(problem, refs, plants, cfg.move.hold_s)
+    timings["evaluation_s"] = time.perf_counter() - t
+
+    nominal = {r.name: r for r in runs if r.plant is problem.nominal}
+    residual = {name: metrics(problem, r, cfg.move.hold_s) for name, r in nominal.items()}
+    ct, inv = nominal["computed_torque"], nominal["invariant"]
+    move = ct.t <= problem.duration + 1e-12
+    du = np.max(np.abs(inv.u[move] - ct.u[move]))
+    torque_change = float(du / np.max(np.abs(ct.u[move])))
+    att = 20 * math.log10(residual["computed_torque"]["peak_beam_deflection_m"] / max(residual["invariant"]["peak_beam_deflection_m"], 1e-300))
+
+    # invariance: p(T), pdot(T) with and without w_I
+    pT = ref_inv.eval(np.array([problem.duration]))
+    pA = Reference(problem.quintic()).eval(np.array([problem.duration]))
+    inv_err = {"p_end": float(abs(pT[0][0] - pA[0][0])), "pdot_end": float(abs(pT[1][0] - pA[1][0]))}
+    errs = {name: path_errors(problem, r, stride=4) for name, r in nominal.items()}
+    robustness = [
+        {"stiffness_scale": r.plant.stiffness_scale, "payload_scale": r.plant.payload_scale,
+         "damping_scale": r.plant.damping_scale, "delay_ticks": r.plant.delay_ticks, "method": r.name,
+         "loop": "real" if problem.servo is not None else "ideal_output_tracking",
+         "configured_plant": r.plant is configured and configured is not problem.nominal,
+         "peak_beam_deflection_m": metrics(problem, r, cfg.move.hold_s)["peak_beam_deflection_m"]}
+        for r in runs
+    ]
+    largest_step = {}
+    for name, r in nominal.items():
+        largest_step[name] = float(np.max(np.abs(np.diff(r.u, axis=0))))
+    # per joint, over every method on every evaluated plant: what the generated controller's torque
+    # limits are derived from (invctl generate --torque-limit)
+    envelope = np.max([np.max(np.abs(r.u), axis=0) for r in runs], axis=0)
+    zd = diag["zero_dynamics_end"]
+    summary = {
+        "generator": {"name": "invctl", "version": __version__},
+        "preset": cfg.name,
+        "config": cfg.to_dict(),
+        "natural_frequency_hz": {"psd": diag["f_psd"], "eigen": diag["f_eigen"],
+                                 "relative_difference": abs(diag["f_psd"] - diag["f_eigen"]) / diag["f_eigen"]},
+        "zero_dynamics": {
+            "output_lambda": problem.arm.output_lambda,
+            "max_real_part_along_path": max(v for _, v in diag["zero_dynamics_path"]),
+            "frequencies_hz_at_end": [float(f) for f in zd.frequencies_hz()],
+            "damping_ratio_first_mode": diag["zeta"],
+            "lambda_stability_limit": lambda_stability_limit(problem.model, problem.arm, problem.arc, cfg.path.elbow_sign),
+        },
+        "move": {"duration_s": problem.duration, "arc_rad": problem.arc.span_rad, "radius_m": problem.arc.radius,
+                 "start_angle_rad": problem.arc.start_rad, "dt_s": problem.dt, "steps": problem.n_move,
+                 "path_coefficients": [float(v) for v in problem.path.coefficients()],
+                 "static_sag_compensated": cfg.path.compensate_static_sag},
+        "control": {"structure": problem.structure,
+                    "servo": problem.servo.to_dict() if problem.servo is not None else None,
+                    "encoder_counts_per_rev": cfg.sensors.encoder_counts_per_rev if problem.servo is not None else None,
+                    "strain": strain_record(problem),
+                    "tracking_kp": problem.gains[0], "tracking_kd": problem.gains[1],
+                    "rate_hz": cfg.move.control_rate_hz, "substeps": problem.ctrl_substeps,
+                    "sampling": ("zero-order hold; law at the state predicted to mid-tick (q + T/2 qd, "
+                                 "qd + (qd - qd_prev)/2) and the reference at mid-tick") if problem.ctrl_substeps else "continuous"},
+        "model": {"params": problem.arm.to_dict(), "param_vector": [float(v) for v in problem.params],
+                  "q_start": [float(v) for v in problem.nominal.q_start],
+                  "q_end": [float(v) for v in problem.nominal.q_end],
+                  "u_end_nm": [float(v) for v in problem.nominal.u_end]},
+        "harmonics": [{"k": h.k, "frequency_hz": h.k * h.f_n, "phase_rad": h.phase, "basis": h.basis,
+                       "periods": len(h.amplitudes), "amplitudes": list(h.amplitudes)} for h in ref_inv.harmonics],
+        "invariance_error": inv_err,
+        "residual": residual,
+        "attenuation_db": att,
+        "torque_change_ratio": torque_change,
+        "largest_torque_step_nm": largest_step,
+        "torque_envelope_nm": {"max_abs": [float(v) for v in envelope], "runs": len(runs),
+                               "plants": len({id(r.plant) for r in runs})},
+        "path_error": {k: {a: b for a, b in v.items() if not a.startswith("_")} for k, v in errs.items()},
+        "robustness": robustness,
+        "optimizer": {"objective": cfg.optimizer.objective, "rcond": optimizer_rcond(problem), "wall_s": opt.wall_s, "simulations": opt.simulations,
+                      "iterations": opt.iterations, "initial_residual": opt.initial_residual_norm,
+                      "final_residual": opt.residual_norm, "history": opt.history},
+    }
+    if rob is not None:
+        t = time.perf_counter()
+        say("robust: verifying on the screening grid at the design step")
+        summary["robust"] = robust_summary(problem, rob, runs)
+        timings["robust_verification_s"] = time.perf_counter() - t
+    diag["path_errors"] = errs
+    return DesignResult(problem, ref_inv, opt, diag, runs, summary, timings)
