@@ -1,23 +1,33 @@
-# The two entry points of README.md; both set the machine up first.
+# The two entry points of README.md; both set the machine up first (scripts/setup.sh), into a
+# project venv (.venv): Debian's system Python refuses `pip install` outside one (PEP 668).
 PRESET ?= neusser2022
 OUT ?= out/$(PRESET)
+PYTHON ?= python3
+VENV ?= .venv
+VPY := $(VENV)/bin/python
+export PYTHON VENV
 
-.PHONY: setup design test bench fuzz
+.PHONY: setup setup-design design test bench fuzz
 
 FUZZ_SECONDS ?= 3600
 FUZZ_JOBS ?= 1
 
-setup:
-	bash scripts/setup.sh
+# what `make design` needs: Python (venv, headers) and a C compiler
+setup-design:
+	bash scripts/setup.sh design
 
-design: setup
-	invctl design --preset $(PRESET) --out $(OUT)
+# what `make test` needs besides: cross compiler, valgrind, clang/libFuzzer, User-Mode Linux, CAN tools
+setup:
+	bash scripts/setup.sh test
+
+design: setup-design
+	$(VENV)/bin/invctl design --preset $(PRESET) --out $(OUT)
 
 test: setup
-	python3 -m pytest -q
+	$(VPY) -m pytest -q
 
-bench: setup
-	python3 benchmarks/bench_design.py
+bench: setup-design
+	$(VPY) benchmarks/bench_design.py
 
 # Long libFuzzer run of the node (firmware_c/node/ivc_node_fuzz.c) linked with the generated q31
 # controller of $(FUZZ_OUT) (designed and generated first when missing); findings in build/fuzz/artifacts.
@@ -27,6 +37,6 @@ FUZZ_OUT ?= out/$(PRESET)-exact
 fuzz: setup
 	mkdir -p build
 	printf '[control]\nstructure = "exact"\n' > build/exact.toml
-	test -f $(FUZZ_OUT)/design.json || python3 -m codegen.cli design --config build/exact.toml --out $(FUZZ_OUT)
-	test -f $(FUZZ_OUT)/c/ivc_ctrl.h || python3 -m codegen.cli generate $(FUZZ_OUT) --quiet
-	python3 -m hil.fuzz $(FUZZ_OUT) --seconds $(FUZZ_SECONDS) --jobs $(FUZZ_JOBS) --out build/fuzz
+	test -f $(FUZZ_OUT)/design.json || $(VPY) -m codegen.cli design --config build/exact.toml --out $(FUZZ_OUT)
+	test -f $(FUZZ_OUT)/c/ivc_ctrl.h || $(VPY) -m codegen.cli generate $(FUZZ_OUT) --quiet
+	$(VPY) -m hil.fuzz $(FUZZ_OUT) --seconds $(FUZZ_SECONDS) --jobs $(FUZZ_JOBS) --out build/fuzz

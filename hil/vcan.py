@@ -6,6 +6,7 @@ with `channel` available and says which path it took (``RunResult.path``).
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -13,37 +14,66 @@ from typing import Mapping, Sequence
 
 from .uml import FIX_CMD, RunResult, VcanUnavailable, WorkloadTimeout, default_env, run_in_uml
 
-__all__ = ["ensure_vcan", "run_in_vcan", "RunResult", "VcanUnavailable", "WorkloadTimeout"]
+__all__ = ["ensure_vcan", "remove_vcan", "run_in_vcan", "RunResult", "VcanUnavailable", "WorkloadTimeout"]
+
+
+SBIN = "/usr/local/sbin:/usr/sbin:/sbin"   # where ip and modprobe live; a user's PATH often lacks it
+FIX_IPROUTE = "apt-get install -y iproute2"
+
+
+def _tool(name: str) -> str | None:
+    return shutil.which(name) or shutil.which(name, path=SBIN)
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], capture_output=True, text=True)
+    ip = _tool("ip")
+    if ip is None:
+        raise FileNotFoundError("ip")
+    return subprocess.run([ip, *args], capture_output=True, text=True)
 
 
-def ensure_vcan(channel: str = "vcan0", fd: bool = True) -> bool:
-    """True if `channel` is usable on this host (creating it if we may); False if it needs UML."""
+def ensure_vcan(channel: str = "vcan0", fd: bool = True) -> str | None:
+    """How `channel` is usable on this host: "present" (it exists), "created" (we made it: root,
+    a kernel with vcan; :func:`remove_vcan` takes it down again), or None (it needs UML)."""
     if os.environ.get("INVCTL_FORCE_UML") == "1":
-        return False
+        return None
     try:
         if _ip("link", "show", channel).returncode == 0:
             _ip("link", "set", "up", channel)  # may fail unprivileged if already up: harmless
-            return True
+            return "present"
     except FileNotFoundError:
-        return False  # no iproute2: only UML (which uses the host's ip binary... also missing) remains
+        return None  # no iproute2: the UML path names the package
     if os.geteuid() != 0:
-        return False
-    subprocess.run(["modprobe", "vcan"], capture_output=True)
+        return None
+    modprobe = _tool("modprobe")
+    if modprobe is None:
+        return None  # no kmod: no native vcan module either; UML loads its own
+    subprocess.run([modprobe, "vcan"], capture_output=True)
     if _ip("link", "add", "dev", channel, "type", "vcan").returncode != 0:
-        return False
+        return None
     if fd:
         _ip("link", "set", channel, "mtu", "72")
-    return _ip("link", "set", "up", channel).returncode == 0
+    if _ip("link", "set", "up", channel).returncode != 0:
+        remove_vcan(channel)
+        return None
+    return "created"
+
+
+def remove_vcan(channel: str) -> None:
+    """Delete a vcan interface this process created (nothing is left behind)."""
+    try:
+        _ip("link", "del", "dev", channel)
+    except FileNotFoundError:
+        pass
 
 
 def run_in_vcan(argv: Sequence[str], cwd: str | Path | None = None, env: Mapping[str, str] | None = None,
                 timeout: float = 300.0, channel: str = "vcan0", fd: bool = True) -> RunResult:
     """Run argv with a vcan `channel` present: natively if possible, else inside User-Mode Linux."""
-    if ensure_vcan(channel, fd):
+    if _tool("ip") is None:   # both paths configure the interface with iproute2's ip (UML runs the host's)
+        raise VcanUnavailable(f"no 'ip' on PATH or in {SBIN}: install iproute2 ({FIX_IPROUTE})")
+    how = ensure_vcan(channel, fd)
+    if how is not None:
         full_env = dict(os.environ)
         full_env.update(env if env is not None else default_env())
         t0 = time.monotonic()
@@ -51,6 +81,9 @@ def run_in_vcan(argv: Sequence[str], cwd: str | Path | None = None, env: Mapping
             r = subprocess.run(list(argv), cwd=cwd, env=full_env, capture_output=True, text=True, timeout=timeout)
         except subprocess.TimeoutExpired as e:
             raise WorkloadTimeout(f"workload {argv} timed out after {timeout:.0f} s") from e
+        finally:
+            if how == "created":
+                remove_vcan(channel)
         return RunResult(r.returncode, r.stdout, r.stderr, "native vcan", time.monotonic() - t0)
     try:
         return run_in_uml(argv, cwd=cwd, env=env, timeout=timeout, channel=channel, fd=fd)
