@@ -47,6 +47,7 @@ def main() -> None:
     design = Path(sys.argv[1])
     n = 200
     res = {}
+    from codegen.ctrlgen.manifest import load_manifest
     from codegen.ctrlgen.spec import load_spec
     spec = load_spec(design)
     if spec.structure != "exact":
@@ -57,8 +58,7 @@ def main() -> None:
         out = Path(tempfile.mkdtemp()) / variant
         cli(["generate", str(design), "--numeric", numeric, "--out", str(out), "--quiet",
              *(["--specialize"] if variant.endswith("specialized") else [])])
-        hdr = (out / "ivc_ctrl.h").read_text()
-        shifts = [int(v) for v in re.search(r"IVC_SENSOR_Q_SHIFT_Q\[IVC_NX\] = \{ ([^}]*) \}", hdr).group(1).split(",")]
+        shifts = load_manifest(out).q_shifts
         q0 = [int(round(v * 2.0 ** k)) for v, k in zip(spec.q_start, shifts)]  # IDLE at the start's rest state
         res[variant] = (instructions(out, 2 * n, q0) - instructions(out, n, q0)) / n
     from codegen.ctrlgen.spec import load_spec

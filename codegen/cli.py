@@ -253,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     from codegen.control.sim import SimulationError
     from hil.busload import BusLoadError
     from hil.build_node import BuildError
-    from hil.ctrl_header import HeaderError
+    from codegen.ctrlgen.manifest import ManifestError
     from hil.faults import FaultSpecError
     from hil.harness import HilError
     from hil.vcan import VcanUnavailable
@@ -262,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (ConfigError, DesignError, UnstableZeroDynamics, GenerateError, BusLoadError, FaultSpecError,
-            HeaderError) as e:
+            ManifestError) as e:
         print(f"invctl: error: {e}", file=sys.stderr)
         return 2
     except (HilError, BuildError, VcanUnavailable) as e:

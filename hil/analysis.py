@@ -16,11 +16,7 @@ def move_start_tick(state_changes: list) -> int | None:
     return None
 
 
-def tip_deflection_m(model: ArmModel, lengths: tuple[float, float], q: np.ndarray) -> np.ndarray:
-    return model.tip_deflections(q) * np.asarray(lengths)
-
-
-def run_metrics(model: ArmModel, params: np.ndarray, lengths: tuple[float, float], path: ArcPath,
+def run_metrics(model: ArmModel, params: np.ndarray, path: ArcPath,
                 reference: Reference, q_end: np.ndarray, x: np.ndarray, dt: float, k0: int,
                 hold_s: float) -> dict:
     """Path error of the controlled point, true-endpoint deviation and residual deflection.
@@ -38,13 +34,13 @@ def run_metrics(model: ArmModel, params: np.ndarray, lengths: tuple[float, float
     T = reference.duration
     move_end = k0 + int(round(T / dt))
     after = (k >= move_end) & (k <= move_end + int(round(hold_s / dt)))
-    d = tip_deflection_m(model, lengths, x[:, :n]) - tip_deflection_m(model, lengths, q_end)
+    d = model.residual_deflection_m(x[:, :n], q_end, params)
     active = k >= k0
     err = np.linalg.norm(y - P, axis=1)
     return {
         "max_path_error_m": float(np.max(err[active])),
         "true_endpoint_max_deviation_m": float(np.max(path.distance_from_arc(tip)[active])),
-        "peak_beam_deflection_m": float(np.max(np.abs(d[after]))) if after.any() else float("nan"),
+        "peak_beam_deflection_m": model.peak_residual_deflection_m(x[after, :n], q_end, params),
         "ticks_after_move": int(after.sum()),
-        "_series": {"t": (k - k0) * dt, "path_error": err, "deflection": np.max(np.abs(d), axis=1)},
+        "_series": {"t": (k - k0) * dt, "path_error": err, "deflection": d},
     }

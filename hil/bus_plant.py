@@ -1,6 +1,6 @@
 """Plant side of the HIL loop: a plant simulator talking to the controller node over SocketCAN.
 
-Generic over a plant object with ``reset()``, ``sensors() -> (q, qd)`` (8 + 8 floats) and
+Generic over a plant object with ``reset()``, ``sensors() -> (q, qd)`` (nx + nx floats, nx = 2 + the mode counts) and
 ``step(u, dt)`` (2 joint torques, zero-order hold over dt); for a protocol of the robust
 structure (``BusProtocol.structure == "robust"``) the plant also has ``encoder_counts()`` (one
 int per joint), which is what its sensor group carries.  Two modes:
@@ -27,7 +27,7 @@ import can
 from .busload import check_bus_load
 from .e2e import E2EReceiver, E2EStatus, next_seq, seq_of
 from .faults import FaultInjector, OutFrame
-from .protocol import (CONTROL_COMMANDS, FAULT_REASONS, NX, STATES, BusProtocol, encoder_values, pack_group,
+from .protocol import (CONTROL_COMMANDS, FAULT_REASONS, STATES, BusProtocol, encoder_values, pack_group,
                        sensor_values, unpack_part)
 
 #: frames NodeLink.recv still reads after its deadline while they complete no group (so a group
@@ -48,19 +48,19 @@ def sensor_group_values(proto: BusProtocol, plant: Plant, tick: int) -> dict:
     if proto.structure == "robust":
         return encoder_values(plant.encoder_counts(), tick)  # type: ignore[attr-defined]
     q, qd = plant.sensors()
-    return sensor_values(q, qd, tick)
+    return sensor_values(q, qd, tick, proto.coord_names)
 
 
 class DoubleIntegratorPlant:
     """Test plant: two decoupled double integrators (inertia J) on phi1, phi2; modal coords stay 0."""
 
-    def __init__(self, inertia: float = 1.0) -> None:
-        self.J = inertia
+    def __init__(self, inertia: float = 1.0, nx: int = 8) -> None:
+        self.J, self.nx = inertia, nx
         self.reset()
 
     def reset(self) -> None:
-        self.q = [0.0] * NX
-        self.qd = [0.0] * NX
+        self.q = [0.0] * self.nx
+        self.qd = [0.0] * self.nx
 
     def sensors(self) -> tuple[list[float], list[float]]:
         return list(self.q), list(self.qd)

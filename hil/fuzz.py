@@ -20,9 +20,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from codegen.common.resources import firmware_dir
+from codegen.ctrlgen.manifest import ManifestError, load_manifest
 
 from .codegen_bus import write_bus_sources
-from .ctrl_header import HeaderError, read_interface
 from .protocol import build_protocol
 
 CLANG_PACKAGES = "clang (Debian: apt-get install -y clang libclang-rt-14-dev)"
@@ -51,14 +51,14 @@ def find_clang() -> str:
 
 def build_fuzzer(design_dir: str | Path, out_dir: str | Path, cc: str | None = None,
                  extra_cflags: tuple[str, ...] = ()) -> FuzzBuild:
-    ci = read_interface(Path(design_dir) / "c")
+    ci = load_manifest(Path(design_dir) / "c")
     if ci.structure == "robust":
         # the encoder-count frame of invctl hil (hil.harness builds the same)
         enc = next(f.count for f in ci.sensor_fields if f.name == "enc")
         proto = build_protocol(fd=True, sensor_bits=32, torque_shift=ci.torque_shift, encoders=enc)
     else:
         proto = build_protocol(fd=True, sensor_bits=32, q_shifts=list(ci.q_shifts), qd_shifts=list(ci.qd_shifts),
-                               torque_shift=ci.torque_shift)
+                               torque_shift=ci.torque_shift, n_modes=ci.n_modes)
     out = Path(out_dir)
     bus = out / "bus"
     write_bus_sources(proto, bus)
@@ -73,7 +73,7 @@ def build_fuzzer(design_dir: str | Path, out_dir: str | Path, cc: str | None = N
     # The generated law is one very large function: clang -O1 with the sanitizers needs minutes on
     # it, -O0 seconds.  The node, the bus code and the harness are optimised (-O1).
     units = [(bus / "ivc_bus.c", "-O1"), *[(fw / s, "-O1") for s in FUZZ_SOURCES],
-             *[(Path(s), "-O0") for s in ci.sources]]
+             *[(s, "-O0") for s in ci.source_paths]]
     objects, commands = [], []
     for src, opt in units:
         o = obj / (src.stem + ".o")
@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         fb = build_fuzzer(a.design_dir, a.out)
-    except (FuzzBuildError, HeaderError) as e:
+    except (FuzzBuildError, ManifestError) as e:
         print(f"hil.fuzz: {e}", file=sys.stderr)
         return 2
     res = run_fuzzer(fb, a.seconds, a.out, a.jobs)

@@ -30,13 +30,13 @@ import numpy as np
 
 from codegen.common.atomic import atomic_directory
 from codegen.common.resources import repo_root
+from codegen.ctrlgen.manifest import load_manifest
 from codegen.ctrlgen.spec import load_spec
 from codegen.model.arm import ArmModel
 
 from .analysis import move_start_tick, run_metrics
 from .build_node import build_node
 from .busload import check_bus_load
-from .ctrl_header import read_interface
 from .dbc import write_dbc
 from .faults import parse_spec
 from .logs import check_log
@@ -160,12 +160,11 @@ def _finite_or_none(d: dict) -> dict:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
-def _design_float_run(spec, design: dict, n_ticks: int, k0: int) -> dict:
+def _design_float_run(spec, n_ticks: int, k0: int) -> dict:
     """The offline design's sampled closed loop on the same tick grid (for the plots)."""
     from codegen.control.sim import Run, simulate
     model = ArmModel.get(*spec.n_modes)
-    rate = float(design["control"]["rate_hz"])
-    cs = int(design["control"]["substeps"])
+    rate, cs = spec.rate_hz, spec.substeps
     x0 = np.concatenate([spec.q_start, np.zeros(model.n)])
     run = Run(spec.params, spec.params, spec.path, spec.reference, x0, spec.gains)
     res = simulate(model, [run], 1.0 / (rate * cs), (n_ticks - k0) * cs, decimate=cs, ctrl_substeps=cs)
@@ -188,8 +187,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
     from .plant_setup import VerifyView, hold_ticks, parse_plant, plant_metrics, plant_setup
     ps = parse_plant(plant or "")   # likewise (GenerateError naming the key)
     spec = load_spec(d, _generated_harmonics(d / "c"))
-    design = json.loads((d / "design.json").read_text())
-    ci = read_interface(d / "c")
+    ci = load_manifest(d / "c")
     if ci.structure != spec.structure:
         raise HilError(f"{d / 'c'} holds a controller of the {ci.structure} structure but the design's "
                        f"control.structure is {spec.structure!r}: regenerate ('invctl generate {d}')")
@@ -218,14 +216,15 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
     # The robust sensor group (encoder counts) is int32 on both buses.
     encoders = next(f.count for f in ci.sensor_fields if f.name == "enc") if robust else None
     proto = build_protocol(fd=fd, sensor_bits=32 if fd else None, q_shifts=list(ci.q_shifts) or None,
-                           qd_shifts=list(ci.qd_shifts) or None, torque_shift=ci.torque_shift, encoders=encoders)
+                           qd_shifts=list(ci.qd_shifts) or None, torque_shift=ci.torque_shift, encoders=encoders,
+                           n_modes=ci.n_modes)
     node_period_us = LOCKSTEP_NODE_PERIOD_US if mode == "lockstep" else int(round(1e6 / rate))
     load = check_bus_load(proto, rate, NOMINAL_BITRATE, DATA_BITRATE, 10)
     say(f"bus: {load.describe()}")
     with tempfile.TemporaryDirectory(prefix="invctl-hil-") as tmp:
         work = Path(tmp)
         say("building the controller node (generated q31 controller + SocketCAN HAL)")
-        nb = build_node(proto, ci.sources, [ci.include_dir], work / "node")
+        nb = build_node(proto, ci.source_paths, [ci.include_dir], work / "node")
         dbc_path = write_dbc(proto, work / "bus.dbc")
         x0 = setup.x0
         encoder = None
@@ -243,7 +242,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             "nominal_bitrate": NOMINAL_BITRATE, "data_bitrate": DATA_BITRATE, "mode": mode, "fault": fault,
             "sensor": sensor or {}, "out_dir": str(work / "run"), "seed": 1,
             # the plant integrates with the design's own step (the sampled loop it was designed on)
-            "substeps": int(design["control"].get("substeps") or 4),
+            "substeps": spec.substeps or 4,
         }
         (work / "job.json").write_text(json.dumps(job))
         say(f"running {mode} HIL for {n_ticks} ticks at {rate:g} Hz")
@@ -258,7 +257,6 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             raise HilError(f"HIL session failed: {sess['error']}\n{r.stderr[-4000:]}")
         traj = np.load(work / "run" / "plant.npz")
         model = ArmModel.get(*spec.n_modes)
-        lengths = (design["model"]["params"]["link1"]["length_m"], design["model"]["params"]["link2"]["length_m"])
         k0 = move_start_tick(sess.get("state_changes") or [])
         result = {
             "mode": mode, "vcan": r.path, "uml_boot_s": r.boot_s, "wall_s": r.wall_s, "rate_hz": rate,
@@ -287,7 +285,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         x_first = traj["x"][: seq_at["stop"] + 1] if sequence else traj["x"]
         if k0 is not None:
             # against the plant's own parameters and static end deflection (the design's when nominal)
-            m = run_metrics(model, setup.params, lengths, spec.path, spec.reference, setup.q_end_static, x_first,
+            m = run_metrics(model, setup.params, spec.path, spec.reference, setup.q_end_static, x_first,
                             float(traj["dt"]), k0, (seq_at["stop"] - k0) / rate - spec.duration if sequence else hold / rate)
             series = m.pop("_series")
             result["closed_loop"] = _finite_or_none(m)   # a metric the run cannot give is None, never NaN
@@ -322,8 +320,8 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             (out / "hil.json").write_text(json.dumps(result, indent=1, default=str) + "\n")
             if series is not None:
                 # the offline overlay is the exact law's float loop; the robust plot shows the HIL alone
-                offline = None if robust else _design_float_run(spec, design, n_ticks, k0)
-                _plot(out / "hil.png", series, offline, model, lengths, spec, k0, rate)
+                offline = None if robust else _design_float_run(spec, n_ticks, k0)
+                _plot(out / "hil.png", series, offline, model, spec, k0, rate)
         # the DBC also sits next to the generated C
         shutil.copy(dbc_path, d / "c" / "bus.dbc")
     if result["error"]:
@@ -365,11 +363,10 @@ def _verify_plant_row(d: Path, ps) -> dict | None:
     return row
 
 
-def _plot(path: Path, series: dict, offline: dict, model, lengths, spec, k0: int, rate: float) -> None:
+def _plot(path: Path, series: dict, offline: dict, model, spec, k0: int, rate: float) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .analysis import tip_deflection_m
     n = model.n
     fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
     t = series["t"]
@@ -377,8 +374,7 @@ def _plot(path: Path, series: dict, offline: dict, model, lengths, spec, k0: int
     ax[0].set(ylabel="|y - P(p(t))| [m]", title="Controlled point: HIL against the offline design")
     ax[1].semilogy(t, np.maximum(series["deflection"], 1e-14), label="HIL (q31 node on vcan)", lw=0.8)
     if offline is not None:
-        d_off = np.max(np.abs(tip_deflection_m(model, lengths, offline["x"][:, :n])
-                              - tip_deflection_m(model, lengths, spec.q_end)), axis=1)
+        d_off = model.residual_deflection_m(offline["x"][:, :n], spec.q_end, spec.params)
         ax[1].semilogy(offline["t"], np.maximum(d_off, 1e-14), "--", label="offline design (float, sampled)", lw=0.8)
     ax[1].axvline(spec.duration, color="k", ls=":", lw=1)
     ax[1].set(xlabel="time from start command [s]", ylabel="max |tip deflection - static| [m]")

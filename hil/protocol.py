@@ -38,8 +38,7 @@ from typing import Iterable, Mapping, Sequence
 
 from . import e2e
 
-NX = 8
-COORD_NAMES: tuple[str, ...] = ("phi1", "phi2", "d11", "d12", "d13", "d21", "d22", "d23")
+from codegen.ctrlgen.manifest import coordinate_names
 
 FD_LENGTHS: tuple[int, ...] = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
@@ -131,6 +130,11 @@ class BusProtocol:
     qd_shifts: tuple[int, ...]
     max_payload: int = field(default=64)
     structure: str = "exact"   # sensor frame: "exact" (q, qd) or "robust" (joint encoder counts)
+    n_modes: tuple[int, int] = (3, 3)   # exact: the modal coordinates the sensor frame carries
+
+    @property
+    def coord_names(self) -> tuple[str, ...]:
+        return coordinate_names(self.n_modes)
 
     def group(self, name: str) -> Group:
         for g in self.groups:
@@ -219,13 +223,14 @@ def encoder_signals(n_joints: int) -> list[Signal]:
 
 def build_protocol(*, fd: bool = True, sensor_bits: int | None = None,
                    q_shifts: Sequence[int] | None = None, qd_shifts: Sequence[int] | None = None,
-                   torque_shift: int = 16, base_id: int = 0x100, encoders: int | None = None) -> BusProtocol:
+                   torque_shift: int = 16, base_id: int = 0x100, encoders: int | None = None,
+                   n_modes: tuple[int, int] = (3, 3)) -> BusProtocol:
     """Describe every frame.
 
     ``encoders``: None for the exact structure's sensor group (all 16 states); a joint count
     for the robust structure's (tick + encoder counts, see :func:`encoder_signals`; the q/qd
-    shifts are then unused).  Callers derive it from the generated header
-    (:func:`hil.ctrl_header.read_interface`), never assume it.
+    shifts are then unused).  Callers take it, the mode counts and the shifts from the
+    controller's manifest (:func:`codegen.ctrlgen.manifest.load_manifest`), never assume them.
 
     ``q_shifts``/``qd_shifts``/``torque_shift`` are the *controller's* raw formats
     (``IVC_SENSOR_Q_SHIFT_Q`` etc.).  With int32 bus signals the bus uses the same
@@ -233,10 +238,13 @@ def build_protocol(*, fd: bool = True, sensor_bits: int | None = None,
     controller's range and dropping 8 LSBs.  Default signal width: int24 on both
     buses, which lets the whole sensor state ride in one 64-byte FD frame.
     """
-    q_shifts = tuple(q_shifts if q_shifts else [24] * NX)     # robust: unused, kept for the record
-    qd_shifts = tuple(qd_shifts if qd_shifts else [20] * NX)
-    if encoders is None and (len(q_shifts) != NX or len(qd_shifts) != NX):
-        raise ValueError(f"need {NX} q and qd shifts")
+    names = coordinate_names(n_modes)
+    nx = len(names)
+    q_shifts = tuple(q_shifts if q_shifts else [24] * nx)     # robust: unused, kept for the record
+    qd_shifts = tuple(qd_shifts if qd_shifts else [20] * nx)
+    if encoders is None and (len(q_shifts) != nx or len(qd_shifts) != nx):
+        raise ValueError(f"need {nx} q and qd shifts for {n_modes[0]}+{n_modes[1]} modes "
+                         f"(got {len(q_shifts)} and {len(qd_shifts)})")
     bits = sensor_bits if sensor_bits is not None else 24
     if bits not in (24, 32):
         raise ValueError("sensor_bits must be 24 or 32")
@@ -247,9 +255,9 @@ def build_protocol(*, fd: bool = True, sensor_bits: int | None = None,
     else:
         sensor = [Signal("tick", 32, False, "tick")]
         sensor += [Signal(f"q_{n}", bits, True, f"q[{i}]", q_shifts[i] - drop, q_shifts[i],
-                          "rad" if i < 2 else "m") for i, n in enumerate(COORD_NAMES)]
+                          "rad" if i < 2 else "m") for i, n in enumerate(names)]
         sensor += [Signal(f"qd_{n}", bits, True, f"qd[{i}]", qd_shifts[i] - drop, qd_shifts[i],
-                          "rad/s" if i < 2 else "m/s") for i, n in enumerate(COORD_NAMES)]
+                          "rad/s" if i < 2 else "m/s") for i, n in enumerate(names)]
     command = [Signal("tick", 32, False, "tick"),
                Signal("state", 8, False, "cmd.state"), Signal("fault_reason", 8, False, "cmd.fault_reason")]
     command += [Signal(f"u{i}", bits, True, f"cmd.u[{i}]", torque_shift - drop, torque_shift, "N.m")
@@ -266,7 +274,8 @@ def build_protocol(*, fd: bool = True, sensor_bits: int | None = None,
         _split("status", "from_node", "ivc_bus_status_t", status, base_id + 0x60, 0x1400, fd),
     )
     return BusProtocol(fd=fd, groups=groups, sensor_bits=bits, torque_shift=torque_shift,
-                       q_shifts=q_shifts, qd_shifts=qd_shifts, structure="exact" if encoders is None else "robust")
+                       q_shifts=q_shifts, qd_shifts=qd_shifts, structure="exact" if encoders is None else "robust",
+                       n_modes=tuple(n_modes))
 
 
 # ----------------------------------------------------------------------------- Python codec
@@ -315,11 +324,14 @@ def encoder_values(counts: Iterable[int], tick: int) -> dict[str, int]:
     return vals
 
 
-def sensor_values(q: Iterable[float], qd: Iterable[float], tick: int) -> dict[str, float]:
-    """Signal dict for the sensor group from plant coordinates."""
+def sensor_values(q: Sequence[float], qd: Sequence[float], tick: int, names: Sequence[str]) -> dict[str, float]:
+    """Signal dict for the exact structure's sensor group from plant coordinates (``names``:
+    :attr:`BusProtocol.coord_names`, one per coordinate)."""
+    if len(q) != len(names) or len(qd) != len(names):
+        raise ValueError(f"sensor values: {len(q)} q and {len(qd)} qd for {len(names)} coordinates {tuple(names)}")
     vals: dict[str, float] = {"tick": tick & 0xFFFFFFFF}
-    for n, v in zip(COORD_NAMES, q):
+    for n, v in zip(names, q):
         vals[f"q_{n}"] = float(v)
-    for n, v in zip(COORD_NAMES, qd):
+    for n, v in zip(names, qd):
         vals[f"qd_{n}"] = float(v)
     return vals

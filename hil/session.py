@@ -36,7 +36,8 @@ def run(job: dict) -> dict:
     out = Path(job["out_dir"])
     out.mkdir(parents=True, exist_ok=True)
     proto = build_protocol(fd=job["fd"], sensor_bits=job.get("sensor_bits"), q_shifts=job["q_shifts"],
-                           qd_shifts=job["qd_shifts"], torque_shift=job["torque_shift"], encoders=job.get("encoders"))
+                           qd_shifts=job["qd_shifts"], torque_shift=job["torque_shift"], encoders=job.get("encoders"),
+                           n_modes=tuple(job["n_modes"]))
     sensor = SensorModel(**job.get("sensor", {}))
     enc = job.get("encoder")
     encoder = EncoderModel(int(enc["ctrl_counts_per_rev"]), dict(enc["plant"]), tuple(enc["offset"])) if enc else None

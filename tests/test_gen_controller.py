@@ -12,6 +12,7 @@ import pytest
 
 from codegen.common import cbuild
 from codegen.cli import main
+from codegen.design.schema import DESIGN_SCHEMA_VERSION
 
 from .c_macros import c_macros
 
@@ -64,7 +65,13 @@ def test_bad_design_dir_exit_2(tmp_path, capsys):
     assert "not valid JSON" in capsys.readouterr().err
     (tmp_path / "design.json").write_text(json.dumps({"model": {}}))
     assert main(["generate", str(tmp_path)]) == 2
+    assert "schema_version None" in capsys.readouterr().err
+    (tmp_path / "design.json").write_text(json.dumps({"schema_version": DESIGN_SCHEMA_VERSION, "model": {}}))
+    assert main(["generate", str(tmp_path)]) == 2
     assert "missing field" in capsys.readouterr().err
+    (tmp_path / "design.json").write_text(json.dumps({"schema_version": DESIGN_SCHEMA_VERSION + 1, "model": {}}))
+    assert main(["generate", str(tmp_path)]) == 2
+    assert f"schema_version {DESIGN_SCHEMA_VERSION + 1}, this invctl reads {DESIGN_SCHEMA_VERSION}" in capsys.readouterr().err
 
 
 def test_rate_is_the_designs(design_dir, tmp_path, capsys):

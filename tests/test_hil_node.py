@@ -95,7 +95,7 @@ class Node:
     def sensor_frames(self, tick):
         # every q value encodes its tick, so a group mixing parts of two ticks is visible
         q = [((tick % 1000) + 0.25 * i) / 1024.0 for i in range(8)]
-        return self.frames("sensor", protocol.sensor_values(q, [0.0] * 8, tick))
+        return self.frames("sensor", protocol.sensor_values(q, [0.0] * 8, tick, self.proto.coord_names))
 
     def feed(self, frames, dt_us=0):
         self.now += dt_us

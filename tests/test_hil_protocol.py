@@ -23,7 +23,7 @@ def test_dbc_decodes_python_packed_frames(fd, tmp_path):
     rng = random.Random(1)
     q = [rng.uniform(-3, 3) for _ in range(8)]
     qd = [rng.uniform(-50, 50) for _ in range(8)]
-    vals = protocol.sensor_values(q, qd, 123456)
+    vals = protocol.sensor_values(q, qd, 123456, proto.coord_names)
     for cid, data in protocol.pack_group(proto.group("sensor"), vals, seq=37):
         part = proto.part_by_id(cid)
         dec = db.decode_message(cid, data)
@@ -178,7 +178,7 @@ def test_c_unpacks_python_sensor_frames_into_controller_raw(clib):
     q = [rng.uniform(-3, 3) for _ in range(8)]
     qd = [rng.uniform(-50, 50) for _ in range(8)]
     s = ffi.new("ivc_sensors_t *")
-    for cid, data in protocol.pack_group(proto.group("sensor"), protocol.sensor_values(q, qd, 77), 3):
+    for cid, data in protocol.pack_group(proto.group("sensor"), protocol.sensor_values(q, qd, 77, proto.coord_names), 3):
         lib.ivc_bus_unpack_sensor(proto.part_by_id(cid).index, data, s)
     assert s.tick == 77
     lsb_q = 2.0 ** -(proto.q_shifts[0] - (32 - proto.sensor_bits))

@@ -12,6 +12,7 @@ import importlib.util
 import json
 import math
 import shutil
+import re
 
 import cffi
 import numpy as np
@@ -22,7 +23,7 @@ from codegen.common.resources import firmware_dir
 from hil import e2e, protocol
 from hil.busload import BusLoadError, bus_load, check_bus_load
 from hil.codegen_bus import write_bus_sources
-from hil.ctrl_header import HeaderError, read_interface
+from codegen.ctrlgen.manifest import MANIFEST_FILE, ManifestError, load_manifest
 
 from .cli_designs import design_from_config
 from .hil_realtime import run_realtime
@@ -43,7 +44,7 @@ def design_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def iface(design_dir):
-    return read_interface(design_dir / "c")
+    return load_manifest(design_dir / "c")
 
 
 def _proto(iface, fd: bool):
@@ -52,7 +53,7 @@ def _proto(iface, fd: bool):
 
 
 # ----------------------------------------------------------------------------- frame layout
-def test_sensor_frame_derived_from_header(iface):
+def test_sensor_frame_derived_from_manifest(iface):
     assert iface.structure == "robust" and iface.q_shifts == ()
     assert [(f.c_type, f.name, f.count) for f in iface.sensor_fields] == [("int32_t", "enc", 2), ("uint32_t", "tick", 1)]
     assert iface.encoder_counts_per_rev == 52428800 and iface.rate_hz == 1000.0
@@ -65,14 +66,30 @@ def test_sensor_frame_derived_from_header(iface):
     assert {p.profile for p in classic.parts} == {e2e.P01} and {p.profile for p in fd.parts} == {e2e.P05}
 
 
-def test_header_with_another_sensor_layout_is_refused(design_dir, tmp_path):
+def test_manifest_agrees_with_the_header(iface):
+    """controller.json and ivc_ctrl.h come from the same numbers (emit.render_all): the HIL reads only
+    the manifest, so the header's interface macros and sensor struct must say the same."""
+    h = (iface.include_dir / "ivc_ctrl.h").read_text()
+    decl = " ".join(f.declaration() + ";" for f in iface.sensor_fields)
+    assert f"typedef struct {{ {decl} }} ivc_sensors_t;" in h
+    defines = dict(re.findall(r"#define (IVC_[A-Z_0-9]+) ([0-9.]+)u?\b", h))
+    assert float(defines["IVC_RATE_HZ"]) == iface.rate_hz
+    assert int(defines["IVC_MOVE_TICKS"]) == iface.move_ticks
+    assert int(defines["IVC_MAX_GAP_TICKS"]) == iface.max_gap_ticks
+    assert int(defines["IVC_TORQUE_Q_SHIFT"]) == iface.torque_shift
+    assert int(defines["IVC_ENCODER_COUNTS_PER_REV"]) == iface.encoder_counts_per_rev
+    assert sorted(p.name for p in iface.include_dir.glob("*.c") if p.name != "ivc_hooks.c") == list(iface.sources)
+
+
+def test_manifest_with_another_sensor_layout_is_refused(design_dir, tmp_path):
     c = tmp_path / "c"
     shutil.copytree(design_dir / "c", c)
-    h = c / "ivc_ctrl.h"
-    h.write_text(h.read_text().replace("int32_t enc[IVC_N_JOINTS]; uint32_t tick;",
-                                       "int32_t enc[IVC_N_JOINTS]; int32_t vel[IVC_N_JOINTS]; uint32_t tick;"))
-    with pytest.raises(HeaderError, match="neither the exact"):
-        read_interface(c)
+    m = json.loads((c / MANIFEST_FILE).read_text())
+    m["sensor_fields"].insert(1, {"c_type": "int32_t", "name": "vel", "count": 2, "is_array": True,
+                                  "size_macro": "IVC_N_JOINTS"})
+    (c / MANIFEST_FILE).write_text(json.dumps(m))
+    with pytest.raises(ManifestError, match="is not the robust structure's"):
+        load_manifest(c)
 
 
 def test_robust_frame_bus_load(iface):
@@ -153,7 +170,7 @@ def test_e2e_node_c_on_robust_frame(iface, design_dir, tmp_path, fd):
     ffi = cffi.FFI()
     ffi.cdef(CDEF)
     ffi.set_source(name, HELPER, sources=[str(tmp_path / "ivc_bus.c"), str(fw / "ivc_e2e.c"), str(fw / "ivc_node.c"),
-                                          *map(str, iface.sources)],
+                                          *map(str, iface.source_paths)],
                    include_dirs=[str(tmp_path), str(fw), str(iface.include_dir)],
                    # not -pedantic: cffi's own wrapper casts object to function pointers (the node
                    # itself is built with -pedantic by hil.build_node, test_node_builds_strictly)
@@ -216,7 +233,7 @@ def test_e2e_node_c_on_robust_frame(iface, design_dir, tmp_path, fd):
 def test_node_builds_strictly(iface, tmp_path, fd):
     from hil.build_node import CFLAGS, build_node
     assert {"-Wall", "-Wextra", "-Werror", "-pedantic"} <= set(CFLAGS)
-    nb = build_node(_proto(iface, fd), iface.sources, [iface.include_dir], tmp_path)
+    nb = build_node(_proto(iface, fd), iface.source_paths, [iface.include_dir], tmp_path)
     assert nb.executable.is_file()
     h = (nb.bus_dir / "ivc_bus.h").read_text()
     assert ("IVC_BUS_SENSOR_LEN 16u" in h) if fd else ("IVC_BUS_SENSOR_P2_LEN 6u" in h)

@@ -3,6 +3,7 @@
 Modules:
   atomic     - write a folder completely or not at all
   resources  - the templates/ and firmware_c/ folders in a checkout or an installed copy
-  cbuild     - cached cffi builds of generated C, sanitizer child runs, Cortex-M4 cross builds
-  native     - the cached cffi build of the double-precision simulation kernel
+  cache      - the cache root and its inter-process lock
+  cbuild     - the one cffi builder (generated C, test harnesses, the simulation kernel), sanitizer
+               child runs, Cortex-M4 cross builds
 """

@@ -1,10 +1,11 @@
 """Build C from Python: cached cffi modules, sanitizer runs, Cortex-M4 cross builds.
 
-* ``build_module``: cffi API-mode extension, named ``_ivc_<hash>`` after all
-  inputs (sources, cdef, flags, compiler), cached under ``$INVCTL_CACHE_DIR``
-  (default ``~/.cache/invctl/cffi``) and reused.  Strict flags; ``-fno-wrapv``
-  comes after CPython's ``-fwrapv`` so signed overflow stays undefined and
-  UBSan can see it.
+* ``build_module``: cffi API-mode extension, named ``<stem>_<hash>`` after all
+  inputs (sources, cdef, flags, compiler), cached in the ``cffi/`` folder of the
+  invctl cache (:func:`codegen.common.cache.cache_dir`) and reused: the one builder
+  of the generated controller, the test harnesses and the simulation kernel.
+  Strict flags by default; ``-fno-wrapv`` comes after CPython's ``-fwrapv`` so
+  signed overflow stays undefined and UBSan can see it.
 * ``run_sanitized``: an ASan extension can only be loaded in a process that
   has libasan first in its link map, so sanitized modules run in a child
   Python with ``LD_PRELOAD=libasan.so``; its stderr is scanned for reports.
@@ -28,6 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from codegen.common.cache import cache_dir as invctl_cache_dir
+
 STRICT_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fno-wrapv", "-O2")
 SANITIZE_FLAGS = ("-fsanitize=undefined,address", "-fno-sanitize-recover=undefined",
                   "-fno-omit-frame-pointer", "-g")
@@ -48,7 +51,8 @@ class SanitizerError(RuntimeError):
 
 
 def cache_dir() -> Path:
-    return Path(os.environ.get("INVCTL_CACHE_DIR", Path.home() / ".cache" / "invctl" / "cffi"))
+    """Where built extensions live: the ``cffi/`` folder of the invctl cache."""
+    return invctl_cache_dir() / "cffi"
 
 
 def _read_sources(sources: Sources) -> dict[str, str]:
@@ -63,10 +67,15 @@ def _read_sources(sources: Sources) -> dict[str, str]:
     return out
 
 
+_CDEF_DEFINE = re.compile(r"#define\s+\w+\s+(?:-?(?:0[xX][0-9a-fA-F]+|\d+)[uUlL]*|\.\.\.)")
+
+
 def _check_cdef(cdef: str) -> None:
+    """cffi's cdef takes no preprocessor lines except integer constants (``#define N 42`` or ``...``)."""
     for line in cdef.splitlines():
-        if line.lstrip().startswith("#"):
-            raise ValueError(f"cdef must not contain preprocessor lines, got: {line.strip()!r}")
+        st = line.strip()
+        if st.startswith("#") and not _CDEF_DEFINE.fullmatch(st):
+            raise ValueError(f"cdef must not contain preprocessor lines, got: {st!r}")
 
 
 @dataclass(frozen=True)
@@ -105,12 +114,17 @@ def _strict_check(files: dict[str, str], build_dir: Path, cflags: list[str], inc
 
 def compile_module(sources: Sources, cdef: str, include_dirs: Sequence[str | os.PathLike] = (),
                    extra_cflags: Sequence[str] = (), sanitize: bool = False,
-                   preamble: str | None = None) -> BuiltModule:
+                   preamble: str | None = None, *, stem: str = "_ivc", strict: bool = True,
+                   units: Sequence[str] | None = None, extra_ldflags: Sequence[str] = ()) -> BuiltModule:
     """Compile (or find in the cache) a cffi API-mode module without loading it.
 
     sources: file name -> text, or paths; ``.h`` files are written next to the
     ``.c`` files (so ``#include "x.h"`` works) and, unless ``preamble`` is
     given, all ``.h`` files are included in the wrapper in the given order.
+    ``units``: the translation units (default: every ``.c`` file; a file that
+    ``#include``s the others gives one unit the compiler can inline across).
+    ``strict=False``: only ``-std=c99 -O2 -fno-wrapv`` plus ``extra_cflags`` (machine-
+    generated code such as the sympy kernel, whose warnings say nothing).
     """
     import cffi
 
@@ -121,15 +135,21 @@ def compile_module(sources: Sources, cdef: str, include_dirs: Sequence[str | os.
     for d in incs:  # headers from include dirs take part in the hash too
         for h in sorted(Path(d).glob("*.h")):
             inc_texts.append(f"{h.name}\0{h.read_text()}")
-    cflags = [*STRICT_CFLAGS, *extra_cflags, *(SANITIZE_FLAGS if sanitize else ())]
+    base = STRICT_CFLAGS if strict else ("-std=c99", "-O2", "-fno-wrapv")
+    cflags = [*base, *extra_cflags, *(SANITIZE_FLAGS if sanitize else ())]
+    ldflags = [*extra_ldflags, *(SANITIZE_FLAGS if sanitize else ())]
+    units = [n for n in files if n.endswith(".c")] if units is None else list(units)
+    missing = [u for u in units if u not in files]
+    if missing:
+        raise ValueError(f"translation units {missing} are not among the sources")
     if preamble is None:
         preamble = "\n".join(f'#include "{n}"' for n in files if n.endswith(".h"))
     h = hashlib.sha256()
-    for part in [cdef, preamble, *cflags, *inc_texts, sys.version, cffi.__version__, _cc_version(),
+    for part in [cdef, preamble, *cflags, *ldflags, *units, *inc_texts, sys.version, cffi.__version__, _cc_version(),
                  *(f"{k}\0{v}" for k, v in sorted(files.items()))]:
         h.update(part.encode())
         h.update(b"\1")
-    name = "_ivc_" + h.hexdigest()[:20]
+    name = f"{stem}_" + h.hexdigest()[:20]
     final = cache_dir() / name
     found = sorted(final.glob(f"{name}*.so")) if final.is_dir() else []
     if found:
@@ -140,15 +160,16 @@ def compile_module(sources: Sources, cdef: str, include_dirs: Sequence[str | os.
     try:
         for fname, text in files.items():
             (tmp / fname).write_text(text)
-        _strict_check(files, tmp, cflags, incs)
+        if strict:
+            _strict_check({u: files[u] for u in units}, tmp, cflags, incs)
         ffi = cffi.FFI()
         ffi.cdef(cdef)
         ffi.set_source(
             name, preamble,
-            sources=[str(tmp / n) for n in files if n.endswith(".c")],
+            sources=[str(tmp / n) for n in units],
             include_dirs=[str(tmp), *incs],
             extra_compile_args=[f for f in cflags if f not in _WRAPPER_RELAX],
-            extra_link_args=list(SANITIZE_FLAGS if sanitize else ()),
+            extra_link_args=ldflags,
         )
         saved = os.environ.pop("LD_PRELOAD", None)
         try:

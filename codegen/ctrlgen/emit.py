@@ -8,6 +8,7 @@ import numpy as np
 
 from codegen import __version__
 from codegen.common.cbuild import CORTEX_M4_FLAGS
+from codegen.ctrlgen.manifest import MANIFEST_FILE, ControllerManifest, sensor_layout
 from codegen.common.atomic import atomic_directory
 
 from codegen.fixedpoint import evaluate
@@ -192,6 +193,7 @@ def render_all(c: Controller) -> dict[str, str]:
         for p_raw, enc, uh in zip(c.poses.p, c.poses.enc, c.poses.u_hold):
             u_raw = [0, 0] if o.safe_torque == "zero" else [int(v) for v in c.quantize_torque(np.asarray(uh))]
             poses.append({"p": p_raw, "enc": list(enc), "u": u_raw})
+    manifest_fields = sensor_layout(c.structure, n)
     io_notes = [f"input  {nm}: {d}" for nm, d in printed.inputs] + [f"output {nm}: {d}" for nm, d in printed.outputs]
     ctx = {**common, "macros": macros, "internal_macros": internal, "shift_q": sq[:n], "shift_qd": sq[n:],
            "terms": [t.__dict__ for t in tab.terms], "table_notes": tab.describe(), "safe_u": safe,
@@ -199,7 +201,8 @@ def render_all(c: Controller) -> dict[str, str]:
            "op_summary": printed.op_count_summary(), "n_samples": c.formats.n_samples,
            "io_notes": [x.replace("*/", "* /") for x in io_notes], "body": printed.lines, "prologue": prologue, "epilogue": epilogue,
            "helpers": helpers, "extra_includes": incs, "nx": n, "firmware_sources": list(FIRMWARE_SOURCES),
-           "robust": robust, "servo": _servo_notes(c) if robust else [], "poses": poses}
+           "robust": robust, "servo": _servo_notes(c) if robust else [], "poses": poses,
+           "sensor_fields": manifest_fields}
     out = {}
     for name in ("ivc_ctrl.h", "ivc_internal.h", "ivc_tables.c", "ivc_ref.c", "ivc_law.c", "ivc_ctrl.c",
                  "ivc_hooks.c", "ivc_hooks.h", "ivc_cffi.h"):
@@ -211,6 +214,13 @@ def render_all(c: Controller) -> dict[str, str]:
     for name in RUNTIME:
         out[name] = (fw / name).read_text()
     c.info["op_counts"] = dict(sorted(printed.op_counts.items()))
+    out[MANIFEST_FILE] = ControllerManifest(
+        structure=c.structure, numeric=o.numeric, target=o.target, rate_hz=float(o.rate_hz),
+        move_ticks=tab.move_ticks, max_gap_ticks=o.max_gap_ticks, n_modes=tuple(s.n_modes), torque_shift=c.q_torque,
+        sensor_fields=manifest_fields, sources=tuple(sorted(k for k in out if k.endswith(".c") and k != "ivc_hooks.c")),
+        design_sha256=s.design_hash, generator=f"invctl {__version__}",
+        q_shifts=tuple(sq[:n]), qd_shifts=tuple(sq[n:]),
+        encoder_counts_per_rev=s.encoder_counts_per_rev if robust else None).dumps()
     return out
 
 

@@ -30,7 +30,7 @@ import sympy as sp
 from codegen.fixedpoint.builder import ProgramBuilder
 from codegen.fixedpoint.ir import Program
 from codegen.model.arm import symbolic_arm
-from codegen.common.native import cache_dir, file_lock
+from codegen.common.cache import cache_dir, file_lock
 from codegen.motion.path import ArcPath
 
 #: part of the cache key of the built IR: bump when the lowering changes

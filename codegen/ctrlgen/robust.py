@@ -37,7 +37,7 @@ from codegen.fixedpoint.ir import Node, Program
 from codegen.fixedpoint.formats import qformat_for
 from codegen.control.joint_servo import PAYLOAD_INDEX, JointServo, feedforward, payload_regressor
 from codegen.model.arm import ArmModel, symbolic_arm
-from codegen.common.native import cache_dir, file_lock
+from codegen.common.cache import cache_dir, file_lock
 from codegen.control.sim import MODE_JOINT, Run, simulate
 from codegen.model.statics import static_equilibrium
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from codegen.control.joint_servo import DEGREE, JointServo
+from codegen.design.schema import DESIGN_SCHEMA_VERSION
 from codegen.motion.path import ArcPath
 from codegen.motion.trajectory import BASES, Harmonic, Quintic, Reference
 
@@ -107,6 +108,10 @@ def load_spec(design_dir: str | Path, harmonics: str = "nominal") -> DesignSpec:
         raise GenerateError(f"{path} is not valid JSON: {e}") from None
     if not isinstance(d, dict):
         raise GenerateError(f"{path}: top level must be an object")
+    ver = d.get("schema_version")
+    if ver != DESIGN_SCHEMA_VERSION:
+        raise GenerateError(f"{path}: schema_version {ver!r}, this invctl reads {DESIGN_SCHEMA_VERSION} "
+                            f"(redesign with 'invctl design --out {design_dir}')")
     canonical = json.dumps(d, sort_keys=True, separators=(",", ":"))
     digest = hashlib.sha256(canonical.encode()).hexdigest()
 

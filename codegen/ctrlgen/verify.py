@@ -196,13 +196,10 @@ def loop_metrics(c: Controller, run: dict) -> dict:
     P = spec.path.eval(p)[0]
     y = np.array([model.output(q, spec.params)[0] for q in x[:, :n]])
     tip = np.array([model.points(q, spec.params)["tip"] for q in x[:, :n]])
-    L = np.array([spec.params[0], spec.params[1]])
-    d = model.tip_deflections(x[:, :n]) * L
-    d_static = model.tip_deflections(spec.q_end) * L
     after = t >= T
     return {"max_path_error_m": float(np.max(np.linalg.norm(y - P, axis=1))),
             "true_endpoint_max_deviation_m": float(np.max(spec.path.distance_from_arc(tip))),
-            "peak_beam_deflection_m": float(np.max(np.abs(d[after] - d_static)))}
+            "peak_beam_deflection_m": model.peak_residual_deflection_m(x[after, :n], spec.q_end, spec.params)}
 
 
 #: the exact structure's sanitized run (format fields: src, cdef, vec): the random vectors, the

@@ -197,15 +197,12 @@ def plant_metrics(c: Controller, run: dict) -> dict:
     P = spec.path.eval(p)[0]
     pp = run["plant_params"]
     y = np.array([model.output(q, pp)[0] for q in x[::4, :n]])
-    L = np.array([pp[0], pp[1]])
-    d = model.tip_deflections(x[:, :n]) * L
-    d_static = model.tip_deflections(run["q_end_static"]) * L
     after = t >= T
     settled = t >= T + SETTLE_S
     end = spec.path.eval(spec.path.length)[0]
     rigid = np.array([model.points(q, pp)["rigid_tip"] for q in x[settled, :n]]) if settled.any() else np.zeros((0, 2))
     fin = float(np.max(np.linalg.norm(rigid - end, axis=1))) if len(rigid) else math.inf
-    dev = np.abs(d[after] - d_static)
+    dev = model.residual_deflection_m(x[after, :n], run["q_end_static"], pp)
     peak = float(np.max(dev)) if after.any() else math.inf
     # not growing: the deflection envelope of the last 0.5 s is no larger than that of the first
     # 0.5 s after arrival (plus a quantization floor)
@@ -253,9 +250,7 @@ def computed_torque_peaks(c: Controller, plants: list[PlantSpec]) -> list[float 
     after = res.t >= c.tables.move_ticks / rate
     out = []
     for i, (pp, q1) in enumerate(ends):
-        L = np.array([pp[0], pp[1]])
-        d = model.tip_deflections(res.x[i, after, :model.n]) * L
-        out.append(float(np.max(np.abs(d - model.tip_deflections(q1) * L))))
+        out.append(model.peak_residual_deflection_m(res.x[i, after, :model.n], q1, pp))
     return out
 
 

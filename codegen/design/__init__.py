@@ -9,4 +9,5 @@ Modules:
   frontier        - the move-time sweep
   calibrate       - the links' EI scaled to a target natural-motion frequency
   pipeline        - design(config) -> DesignResult (design.json)
+  schema          - design.json's schema_version
 """

@@ -19,6 +19,7 @@ from codegen.design.problem import (MethodRun, Problem, Progress, strain_record,
                                     lambda_stability_limit, metrics, optimize_harmonics, optimizer_rcond, path_errors,
                                     prepare, run_methods, shaped_reference)
 from codegen.design.robust import robust_design, robust_summary
+from codegen.design.schema import DESIGN_SCHEMA_VERSION
 from codegen.motion.trajectory import Reference
 
 
@@ -118,6 +119,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
     envelope = np.max([np.max(np.abs(r.u), axis=0) for r in runs], axis=0)
     zd = diag["zero_dynamics_end"]
     summary = {
+        "schema_version": DESIGN_SCHEMA_VERSION,
         "generator": {"name": "invctl", "version": __version__},
         "preset": cfg.name,
         "config": cfg.to_dict(),

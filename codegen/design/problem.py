@@ -23,7 +23,7 @@ from codegen.control.joint_servo import JointServo, ServoError, build_servo, loo
 from codegen.control.sim import MODE_JOINT, Run, SimResult, simulate
 from codegen.model.statics import static_equilibrium
 from codegen.motion.trajectory import Harmonic, Quintic, Reference, periods_in_move, shaper_ei, shaper_zv, shaper_zvd
-from codegen.model.zero_dynamics import ZeroDynamics, check_stable, linearize
+from codegen.model.zero_dynamics import UnstableZeroDynamics, ZeroDynamics, check_stable, linearize
 
 Progress = Callable[[str], None]
 
@@ -140,8 +140,9 @@ class Problem:
         n_move = int(math.ceil(self.n_move / step)) * step
         res = self.simulate(runs, n_move + n_hold, decimate=dec)
         after = res.t >= self.duration - 1e-12
-        d = tip_deflection_m(self, res.x[:, after, : self.model.n])
-        out = np.stack([(d[i] - tip_deflection_m(self, pl.q_end)).ravel() for i, (_, pl) in enumerate(pairs)])
+        d = self.model.tip_deflections_m(res.x[:, after, : self.model.n], self.params)
+        out = np.stack([(d[i] - self.model.tip_deflections_m(pl.q_end, self.params)).ravel()
+                        for i, (_, pl) in enumerate(pairs)])
         return out / math.sqrt(d.shape[1])
 
     def quintic(self, duration: float | None = None) -> Quintic:
@@ -203,10 +204,14 @@ def zero_dynamics_along(model: ArmModel, p: np.ndarray, path: ArcPath, elbow_sig
     return out
 
 
-def lambda_stability_limit(model: ArmModel, arm: ArmParams, path: ArcPath, elbow_sign: float, tol: float = 1e-3) -> float:
-    """Largest lambda in [0, 1] with stable zero dynamics at both ends of the path (bisection)."""
+def lambda_stability_limit(model: ArmModel, arm: ArmParams, path: ArcPath, elbow_sign: float, tol: float = 1e-3,
+                           along: bool = False) -> float:
+    """Largest lambda in [0, 1] with stable zero dynamics (bisection): at both ends of the path, or
+    with ``along`` at the path points the design's refusal checks (:func:`zero_dynamics_along`)."""
     def stable(lam: float) -> bool:
         p = arm.with_lambda(lam).vector()
+        if along:
+            return max(z.max_real for _, z, _ in zero_dynamics_along(model, p, path, elbow_sign)) <= 0.0
         for s in (0.0, path.length):
             q, _ = static_equilibrium(model, p, path.eval(s)[0], None, elbow_sign)
             if linearize(model, p, q).max_real > 0:
@@ -223,11 +228,6 @@ def lambda_stability_limit(model: ArmModel, arm: ArmParams, path: ArcPath, elbow
 
 
 # --- residual measures -------------------------------------------------------------------
-def tip_deflection_m(problem: Problem, q: np.ndarray) -> np.ndarray:
-    L = np.array([problem.arm.link1.length_m, problem.arm.link2.length_m])
-    return problem.model.tip_deflections(q) * L
-
-
 @dataclass
 class MethodRun:
     name: str
@@ -248,9 +248,8 @@ def metrics(problem: Problem, r: MethodRun, hold_s: float) -> dict:
     q = r.x[:, :n]
     after = (r.t >= T - 1e-12) & (r.t <= T + hold_s + 1e-12)
     during = r.t <= T + 1e-12
-    d = tip_deflection_m(problem, q)
-    d_static = tip_deflection_m(problem, r.plant.q_end)
-    peak_defl = float(np.max(np.abs(d[after] - d_static)))
+    residual = problem.model.residual_deflection_m(q, r.plant.q_end, problem.params)
+    peak_defl = float(np.max(residual[after]))
     ripple = float(np.max(np.abs(r.u[after] - r.plant.u_end)))
     settle = r.t >= T + min(1.0, hold_s) - 1e-12
     y_end = problem.path.eval(problem.path.length)[0]
@@ -263,7 +262,7 @@ def metrics(problem: Problem, r: MethodRun, hold_s: float) -> dict:
         "max_torque_nm": float(np.max(np.abs(r.u))),
         "duration_s": float(T),
         "max_abs_delta_p_rad": float(np.max(np.abs(dp[during]))),
-        "peak_dynamic_deflection_m": float(np.max(np.abs(d[during] - d_static))),
+        "peak_dynamic_deflection_m": float(np.max(residual[during])),
         # the controlled point against the end of the path from 1 s after arrival on (integral action)
         "final_position_error_m": float(np.max(np.linalg.norm(y - y_end, axis=1))),
     }
@@ -304,7 +303,12 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
 
     zd_path = zero_dynamics_along(model, p, arc, sign)
     worst = max(zd_path, key=lambda e: e[1].max_real)
-    check_stable(arm.output_lambda, worst[1].max_real, f" at p = {worst[0]:.3g} rad")
+    try:
+        check_stable(arm.output_lambda, worst[1].max_real, f" at p = {worst[0]:.3g} rad")
+    except UnstableZeroDynamics as e:
+        lim = lambda_stability_limit(model, arm, arc, sign, along=True)
+        lim = math.floor(lim * 1000) / 1000      # printed rounded down, so the number given is stable
+        raise UnstableZeroDynamics(f"{e}; the largest stable lambda on this arm and path is {lim:.3f}") from None
     q_start, q_end = zd_path[0][2], zd_path[-1][2]
     path = _compensate(model, p, arc, [q_start, q_end]) if cfg.path.compensate_static_sag else arc
     if path is not arc:
@@ -357,8 +361,7 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
     if servo is not None:
         # tip deflections in metres, not unit-variance modal coordinates: under the servo the higher
         # modes carry encoder-quantization noise that normalization would make dominant
-        L = np.array([arm.link1.length_m, arm.link2.length_m])
-        sig = model.tip_deflections(nat.x[0, after, : model.n]) * L
+        sig = model.tip_deflections_m(nat.x[0, after, : model.n], p)
         spec = peak_frequency(sig, fs=1.0 / (dtn * dec), min_hz=0.5, detrend="linear")
     else:
         spec = peak_frequency(sig, fs=1.0 / (dtn * dec))

@@ -14,7 +14,8 @@ import numpy as np
 
 from codegen.model import derive as _derive
 from codegen.model.csource import model_c_source
-from codegen.common.native import build_and_load, cache_dir, file_lock
+from codegen.common.cache import cache_dir, file_lock
+from codegen.common.cbuild import compile_module, load_module
 from codegen.common.resources import package_file
 
 
@@ -73,17 +74,16 @@ class ArmModel:
             f"#define IVM_NP {len(_derive.param_names(n1, n2))}\n"
             + "\n".join(p + ";" for p in proto.splitlines()) + "\n#endif\n"
         )
+        # one translation unit, so the integrator inlines the model's functions
         main = '#include "ivm_model.c"\n#include "closed_loop.c"\n'
-        mod = build_and_load(
-            "_ivm_kernel",
-            {"ivm_model.c": model_src, "ivm_model.h": model_h, "closed_loop.c": kernel,
-             "closed_loop.h": header, "main.c": main},
-            model_cdef + "\n" + _strip_preprocessor(header),
-            "main.c",
-            extra_compile_args=["-fopenmp", "-Wall", "-Wextra", "-Wno-unused-parameter"],
-            extra_link_args=["-fopenmp"],
-        )
-        return ArmModel(n1, n2, mod.lib, mod.ffi)
+        sources = {"ivm_model.c": model_src, "ivm_model.h": model_h, "closed_loop.c": kernel,
+                   "closed_loop.h": header, "main.c": main}
+        built = compile_module(sources, model_cdef + "\n" + _strip_preprocessor(header),
+                               preamble=main, stem="_ivm_kernel", strict=False, units=(),
+                               extra_cflags=["-fopenmp", "-Wall", "-Wextra", "-Wno-unused-parameter"],
+                               extra_ldflags=["-fopenmp"])
+        ffi, lib = load_module(built)
+        return ArmModel(n1, n2, lib, ffi)
 
     @property
     def n(self) -> int:
@@ -154,6 +154,22 @@ class ArmModel:
         t1 = np.array(modal_integrals(self.n1).tip)
         t2 = np.array(modal_integrals(self.n2).tip)
         return np.stack([q[..., 2 : 2 + self.n1] @ t1, q[..., 2 + self.n1 :] @ t2], axis=-1)
+
+    def tip_deflections_m(self, q, params) -> np.ndarray:
+        """Tip deflection of each link in metres (``params``: this model's parameter vector, which starts
+        with the link lengths L1, L2; see :func:`codegen.model.derive.param_names`)."""
+        return self.tip_deflections(q) * np.asarray(params, dtype=float)[:2]
+
+    def residual_deflection_m(self, q, q_rest, params) -> np.ndarray:
+        """``max_k |d_k(q) - d_k(q_rest)|`` per sample, in metres: how far the links' tips are from their static
+        deflection at ``q_rest``. The one definition of the residual every stage reports (design, verify, HIL)."""
+        d = self.tip_deflections_m(q, params) - self.tip_deflections_m(q_rest, params)
+        return np.max(np.abs(d), axis=-1)
+
+    def peak_residual_deflection_m(self, q, q_rest, params) -> float:
+        """The largest :meth:`residual_deflection_m` over the samples ``q`` (NaN for no samples)."""
+        r = self.residual_deflection_m(q, q_rest, params)
+        return float(np.max(r)) if r.size else float("nan")
 
 
 def _strip_preprocessor(text: str) -> str:

@@ -11,7 +11,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from codegen.design.problem import tip_deflection_m
 from codegen.design.pipeline import DesignResult  # noqa: E402
 
 METHOD_LABEL = {"computed_torque": "computed torque", "invariant": "invariant (harmonics)",
@@ -29,7 +28,8 @@ def _fig_natural(res: DesignResult, path: Path) -> None:
     d = res.diagnostics
     nat, spec = d["natural"], d["spectrum"]
     pr = res.problem
-    defl = tip_deflection_m(pr, nat.x[0, :, : pr.model.n]) - tip_deflection_m(pr, pr.nominal.q_end)
+    defl = (pr.model.tip_deflections_m(nat.x[0, :, : pr.model.n], pr.params)
+            - pr.model.tip_deflections_m(pr.nominal.q_end, pr.params))
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     ax[0].plot(nat.t, defl[:, 0] * 1e3, label="link 1 tip")
     ax[0].plot(nat.t, defl[:, 1] * 1e3, label="link 2 tip")
@@ -83,8 +83,8 @@ def _fig_residual(res: DesignResult, path: Path) -> None:
     for name in res.summary["residual"]:
         r = res.run(name)
         after = r.t >= r.duration
-        d = tip_deflection_m(pr, r.x[after, : pr.model.n]) - tip_deflection_m(pr, pr.nominal.q_end)
-        ax.semilogy(r.t[after] - r.duration, np.maximum(np.abs(d).max(axis=1), 1e-16), label=METHOD_LABEL.get(name, name), lw=0.8)
+        d = pr.model.residual_deflection_m(r.x[after, : pr.model.n], pr.nominal.q_end, pr.params)
+        ax.semilogy(r.t[after] - r.duration, np.maximum(d, 1e-16), label=METHOD_LABEL.get(name, name), lw=0.8)
     ax.set(xlabel="time after arrival [s]", ylabel="|tip deflection - static| [m]",
            title="Residual beam deflection after the move (nominal plant)")
     ax.legend()
