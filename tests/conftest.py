@@ -12,6 +12,16 @@ import pytest  # noqa: E402
 from codegen.design.config import load_preset  # noqa: E402
 
 
+def pytest_addoption(parser):
+    parser.addoption("--update-golden", action="store_true",
+                     help="rewrite tests/golden/ from what the generators emit now (review the diff, then commit)")
+
+
+@pytest.fixture(scope="session")
+def update_golden(request) -> bool:
+    return bool(request.config.getoption("--update-golden"))
+
+
 @pytest.fixture(scope="session")
 def preset():
     """The preset with the paper's exact law (control.structure = "exact"): the issue-2..7 figures and

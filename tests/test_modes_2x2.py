@@ -1,7 +1,7 @@
 """Mode counts other than 3+3 end to end (issue 10): a 2+2-mode arm through design, generate, verify
 and lock-step HIL, as a user runs them (the CLI), on the default robust structure.
 
-A short, 1 kHz move keeps it cheap; the mode count is what differs from every other test design.
+A short move keeps it cheap; the mode count is what differs from every other test design.
 """
 from __future__ import annotations
 
@@ -14,9 +14,11 @@ from codegen.ctrlgen.manifest import load_manifest
 
 from .cli_designs import design_from_config
 
+# 2 kHz (the preset's rate): at 1 kHz the 2+2 arm's servo finds no derivative gain that the corner plants
+# keep stable with 2 ticks of delay (design refuses it, naming the bandwidth); a short move keeps it cheap
 CONFIG = ('[model.link1]\ndamping_ratio = [0.01, 0.01]\n[model.link2]\ndamping_ratio = [0.01, 0.01]\n'
-          '[control]\nstructure = "robust"\njoint_bandwidth_hz = 1.5\n'
-          '[move]\nperiods = 4\nhold_s = 1.5\ncontrol_rate_hz = 1000.0\n')
+          '[control]\nstructure = "robust"\n'
+          '[move]\nperiods = 4\nhold_s = 1.5\n')
 
 
 @pytest.fixture(scope="module")
