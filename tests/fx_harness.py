@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from codegen.common.cbuild import compile_module, load_module
-from codegen.common.resources import firmware_dir
+from codegen.fixedpoint.cverify import runtime_sources
 
 OPS2 = ("add_q", "sub_q", "mul_q", "div_q")
 OPS1 = ("rescale_q", "neg_q")
@@ -45,12 +45,8 @@ _H += [c for c in _CDEF]
 
 
 def sources() -> dict[str, str]:
-    fw = firmware_dir("runtime")
     return {
-        "ivc_fixmath.h": (fw / "ivc_fixmath.h").read_text(),
-        "ivc_trig.h": (fw / "ivc_trig.h").read_text(),
-        "ivc_trig.c": (fw / "ivc_trig.c").read_text(),
-        "ivc_trig_table.c": (fw / "ivc_trig_table.c").read_text(),
+        **runtime_sources(),
         "harness.h": "\n".join(_H) + "\n",
         "harness.c": "\n".join(_C) + "\n",
     }

@@ -6,7 +6,7 @@ import os
 import pytest
 
 from codegen.common import cbuild
-from codegen.common.resources import firmware_dir
+from codegen.fixedpoint.cverify import runtime_sources
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -80,9 +80,7 @@ def test_sanitizer_catches_out_of_bounds():
 
 
 def test_cortex_m4_runtime_has_no_float():
-    fw = firmware_dir("runtime")
-    build = cbuild.cross_compile_cortex_m4([fw / n for n in ("ivc_fixmath.h", "ivc_trig.h", "ivc_trig.c",
-                                                            "ivc_trig_table.c")])
+    build = cbuild.cross_compile_cortex_m4(runtime_sources())
     cbuild.check_no_float(build)
     assert build.text > 0
     # the table is const, so it lands in .text/.rodata, not in RAM

@@ -7,6 +7,7 @@ import pytest
 from codegen.fixedpoint import fxmodel as fm
 from codegen.fixedpoint import trig_table
 from codegen.common.resources import firmware_dir
+from codegen.fixedpoint.cverify import runtime_sources
 from tests import fx_harness
 
 # Measured (see test_error_bound_full_circle): 2.06e-9 for K = 14.  The
@@ -19,8 +20,13 @@ def c_lib():
     return fx_harness.load_harness()
 
 
-def test_table_file_is_regenerated_exactly():
-    assert (firmware_dir("runtime") / "ivc_trig_table.c").read_text() == trig_table.table_c_source()
+def test_table_is_generated_not_checked_in(tmp_path):
+    """firmware_c/runtime/ holds no copy of the table that could drift; every build gets the generator's."""
+    assert not (firmware_dir("runtime") / "ivc_trig_table.c").exists()
+    assert runtime_sources()["ivc_trig_table.c"] == trig_table.table_c_source()
+    out = tmp_path / "t.c"
+    trig_table.main(["--out", str(out)])
+    assert out.read_text() == trig_table.table_c_source()
 
 
 def test_table_header_matches_generator():

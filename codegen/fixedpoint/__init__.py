@@ -2,7 +2,7 @@
 
 Modules:
   fxmodel     - Python/numpy replicas of the C primitives in firmware_c/runtime/ivc_fixmath.h
-  trig_table  - deterministic generator of the sine table in firmware_c/runtime/ivc_trig_table.c
+  trig_table  - deterministic generator of the sine table ivc_trig_table.c (generated for every build)
   ir          - SSA straight-line program and the node handles used to build it
   builder     - ProgramBuilder: sympy -> IR (cse), solve_spd / solve_2x2 macros
   formats     - Formats and ValueInfo: the Q format of every value (the core type)

@@ -13,17 +13,21 @@ import numpy as np
 from codegen.common.cbuild import compile_module, load_module
 from codegen.common.resources import firmware_dir
 
+from codegen.fixedpoint import trig_table
 from codegen.fixedpoint.cprint import print_fixed, print_float
 from codegen.fixedpoint.ir import Program
 from codegen.fixedpoint.formats import Formats
 from codegen.fixedpoint.render import render_function
 
 RUNTIME_FILES = ("ivc_fixmath.h", "ivc_trig.h", "ivc_trig.c", "ivc_trig_table.c")
+GENERATED_RUNTIME = {"ivc_trig_table.c": trig_table.table_c_source}   # made here, not checked in
 
 
 def runtime_sources() -> dict[str, str]:
+    """The C runtime every generated controller and test harness builds on: the hand-written files of
+    firmware_c/runtime/ and the sine table generated from the constants ivc_trig.h declares."""
     fw = firmware_dir("runtime")
-    return {n: (fw / n).read_text() for n in RUNTIME_FILES}
+    return {n: GENERATED_RUNTIME[n]() if n in GENERATED_RUNTIME else (fw / n).read_text() for n in RUNTIME_FILES}
 
 
 def program_sources(prog: Program, fmt: Formats, name: str = "ivc_prog") -> dict[str, str]:
