@@ -17,6 +17,22 @@ def pytest_addoption(parser):
                      help="rewrite tests/golden/ from what the generators emit now (review the diff, then commit)")
 
 
+# Tiers (README "Tests"): a test that takes one of these fixtures runs a design (marker "design"), one that
+# takes the HIL fixtures or is marked by hand boots vcan/UML (marker "hil"); the rest are unit tests.
+DESIGN_FIXTURES = {"design_result", "problem", "design_dir", "short_problem", "short", "robust_short", "strained",
+                   "robust_dir", "generated", "verified", "both_numerics", "limited", "ctrl", "iface"}
+HIL_FIXTURES = {"hil", "nominal", "perturbed"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        names = set(item.fixturenames)
+        if names & DESIGN_FIXTURES:
+            item.add_marker(pytest.mark.design)
+        if names & HIL_FIXTURES:
+            item.add_marker(pytest.mark.hil)
+
+
 @pytest.fixture(scope="session")
 def update_golden(request) -> bool:
     return bool(request.config.getoption("--update-golden"))

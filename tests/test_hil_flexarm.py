@@ -58,6 +58,7 @@ def test_nominal_lockstep(nominal, design_dir):
     assert (design_dir / "c" / "bus.dbc").is_file()
 
 
+@pytest.mark.hil
 def test_silence_gives_watchdog_fault_with_safe_torque(design_dir, tmp_path):
     assert main(["hil", str(design_dir), "--fault", "silence:2.0-2.3", "--quiet"]) == 0
     r = json.loads((design_dir / "hil" / "hil.json").read_text())
@@ -76,6 +77,7 @@ def test_silence_gives_watchdog_fault_with_safe_torque(design_dir, tmp_path):
     assert r["node_exit"]["rc"] == 0
 
 
+@pytest.mark.hil
 def test_unexpected_fault_fails_loudly(design_dir, capsys):
     """Audit: `invctl hil --fault drop:0.02` faulted and still exited 0 printing "path error nan m".
 
@@ -101,6 +103,7 @@ def test_bad_inputs_give_clear_errors(design_dir, tmp_path, capsys):
     assert "design.json" in capsys.readouterr().err
 
 
+@pytest.mark.hil
 def test_realtime_mode_measures_latency(design_dir):
     r = run_realtime(design_dir, "--duration", "1.0")
     lat = r["latency_us"]

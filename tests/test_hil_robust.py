@@ -299,6 +299,7 @@ def test_perturbed_lockstep_within_3db_of_verify(perturbed):
     assert hil_peak > 1.5 * r["closed_loop_reference"]["design_peak_beam_deflection_m"]
 
 
+@pytest.mark.hil
 def test_realtime_nominal_completes_without_fault(design_dir, perturbed):
     r = run_realtime(design_dir)
     assert r["plant"]["nominal"] and r["structure"] == "robust"
@@ -313,6 +314,7 @@ def test_realtime_nominal_completes_without_fault(design_dir, perturbed):
     assert r["node_exit"]["rc"] == 0
 
 
+@pytest.mark.hil
 def test_classic_can_lockstep(design_dir, perturbed):
     """The robust frame on classic CAN (3 P01 parts per tick at 1 kHz), a short run."""
     assert main(["hil", str(design_dir), "--classic", "--duration", "0.5", "--quiet"]) == 0
@@ -332,6 +334,7 @@ def test_classic_can_lockstep(design_dir, perturbed):
 SEQUENCE_PLANT = "stiffness_scale=0.9,payload_scale=1.2,delay_ticks=1"
 
 
+@pytest.mark.hil
 def test_sequence_move_fault_enable_move_back_lockstep(design_dir, capsys):
     """Issue 9's done-when: a move, a fault, ENABLE and a second move in sequence in lock-step HIL, on
     a mismatched plant, with no torque step larger than the configured rate limit (the node's

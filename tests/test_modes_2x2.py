@@ -43,6 +43,7 @@ def test_verify_passes(design_dir):
     assert v["ok"] and all(v["checks"].values())
 
 
+@pytest.mark.hil
 def test_lockstep_hil(design_dir):
     assert main(["hil", str(design_dir), "--quiet"]) == 0
     r = json.loads((design_dir / "hil" / "hil.json").read_text())
