@@ -1,5 +1,7 @@
 """Model checks of issue 2: SPD mass matrix, energy conservation, rigid limit, cantilever frequencies."""
 import math
+
+import pytest
 from dataclasses import replace
 
 import numpy as np
@@ -111,3 +113,17 @@ def test_single_cantilever_frequencies(model):
 def test_derivation_is_cached(model):
     from codegen.model.arm import _symbolic_path
     assert _symbolic_path(3, 3).exists()
+
+
+def test_a_cache_pickle_that_no_longer_loads_is_rebuilt(tmp_path, monkeypatch):
+    """A pickle from an older invctl (its classes moved: the 3+3 derivation of before the stage packages
+    referenced codegen.derive) is a cache miss, not a ModuleNotFoundError."""
+    import pickle
+    from codegen.common import cache
+    monkeypatch.setenv("INVCTL_CACHE_DIR", str(tmp_path))
+    # a pickle of a class in a module that does not exist any more
+    (tmp_path / "x.pkl").write_bytes(b"cgone_module\nThing\n.")   # protocol 0: GLOBAL gone_module.Thing
+    with pytest.raises(ModuleNotFoundError):
+        pickle.loads((tmp_path / "x.pkl").read_bytes())
+    assert cache.cached_pickle("x.pkl", lambda: {"rebuilt": True}) == {"rebuilt": True}
+    assert cache.cached_pickle("x.pkl", lambda: {"rebuilt": False}) == {"rebuilt": True}   # now cached

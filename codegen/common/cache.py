@@ -7,9 +7,12 @@ from __future__ import annotations
 
 import fcntl
 import os
+import pickle
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator, TypeVar
+
+T = TypeVar("T")
 
 
 def cache_dir() -> Path:
@@ -29,3 +32,25 @@ def file_lock(name: str) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def cached_pickle(name: str, build: Callable[[], T]) -> T:
+    """``build()``'s result, pickled under ``name`` in the cache and read back from there next time.
+
+    One process builds while the others wait on the lock. A pickle that no longer loads (written by
+    an older invctl whose classes moved or changed) is a miss: it is rebuilt, not an error.
+    """
+    path = cache_dir() / name
+    with file_lock(name):
+        if path.exists():
+            try:
+                with open(path, "rb") as fh:
+                    return pickle.load(fh)
+            except (ImportError, AttributeError, EOFError, pickle.UnpicklingError):
+                pass
+        value = build()
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        with open(tmp, "wb") as fh:
+            pickle.dump(value, fh)
+        tmp.replace(path)
+        return value

@@ -30,7 +30,7 @@ import sympy as sp
 from codegen.fixedpoint.builder import ProgramBuilder
 from codegen.fixedpoint.ir import Program
 from codegen.model.arm import symbolic_arm
-from codegen.common.cache import cache_dir, file_lock
+from codegen.common.cache import cached_pickle
 from codegen.motion.path import ArcPath
 
 #: part of the cache key of the built IR: bump when the lowering changes
@@ -111,14 +111,4 @@ def build_law(n1: int, n2: int, params: np.ndarray, path: ArcPath, gains: tuple[
     key = hashlib.sha256(pickle.dumps((LAW_IR_VERSION, derive.DERIVATION_VERSION, n1, n2,
                                        [float(v) for v in params], [float(v) for v in path.coefficients()],
                                        [float(g) for g in gains], float(rate_hz)))).hexdigest()[:20]
-    f = cache_dir() / f"law-ir-{key}.pkl"
-    with file_lock(f.name):
-        if f.exists():
-            with open(f, "rb") as fh:
-                return pickle.load(fh)
-        lp = _build(n1, n2, params, path, gains, rate_hz)
-        tmp = f.with_suffix(".tmp")
-        with open(tmp, "wb") as fh:
-            pickle.dump(lp, fh)
-        tmp.replace(f)
-        return lp
+    return cached_pickle(f"law-ir-{key}.pkl", lambda: _build(n1, n2, params, path, gains, rate_hz))

@@ -37,7 +37,7 @@ from codegen.fixedpoint.ir import Node, Program
 from codegen.fixedpoint.formats import qformat_for
 from codegen.control.joint_servo import PAYLOAD_INDEX, JointServo, feedforward, payload_regressor
 from codegen.model.arm import ArmModel, symbolic_arm
-from codegen.common.cache import cache_dir, file_lock
+from codegen.common.cache import cached_pickle
 from codegen.control.sim import MODE_JOINT, Run, simulate
 from codegen.model.statics import static_equilibrium
 
@@ -162,17 +162,7 @@ def build_robust_law(n1: int, n2: int, params: np.ndarray, servo: JointServo, co
     key = hashlib.sha256(pickle.dumps((ROBUST_IR_VERSION, derive.DERIVATION_VERSION, n1, n2,
                                        [float(v) for v in params], pickle.dumps(servo.to_dict()),
                                        int(counts_per_rev), float(rate_hz)))).hexdigest()[:20]
-    f = cache_dir() / f"robust-ir-{key}.pkl"
-    with file_lock(f.name):
-        if f.exists():
-            with open(f, "rb") as fh:
-                return pickle.load(fh)
-        res = _build(n1, n2, params, servo, counts_per_rev, rate_hz)
-        tmp = f.with_suffix(".tmp")
-        with open(tmp, "wb") as fh:
-            pickle.dump(res, fh)
-        tmp.replace(f)
-        return res
+    return cached_pickle(f"robust-ir-{key}.pkl", lambda: _build(n1, n2, params, servo, counts_per_rev, rate_hz))
 
 
 def kernel_run(spec: DesignSpec, plant_params: np.ndarray, x0: np.ndarray, reference, lsb: float,

@@ -6,7 +6,6 @@ directory, and compiles the kernel; later runs load both in well under a second.
 """
 from __future__ import annotations
 
-import pickle
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -14,7 +13,7 @@ import numpy as np
 
 from codegen.model import derive as _derive
 from codegen.model.csource import model_c_source
-from codegen.common.cache import cache_dir, file_lock
+from codegen.common.cache import cache_dir, cached_pickle, file_lock
 from codegen.common.cbuild import compile_module, load_module
 from codegen.common.resources import package_file
 
@@ -26,17 +25,7 @@ def _symbolic_path(n1: int, n2: int):
 @lru_cache(maxsize=None)
 def symbolic_arm(n1: int, n2: int) -> _derive.SymbolicArm:
     """The derived sympy model, from the on-disk cache when present."""
-    path = _symbolic_path(n1, n2)
-    with file_lock(path.name):
-        if path.exists():
-            with open(path, "rb") as fh:
-                return pickle.load(fh)
-        arm = _derive.derive(n1, n2)
-        tmp = path.with_suffix(".tmp")
-        with open(tmp, "wb") as fh:
-            pickle.dump(arm, fh)
-        tmp.replace(path)
-        return arm
+    return cached_pickle(_symbolic_path(n1, n2).name, lambda: _derive.derive(n1, n2))
 
 
 @lru_cache(maxsize=None)
