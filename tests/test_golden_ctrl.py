@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from codegen.cli import main
-from codegen.ctrlgen.emit import RUNTIME
+from codegen.fixedpoint.cverify import RUNTIME_FILES as RUNTIME
 
 from .golden_files import check_golden
 

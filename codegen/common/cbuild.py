@@ -15,6 +15,7 @@
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.machinery
 import importlib.util
@@ -87,6 +88,7 @@ class BuiltModule:
     sanitize: bool
 
 
+@functools.lru_cache(maxsize=None)   # part of every cache key: one gcc --version per process
 def _cc_version() -> str:
     try:
         return subprocess.run(["gcc", "--version"], capture_output=True, text=True, check=True).stdout
