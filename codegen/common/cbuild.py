@@ -31,14 +31,18 @@ from pathlib import Path
 from typing import Any
 
 from codegen.common.cache import cache_dir as invctl_cache_dir
+from codegen.common.cache import file_lock
 
 # -ffp-contract=off: no fused multiply-add behind the C (a float32 build then computes the bits the target does)
 STRICT_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fno-wrapv", "-ffp-contract=off", "-O2")
+# -O0 (after STRICT_CFLAGS' -O2, so it wins): the instrumentation is source-level, so no check is
+# optimized away, and gcc builds the exact law's 3,800-op function in 0.5 s instead of 200 s and 13 GB
+# of memory at -O2 (measured on this project's 2-core machine).
 SANITIZE_FLAGS = ("-fsanitize=undefined,address", "-fno-sanitize-recover=undefined",
-                  "-fno-omit-frame-pointer", "-g")
+                  "-fno-omit-frame-pointer", "-g", "-O0")
 # cffi's own wrapper code is not -pedantic clean (function/object pointer
-# casts), so the user sources are compiled strictly on their own first and the
-# wrapper translation unit gets the same flags minus -pedantic.
+# casts), so the user sources are compiled strictly on their own (once, to the
+# objects the module links) and the wrapper gets the same flags minus -pedantic.
 _WRAPPER_RELAX = ("-pedantic",)
 
 Sources = Mapping[str, str] | Sequence[str | os.PathLike]
@@ -103,16 +107,62 @@ def _without_preload() -> dict[str, str]:
     return env
 
 
-def _strict_check(files: dict[str, str], build_dir: Path, cflags: list[str], include_dirs: list[str]) -> None:
-    """Compile every .c file with the full strict flag set (warnings are errors)."""
-    for name in files:
-        if not name.endswith(".c"):
-            continue
-        cmd = ["gcc", *cflags, *[f"-I{d}" for d in [str(build_dir), *include_dirs]],
-               "-c", str(build_dir / name), "-o", os.devnull]
-        res = subprocess.run(cmd, capture_output=True, text=True, env=_without_preload())
-        if res.returncode != 0:
-            raise BuildError(f"strict compile of {name} failed:\n{' '.join(cmd)}\n{res.stderr}")
+def _compile_units(units: Sequence[str], build_dir: Path, cflags: list[str], include_dirs: list[str]) -> list[Path]:
+    """Compile each translation unit once, with the module's full flag set (warnings are errors in a
+    strict build), to position-independent objects that cffi links next to its own wrapper; up to
+    one compiler per core at a time.
+
+    Objects are cached under the hash of the flags, the compiler and the unit's preprocessed text
+    (ccache's preprocessor mode): controller variants that differ only in a header's macros or in
+    another file (--safe-torque, the float32 twin's hooks) share the exact law's object, which takes
+    gcc about 10 s at -O2."""
+    incs = [f"-I{d}" for d in [str(build_dir), *include_dirs]]
+    objects, jobs = [], []
+    for name in units:
+        obj = build_dir / (Path(name).stem + ".o")
+        objects.append(obj)
+        cmd = ["gcc", *cflags, "-fPIC", *incs, "-c", str(build_dir / name), "-o", str(obj)]
+        pre = subprocess.run(["gcc", *cflags, "-fPIC", *incs, "-E", "-P", str(build_dir / name)],
+                             capture_output=True, env=_without_preload())
+        cached = None
+        if pre.returncode == 0:      # else the compile itself reports the error
+            h = hashlib.sha256("\1".join([*cflags, _cc_version()]).encode())
+            h.update(pre.stdout)
+            cached = _object_cache() / f"{Path(name).stem}_{h.hexdigest()[:24]}.o"
+            if cached.is_file():
+                shutil.copyfile(cached, obj)
+                continue
+        jobs.append((name, obj, cmd, cached))
+    width = max(1, os.cpu_count() or 1)
+    running: list[tuple[str, Path, list[str], Path | None, subprocess.Popen]] = []
+    errors: list[str] = []
+
+    def reap(job) -> None:
+        name, obj, cmd, cached, proc = job
+        _, err = proc.communicate()
+        if proc.returncode != 0:
+            errors.append(f"compile of {name} failed:\n{' '.join(cmd)}\n{err}")
+        elif cached is not None:
+            tmp = cached.with_name(f"{cached.name}.{os.getpid()}.tmp")
+            shutil.copyfile(obj, tmp)
+            tmp.replace(cached)
+
+    for name, obj, cmd, cached in jobs:
+        if len(running) >= width:
+            reap(running.pop(0))
+        running.append((name, obj, cmd, cached, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                                                 text=True, env=_without_preload())))
+    for job in running:
+        reap(job)
+    if errors:
+        raise BuildError("\n".join(errors))
+    return objects
+
+
+def _object_cache() -> Path:
+    d = cache_dir() / "objects"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
 
 
 def compile_module(sources: Sources, cdef: str, include_dirs: Sequence[str | os.PathLike] = (),
@@ -157,19 +207,29 @@ def compile_module(sources: Sources, cdef: str, include_dirs: Sequence[str | os.
     found = sorted(final.glob(f"{name}*.so")) if final.is_dir() else []
     if found:
         return BuiltModule(name, found[0], sanitize)
+    # one process builds, the others (parallel test workers, frontier jobs) wait and take its build
+    with file_lock(f"cffi-{name}"):
+        found = sorted(final.glob(f"{name}*.so")) if final.is_dir() else []
+        if found:
+            return BuiltModule(name, found[0], sanitize)
+        return _build_module(name, final, files, cdef, preamble, units, cflags, ldflags, incs, sanitize)
+
+
+def _build_module(name: str, final: Path, files: dict[str, str], cdef: str, preamble: str, units: list[str],
+                  cflags: list[str], ldflags: list[str], incs: list[str], sanitize: bool) -> BuiltModule:
+    import cffi
 
     cache_dir().mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=name + ".", dir=cache_dir()))
     try:
         for fname, text in files.items():
             (tmp / fname).write_text(text)
-        if strict:
-            _strict_check({u: files[u] for u in units}, tmp, cflags, incs)
+        objects = _compile_units(units, tmp, cflags, incs)
         ffi = cffi.FFI()
         ffi.cdef(cdef)
         ffi.set_source(
             name, preamble,
-            sources=[str(tmp / n) for n in units],
+            extra_objects=[str(o) for o in objects],
             include_dirs=[str(tmp), *incs],
             extra_compile_args=[f for f in cflags if f not in _WRAPPER_RELAX],
             extra_link_args=ldflags,
