@@ -5,11 +5,15 @@ the generated controller exactly as the tests build against tests/fixtures/stub_
 """
 from __future__ import annotations
 
+import functools
+import hashlib
+import shutil
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+from codegen.common.cache import cache_dir, file_lock
 from codegen.common.resources import firmware_dir
 
 from .codegen_bus import write_bus_sources
@@ -35,17 +39,42 @@ class NodeBuild:
 def build_node(proto: BusProtocol, ctrl_sources: Sequence[str | Path], ctrl_include_dirs: Sequence[str | Path],
                out_dir: str | Path, *, name: str = "ivc_node", cc: str = "gcc",
                extra_cflags: Sequence[str] = ()) -> NodeBuild:
-    """Generate the bus code for `proto` into out_dir/bus and compile the node executable."""
+    """Generate the bus code for `proto` into out_dir/bus and compile the node executable.
+
+    The executable is cached under the hash of what the compile reads (flags, compiler, every source
+    and every header of the include dirs, by name and text): the exact law's controller takes gcc
+    about 10 s at -O2, and each HIL run of the same controller builds the same node."""
     out = Path(out_dir)
     bus_dir = out / "bus"
     write_bus_sources(proto, bus_dir)
     fw = firmware_dir("node")
     exe = out / name
-    cmd = [cc, *CFLAGS, *extra_cflags, f"-I{bus_dir}", f"-I{fw}",
-           *[f"-I{Path(d)}" for d in ctrl_include_dirs],
-           str(bus_dir / "ivc_bus.c"), *[str(fw / s) for s in NODE_SOURCES],
-           *[str(Path(s)) for s in ctrl_sources], "-o", str(exe)]
-    r = subprocess.run(cmd, capture_output=True, text=True)
-    if r.returncode != 0:
-        raise BuildError(f"node build failed ({' '.join(cmd)}):\n{r.stderr}")
+    includes = [bus_dir, fw, *[Path(d) for d in ctrl_include_dirs]]
+    sources = [bus_dir / "ivc_bus.c", *[fw / s for s in NODE_SOURCES], *[Path(s) for s in ctrl_sources]]
+    flags = [*CFLAGS, *extra_cflags]
+    cmd = [cc, *flags, *[f"-I{d}" for d in includes], *map(str, sources), "-o", str(exe)]
+    h = hashlib.sha256()
+    for part in [*flags, _cc_version(cc), *(f"{p.name}\0{p.read_text()}" for p in sources),
+                 *(f"{i}\0{hdr.name}\0{hdr.read_text()}" for i, d in enumerate(includes) for hdr in sorted(d.glob("*.h")))]:
+        h.update(part.encode())
+        h.update(b"\1")
+    cached = cache_dir() / "node" / f"{name}_{h.hexdigest()[:20]}"
+    with file_lock(f"node-{cached.name}"):
+        if not cached.is_file():
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cached.with_name(cached.name + ".tmp")
+            r = subprocess.run([*cmd[:-1], str(tmp)], capture_output=True, text=True)
+            if r.returncode != 0:
+                tmp.unlink(missing_ok=True)
+                raise BuildError(f"node build failed ({' '.join(cmd)}):\n{r.stderr}")
+            tmp.replace(cached)
+    shutil.copy2(cached, exe)
     return NodeBuild(exe, bus_dir, cmd)
+
+
+@functools.lru_cache(maxsize=None)
+def _cc_version(cc: str) -> str:
+    try:
+        return subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
+    except OSError as e:
+        raise BuildError(f"C compiler {cc!r} not found ({e})") from e

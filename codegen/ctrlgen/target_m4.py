@@ -18,13 +18,17 @@ taken is seen from the next block executed (it does not start at the fall-throug
 """
 from __future__ import annotations
 
+import functools
+import hashlib
 import re
+import shutil
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from codegen.common.cache import cache_dir, file_lock
 from codegen.common.cbuild import CORTEX_M4_FLAGS, BuildError, arm_tool
 from codegen.common.resources import firmware_dir
 
@@ -69,21 +73,41 @@ class M4Image:
 
 def build_image(cdir: Path, numeric: str, sources: tuple[str, ...], out_dir: Path) -> M4Image:
     """Link the controller of ``cdir`` (its firmware ``sources`` plus the verification hooks) with
-    the harness into ``out_dir/ivc_m4.elf``."""
+    the harness into ``out_dir/ivc_m4.elf``. The image is cached under the hash of everything the
+    link reads (command, sources, headers of ``cdir``, compiler version): the exact law's 3,800-op
+    function takes arm-none-eabi-gcc half a minute at -O2, and verify, generate's budget and the
+    tests link the same controller more than once."""
     gcc = arm_tool("arm-none-eabi-gcc")
     flags = CORTEX_M4_FLAGS if numeric == "q31" else FLOAT32_FLAGS
     tgt = firmware_dir("target")
     srcs = [str(tgt / "ivc_m4_harness.c"), *(str(cdir / s) for s in sources),
             str(cdir / "ivc_hooks.c"), str(cdir / "ivc_hooks_law.c")]
-    elf = out_dir / "ivc_m4.elf"
     keep = ",".join(f"--undefined={s}" for s in ENTRY_POINTS)
-    cmd = [gcc, *flags, "-ffunction-sections", "-fdata-sections", "-nostartfiles", "--specs=nano.specs",
-           "--specs=nosys.specs", f"-Wl,--gc-sections,{keep}", "-T", str(tgt / "ivc_m4.ld"), f"-I{cdir}",
-           *srcs, "-lm", "-o", str(elf)]
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    if res.returncode != 0:
-        raise TargetError(f"arm-none-eabi-gcc could not link the Cortex-M4 image ({numeric}):\n{res.stderr[-4000:]}")
+    opts = [*flags, "-ffunction-sections", "-fdata-sections", "-nostartfiles", "--specs=nano.specs",
+            "--specs=nosys.specs", f"-Wl,--gc-sections,{keep}", "-T", str(tgt / "ivc_m4.ld")]
+    h = hashlib.sha256()
+    inputs = [Path(p) for p in srcs] + [tgt / "ivc_m4.ld"] + sorted(cdir.glob("*.h")) + sorted(tgt.glob("*.h"))
+    for part in [*opts, _gcc_version(gcc), *(f"{p.name}\0{p.read_text()}" for p in inputs)]:
+        h.update(part.encode())
+        h.update(b"\1")
+    cached = cache_dir() / "m4" / f"ivc_m4_{numeric}_{h.hexdigest()[:20]}.elf"
+    elf = out_dir / "ivc_m4.elf"
+    with file_lock(f"m4-{cached.stem}"):
+        if not cached.is_file():
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cached.with_suffix(".tmp")
+            res = subprocess.run([gcc, *opts, f"-I{cdir}", *srcs, "-lm", "-o", str(tmp)], capture_output=True, text=True)
+            if res.returncode != 0:
+                tmp.unlink(missing_ok=True)
+                raise TargetError(f"arm-none-eabi-gcc could not link the Cortex-M4 image ({numeric}):\n{res.stderr[-4000:]}")
+            tmp.replace(cached)
+    shutil.copyfile(cached, elf)
     return _read_elf(elf, numeric)
+
+
+@functools.lru_cache(maxsize=None)
+def _gcc_version(gcc: str) -> str:
+    return subprocess.run([gcc, "--version"], capture_output=True, text=True).stdout
 
 
 def _read_elf(elf: Path, numeric: str) -> M4Image:
