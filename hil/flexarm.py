@@ -19,8 +19,7 @@ import numpy as np
 
 from codegen.ctrlgen.plant import ZohPlant
 from codegen.ctrlgen.plants import PlantSpec
-from codegen.ctrlgen.robust import encoder_lsb
-from codegen.ctrlgen.verify_robust import measured_joint_angles
+from codegen.ctrlgen.encoders import encoder_lsb, measured_joint_angles
 from codegen.model.arm import ArmModel
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from codegen.ctrlgen import verify_robust as vr
 from codegen.ctrlgen.plants import PlantSpec, parse_plant
-from codegen.ctrlgen.robust import encoder_lsb
+from codegen.ctrlgen.encoders import encoder_lsb
 from codegen.ctrlgen.spec import DesignSpec
 
 __all__ = ["PlantSetup", "VerifyView", "parse_plant", "plant_setup", "plant_metrics", "hold_ticks"]

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.model.derive import SCALAR_PARAMS
+from codegen.model.names import SCALAR_PARAMS
 from codegen.model.arm import ArmModel
 from codegen.motion.path import ArcPath, rigid_ik
 

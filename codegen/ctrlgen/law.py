@@ -107,8 +107,8 @@ def _build(n1: int, n2: int, params: np.ndarray, path: ArcPath, gains: tuple[flo
 def build_law(n1: int, n2: int, params: np.ndarray, path: ArcPath, gains: tuple[float, float],
               rate_hz: float) -> LawProgram:
     """The sampled law's IR (cached on disk: sympy cse of the 8-dof model takes a while)."""
-    from codegen.model import derive
-    key = hashlib.sha256(pickle.dumps((LAW_IR_VERSION, derive.DERIVATION_VERSION, n1, n2,
+    from codegen.model import names
+    key = hashlib.sha256(pickle.dumps((LAW_IR_VERSION, names.DERIVATION_VERSION, n1, n2,
                                        [float(v) for v in params], [float(v) for v in path.coefficients()],
                                        [float(g) for g in gains], float(rate_hz)))).hexdigest()[:20]
     return cached_pickle(f"law-ir-{key}.pkl", lambda: _build(n1, n2, params, path, gains, rate_hz))

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from codegen.model.derive import coord_names
+from codegen.model.names import coord_names
 
 MANIFEST_FILE = "controller.json"
 SCHEMA_VERSION = 1

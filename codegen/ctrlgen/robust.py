@@ -41,6 +41,7 @@ from codegen.common.cache import cached_pickle
 from codegen.control.sim import MODE_JOINT, Run, simulate
 from codegen.model.statics import static_equilibrium
 
+from codegen.ctrlgen.encoders import encoder_lsb
 from codegen.ctrlgen.reference import RefTables, eval_ref
 from codegen.ctrlgen.spec import DesignSpec, GenerateError
 
@@ -61,11 +62,6 @@ JOINT_QD_MARGIN = 1.0        # rad/s: least margin of each joint rate
 #: servo at 1 kHz, payload x1.5 saturated the q31 law 0.4 s into the move with the fixed 0.05 rad
 PAYLOAD_ENVELOPE_SCALE = 0.5
 REF_REL_MARGIN = 0.02
-
-
-def encoder_lsb(counts_per_rev: int) -> float:
-    """Radians per count, the float the kernel's joint_law rounds to (and the IR's constant)."""
-    return 2 * math.pi / counts_per_rev
 
 
 def _rational(x: float) -> sp.Rational:
@@ -158,8 +154,8 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
 def build_robust_law(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_rev: int,
                      rate_hz: float) -> tuple[Program, dict[str, int]]:
     """The robust law's IR and its value ids (cached on disk: sympy cse of M, F)."""
-    from codegen.model import derive
-    key = hashlib.sha256(pickle.dumps((ROBUST_IR_VERSION, derive.DERIVATION_VERSION, n1, n2,
+    from codegen.model import names
+    key = hashlib.sha256(pickle.dumps((ROBUST_IR_VERSION, names.DERIVATION_VERSION, n1, n2,
                                        [float(v) for v in params], pickle.dumps(servo.to_dict()),
                                        int(counts_per_rev), float(rate_hz)))).hexdigest()[:20]
     return cached_pickle(f"robust-ir-{key}.pkl", lambda: _build(n1, n2, params, servo, counts_per_rev, rate_hz))

@@ -22,6 +22,7 @@ from codegen.model.statics import static_equilibrium
 from codegen.motion.trajectory import Quintic, Reference
 
 from codegen.ctrlgen import robust
+from codegen.ctrlgen.encoders import encoder_lsb, measured_joint_angles
 from codegen.ctrlgen.generate import Controller
 from codegen.ctrlgen.plant import ZohPlant
 from codegen.ctrlgen.plants import END_ERROR_BOUND_M, SETTLE_S, PlantSpec, arm_params, grid
@@ -66,15 +67,6 @@ def plant_arrangement(c: Controller, ps: PlantSpec) -> tuple[ArmModel, np.ndarra
         q0 = static_equilibrium(model, pp, spec.path.eval(0.0)[0], spec.q_start)[0]
         q1 = static_equilibrium(model, pp, spec.path.eval(spec.path.length)[0], spec.q_end)[0]
     return model, pp, q0, q1
-
-
-def measured_joint_angles(x: np.ndarray, ps: PlantSpec, offset: np.ndarray) -> np.ndarray:
-    """Joint angles th = (phi1, phi2 - phi1) as the plant's encoder reports them (float rad)."""
-    th = np.array([x[0], x[1] - x[0]])
-    if ps.encoder_counts_per_rev:
-        lsb = robust.encoder_lsb(ps.encoder_counts_per_rev)
-        th = lsb * np.floor((th - offset) / lsb + 0.5) + offset
-    return th
 
 
 def loop_ticks(c: Controller, ps: PlantSpec | None = None) -> int:
@@ -129,7 +121,7 @@ def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None,
     rob = c.structure == "robust"
     cc = RobustCController(ffi, lib) if rob else CController(ffi, lib)
     rng = np.random.default_rng(ps.seed)
-    lsb_p = robust.encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else 0.0
+    lsb_p = encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else 0.0
     offset = rng.uniform(0.0, lsb_p, 2) if ps.seed and lsb_p else np.zeros(2)
     x = np.concatenate([q0, np.zeros(n)])
     xs = np.full((ticks + 1, 2 * n), np.nan)
@@ -153,7 +145,7 @@ def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None,
             returns.append((k, name, int(CONTROLS[name](lib, cc.c))))
         th = measured_joint_angles(x, ps, offset)
         if rob:
-            raw = np.floor(th / robust.encoder_lsb(spec.encoder_counts_per_rev) + 0.5)
+            raw = np.floor(th / encoder_lsb(spec.encoder_counts_per_rev) + 0.5)
             raw = np.clip(raw, -2**31, 2**31 - 1).astype(np.int64)
             z_before[k] = cc.z
             ui, st, _, fl = cc.step(raw)
@@ -234,11 +226,11 @@ def computed_torque_peaks(c: Controller, plants: list[PlantSpec]) -> list[float 
     sub, rate = spec.substeps, c.opts.rate_hz
     runs, ends = [], []
     ref = Reference(Quintic(spec.path.length, spec.duration))
-    lsb_c = robust.encoder_lsb(spec.encoder_counts_per_rev)
+    lsb_c = encoder_lsb(spec.encoder_counts_per_rev)
     model = None
     for ps in plants:
         model, pp, q0, q1 = plant_arrangement(c, ps)
-        lsb = robust.encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else lsb_c
+        lsb = encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else lsb_c
         runs.append(Run(pp, spec.params, spec.path, ref, np.concatenate([q0, np.zeros(model.n)]), spec.gains,
                         MODE_JOINT, spec.servo.block(lsb, ps.delay_ticks)))
         ends.append((pp, q1))

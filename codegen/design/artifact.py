@@ -26,7 +26,7 @@ import numpy as np
 from codegen.control.joint_servo import DEGREE, JointServo
 from codegen.design.config import ConfigError, DesignConfig, config_from_dict
 from codegen.design.schema import DESIGN_SCHEMA_VERSION
-from codegen.model.derive import param_names
+from codegen.model.names import param_names
 from codegen.model.params import ArmParams, LinkParams
 from codegen.motion.path import ArcPath
 from codegen.motion.trajectory import BASES, Harmonic

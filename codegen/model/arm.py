@@ -8,33 +8,38 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from codegen.model import derive as _derive
-from codegen.model.csource import model_c_source
+from codegen.model import names as _names
 from codegen.common.cache import cache_dir, cached_pickle, file_lock
 from codegen.common.cbuild import compile_module, load_module
 from codegen.common.resources import package_file
 
+if TYPE_CHECKING:
+    from codegen.model.derive import SymbolicArm
+
 
 def _symbolic_path(n1: int, n2: int):
-    return cache_dir() / f"arm-symbolic-n{n1}-{n2}-v{_derive.DERIVATION_VERSION}.pkl"
+    return cache_dir() / f"arm-symbolic-n{n1}-{n2}-v{_names.DERIVATION_VERSION}.pkl"
 
 
 @lru_cache(maxsize=None)
-def symbolic_arm(n1: int, n2: int) -> _derive.SymbolicArm:
+def symbolic_arm(n1: int, n2: int) -> SymbolicArm:
     """The derived sympy model, from the on-disk cache when present."""
-    return cached_pickle(_symbolic_path(n1, n2).name, lambda: _derive.derive(n1, n2))
+    from codegen.model import derive     # sympy: only where the symbolic model is needed, not for the kernel
+    return cached_pickle(_symbolic_path(n1, n2).name, lambda: derive.derive(n1, n2))
 
 
 @lru_cache(maxsize=None)
 def _kernel_source(n1: int, n2: int) -> tuple[str, str]:
-    path = cache_dir() / f"arm-kernel-n{n1}-{n2}-v{_derive.DERIVATION_VERSION}.c"
+    path = cache_dir() / f"arm-kernel-n{n1}-{n2}-v{_names.DERIVATION_VERSION}.c"
     cdef_path = path.with_suffix(".cdef")
     with file_lock(path.name):
         if path.exists() and cdef_path.exists():
             return path.read_text(), cdef_path.read_text()
+        from codegen.model.csource import model_c_source
         src, cdef = model_c_source(symbolic_arm(n1, n2))
         path.with_suffix(".tmp").write_text(src)
         path.with_suffix(".tmp").replace(path)
@@ -60,7 +65,7 @@ class ArmModel:
         proto = "\n".join(line for line in model_src.splitlines() if line.startswith("void ivm_"))
         model_h = (
             f"#ifndef IVM_MODEL_H\n#define IVM_MODEL_H\n#define IVM_N {2 + n1 + n2}\n"
-            f"#define IVM_NP {len(_derive.param_names(n1, n2))}\n"
+            f"#define IVM_NP {len(_names.param_names(n1, n2))}\n"
             + "\n".join(p + ";" for p in proto.splitlines()) + "\n#endif\n"
         )
         # one translation unit, so the integrator inlines the model's functions
@@ -80,7 +85,7 @@ class ArmModel:
 
     @property
     def n_params(self) -> int:
-        return len(_derive.param_names(self.n1, self.n2))
+        return len(_names.param_names(self.n1, self.n2))
 
     # -- pointwise evaluation (one state) ---------------------------------------------------
     def _ptr(self, a: np.ndarray):

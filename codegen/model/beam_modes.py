@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.optimize import brentq
 
 
 def cantilever_beta(n_modes: int) -> np.ndarray:
@@ -24,10 +23,12 @@ def cantilever_beta(n_modes: int) -> np.ndarray:
         # divided by cosh to stay well scaled for large b
         return 1.0 / np.cosh(b) + np.cos(b)
 
+    from scipy import optimize    # here, not at import: the HIL plant process loads no scipy.optimize
+
     roots = []
     for i in range(n_modes):
         guess = (2 * i + 1) * np.pi / 2
-        roots.append(brentq(f, guess - 1.0 if i == 0 else guess - 0.5, guess + 0.5, xtol=1e-15))
+        roots.append(optimize.brentq(f, guess - 1.0 if i == 0 else guess - 0.5, guess + 0.5, xtol=1e-15))
     return np.array(roots)
 
 

@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from codegen.model.beam_modes import modal_integrals
-from codegen.model.derive import SCALAR_PARAMS, param_names
+from codegen.model.names import SCALAR_PARAMS, param_names
 
 
 @dataclass(frozen=True)
