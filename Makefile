@@ -9,6 +9,8 @@ export PYTHON VENV
 
 .PHONY: setup setup-design design test bench fuzz
 
+# pytest-xdist workers of `make test` (auto: one per core); each test module runs on one worker
+TEST_WORKERS ?= auto
 FUZZ_SECONDS ?= 3600
 FUZZ_JOBS ?= 1
 
@@ -24,7 +26,7 @@ design: setup-design
 	$(VENV)/bin/invctl design --preset $(PRESET) --out $(OUT)
 
 test: setup
-	$(VPY) -m pytest -q
+	$(VPY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 bench: setup-design
 	$(VPY) benchmarks/bench_design.py

@@ -24,6 +24,17 @@ DESIGN_FIXTURES = {"design_result", "problem", "design_dir", "short_problem", "s
 HIL_FIXTURES = {"hil", "nominal", "perturbed"}
 
 
+# Parallel runs (`make test`: pytest-xdist, `-n auto --dist loadgroup`): each module is one group, so its
+# module fixtures are built once, on one worker; modules that share a session fixture name one group
+# (`pytestmark = pytest.mark.xdist_group(...)`). The workers take groups in collection order
+# (`--no-loadscope-reorder`), so the longest modules (measured with --durations) go first and the short
+# ones fill the tail; the second needs no arm model, so its worker does not wait on the first's derivation.
+LONGEST_FIRST = ("test_joint_servo", "test_hil_vcan", "test_target_m4", "test_hil_flexarm", "test_design", "test_gen_robust",
+                 "test_hil_robust", "test_gen_controller", "test_fixture_designs", "test_robust_design",
+                 "test_hil_fuzz", "test_frontier_bookkeeping", "test_modes_2x2", "test_golden_ctrl",
+                 "test_gen_specialize")
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         names = set(item.fixturenames)
@@ -31,6 +42,10 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.design)
         if names & HIL_FIXTURES:
             item.add_marker(pytest.mark.hil)
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda it: rank.get(it.module.__name__.rsplit(".", 1)[-1], len(rank)))
 
 
 @pytest.fixture(scope="session")

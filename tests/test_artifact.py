@@ -154,14 +154,6 @@ def test_model_params_must_reproduce_the_vector(doc):
         DesignArtifact.from_json(d)
 
 
-@pytest.mark.design
-def test_the_pipeline_writes_what_the_reader_reads(design_result):
-    """The written design.json (res.summary) reads back into the same artifact and the same JSON."""
-    s = design_result.summary
-    assert s == design_result.artifact.to_json()
-    assert canonical(DesignArtifact.from_json(json.loads(canonical(s))).to_json()) == canonical(s)
-
-
 def _split(path: str) -> list:
     out = []
     for part in path.split("."):

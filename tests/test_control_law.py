@@ -1,8 +1,12 @@
 """Eq. (28) and the reduced eq. (12) give the same torques; closed loop stays on the path."""
 import numpy as np
+import pytest
 
 from codegen.control.law import kernel_law, law_eq12, law_eq28
 from codegen.control.sim import simulate
+
+# the session fixture design_result (conftest.py) is designed once: this module and its other user share a worker
+pytestmark = pytest.mark.xdist_group("preset_exact_design")
 
 
 def _states(problem, n=40, seed=3):

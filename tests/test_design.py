@@ -4,6 +4,10 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
+
+# the session fixture design_result (conftest.py) is designed once: this module and its other user share a worker
+pytestmark = pytest.mark.xdist_group("preset_exact_design")
 
 
 def test_design_meets_targets(design_result):
@@ -47,8 +51,11 @@ def test_smooth_basis_has_smaller_torque_steps(preset, design_result):
 
 
 def test_cli_design_writes_all_outputs(tmp_path):
+    """A user's run in its own process, on the small robust fixture's config (1 kHz, 4 periods)."""
+    from .fixture_designs import FIXTURES
     out = tmp_path / "d"
-    proc = subprocess.run([sys.executable, "-m", "codegen.cli", "design", "--out", str(out)],
+    proc = subprocess.run([sys.executable, "-m", "codegen.cli", "design", "--config",
+                           str(FIXTURES / "design_small" / "config.toml"), "--out", str(out)],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert "natural motion" in proc.stderr            # progress shown

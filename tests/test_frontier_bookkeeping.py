@@ -69,8 +69,9 @@ def test_cli_frontier_bad_input(tmp_path):
 def test_small_frontier_end_to_end(tmp_path):
     """Two short move times in two worker processes: arrival bookkeeping and the written files."""
     cfg = tmp_path / "f.toml"
-    cfg.write_text("[move]\nhold_s = 1.5\n[frontier]\nperiods = [2, 3]\nband_stiffness_scales = [0.9, 1.1]\n"
-                   "robust_exchange_rounds = 0\n")
+    # design_small's rate and servo (1 kHz, 1.5 Hz): a quarter of the preset's simulation work
+    cfg.write_text("[control]\njoint_bandwidth_hz = 1.5\n[move]\nhold_s = 1.5\ncontrol_rate_hz = 1000.0\n"
+                   "[frontier]\nperiods = [2, 3]\nband_stiffness_scales = [0.9, 1.1]\nrobust_exchange_rounds = 0\n")
     out = tmp_path / "fr"
     proc = subprocess.run([sys.executable, "-m", "codegen.cli", "frontier", "--config", str(cfg), "--out", str(out),
                            "--workers", "2"], capture_output=True, text=True, timeout=600)

@@ -10,25 +10,22 @@ import os
 import numpy as np
 import pytest
 
-from codegen.common import cbuild
 from codegen.cli import main
 from codegen.design.schema import DESIGN_SCHEMA_VERSION
 
 from .c_macros import c_macros
+from .fixture_designs import fixture_design
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-@pytest.fixture(scope="session")
-def design_dir(tmp_path_factory, design_result):
-    from codegen.report.design_report import write_design
-    d = tmp_path_factory.mktemp("gen") / "design"
-    d.mkdir()
-    write_design(design_result, d)
-    return d
+@pytest.fixture(scope="module")
+def design_dir(tmp_path_factory):
+    """The exact law of eq. (28) (tests/fixtures/design_exact: 6 periods at 2 kHz)."""
+    return fixture_design(tmp_path_factory, "design_exact", generate=False)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def ctrl(design_dir):
     from codegen.ctrlgen.emit import render_all
     from codegen.ctrlgen.generate import Options, build_controller
@@ -36,7 +33,7 @@ def ctrl(design_dir):
     return c, render_all(c)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def cc(ctrl):
     from codegen.ctrlgen.verify import build
     ffi, lib = build(ctrl[1])
@@ -267,20 +264,6 @@ def test_float32_build_close(design_dir, ctrl):
     assert rel < 1e-2
 
 
-def test_cortex_m4_no_float(design_dir, tmp_path):
-    from codegen.ctrlgen.emit import FIRMWARE_SOURCES
-    out = tmp_path / "m4"
-    assert main(["generate", str(design_dir), "--target", "cortex-m4", "--out", str(out), "--quiet"]) == 0
-    assert (out / "Makefile").is_file()
-    cflags = [ln for ln in (out / "Makefile").read_text().splitlines() if ln.startswith("CFLAGS = ")]
-    assert cflags == ["CFLAGS = " + " ".join(cbuild.CORTEX_M4_FLAGS)]
-    srcs = [out / n for n in os.listdir(out) if n.endswith(".h") or n in FIRMWARE_SOURCES]
-    build = cbuild.cross_compile_cortex_m4(srcs)
-    cbuild.check_no_float(build)
-    print("cortex-m4 q31 controller text/data/bss:", build.text, build.data, build.bss)
-    assert build.text > 0
-
-
 @pytest.mark.parametrize("skip_at", [5, 400])
 def test_lost_sensor_ticks_are_bridged_up_to_the_gap_limit(ctrl, cc, skip_at):
     """One lost sensor tick (the E2E receiver's default tolerance) is bridged: no fault, the move clock
@@ -352,7 +335,9 @@ def test_corrupted_modal_coordinate_faults_on_the_torque_limit(design_dir, ctrl,
         seq.append(u)
     bad = traj[k0].copy()
     m = int(rng.integers(2, n))                          # a modal coordinate
-    bad[m] += int(rng.choice([-1, 1]) * rng.uniform(0.3, 0.9) * 2**31) // 4
+    # 30-90 % of the sensor word's range: the formats scale a coordinate to its envelope, so a quarter of the
+    # range is a few mm on one design (a legal-looking torque step) and metres on another
+    bad[m] += int(rng.choice([-1, 1]) * rng.uniform(0.3, 0.9) * 2**31)
     bad = np.clip(bad, -2**31 + 1, 2**31 - 2)
     u, st, fr, _ = x.step(bad[:n], bad[n:])
     assert st == 3 and fr in (4, 5, 6), fr             # SATURATION, TORQUE_LIMIT or TORQUE_RATE

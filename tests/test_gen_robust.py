@@ -13,15 +13,13 @@ import pytest
 from codegen.cli import main
 
 from .c_macros import c_macros
-from .cli_designs import design_from_config
-
-CONFIG = '[control]\nstructure = "robust"\n[move]\nperiods = 6\n'
+from .fixture_designs import fixture_design
 
 
 @pytest.fixture(scope="module")
 def design_dir(tmp_path_factory):
-    out = design_from_config(tmp_path_factory, "gen_robust", CONFIG)
-    return out
+    """tests/fixtures/design_robust: the preset's robust structure on a 6-period move (2 kHz)."""
+    return fixture_design(tmp_path_factory, "design_robust", generate=False)
 
 
 @pytest.fixture(scope="module")

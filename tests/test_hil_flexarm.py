@@ -12,22 +12,14 @@ import pytest
 
 from codegen.cli import main
 
+from .fixture_designs import fixture_design
+
 
 
 @pytest.fixture(scope="module")
-def design_dir(tmp_path_factory, request):
-    # INVCTL_TEST_DESIGN_DIR: an existing design directory to copy (saves the design run locally)
-    import os
-    import shutil
-    d = tmp_path_factory.mktemp("hil_design") / "design"
-    given = os.environ.get("INVCTL_TEST_DESIGN_DIR")
-    if given:
-        shutil.copytree(given, d, ignore=shutil.ignore_patterns("hil", "c"))
-    else:
-        from codegen.report.design_report import write_design
-        write_design(request.getfixturevalue("design_result"), d)
-    assert main(["generate", str(d), "--quiet"]) == 0
-    return d
+def design_dir(tmp_path_factory):
+    """The exact law's q31 controller (tests/fixtures/design_exact: 6 periods at 2 kHz, 1 s hold)."""
+    return fixture_design(tmp_path_factory, "design_exact")
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +51,8 @@ def test_nominal_lockstep(nominal, design_dir):
 
 @pytest.mark.hil
 def test_silence_gives_watchdog_fault_with_safe_torque(design_dir, tmp_path):
-    assert main(["hil", str(design_dir), "--fault", "silence:2.0-2.3", "--quiet"]) == 0
+    # 0.3-0.6 s of the 1.4 s move (600 lock-step ticks of 5 ms: longer than the 1 s watchdog span)
+    assert main(["hil", str(design_dir), "--fault", "silence:0.3-0.6", "--duration", "0.8", "--quiet"]) == 0
     r = json.loads((design_dir / "hil" / "hil.json").read_text())
     ff = r["first_fault"]
     assert ff is not None
@@ -68,9 +61,9 @@ def test_silence_gives_watchdog_fault_with_safe_torque(design_dir, tmp_path):
     bound_s = r["watchdog_s"]
     # never before the span (the safety property); the lateness is wall-clock scheduling of the
     # node and of this loop: CI measured +53 ms on a loaded host, so a quarter span is allowed,
-    # and the fault must fall inside the silence (2.0-2.3 s of move time)
+    # and the fault must fall inside the silence (0.3-0.6 s of move time)
     assert bound_s - 0.005 <= ff["after_last_sensor_s"] <= bound_s + 0.25, ff
-    assert 2.0 <= ff["tick"] / r["rate_hz"] <= 2.3, ff
+    assert 0.3 <= ff["tick"] / r["rate_hz"] <= 0.6, ff
     assert r["node_status"]["wd_trips"] == 1 and r["node_status"]["fault_reason"] == 1   # WATCHDOG
     assert r["state_changes"][-1][1] == "FAULT"   # recovery only through an explicit enable
     assert r["node_exit"]["rc"] == 0
@@ -82,7 +75,7 @@ def test_unexpected_fault_fails_loudly(design_dir, capsys):
 
     The generated controller faults (reason WATCHDOG) on a sensor tick that does not advance by
     one, so a lost sensor group during the move is a fault; the run must say so and fail."""
-    rc = main(["hil", str(design_dir), "--fault", "drop:0.02", "--quiet"])
+    rc = main(["hil", str(design_dir), "--fault", "drop:0.02", "--duration", "0.5", "--quiet"])
     captured = capsys.readouterr()
     r = json.loads((design_dir / "hil" / "hil.json").read_text())
     assert r["first_fault"] is not None, "no fault with 2 % of the sensor frames dropped"

@@ -1,7 +1,7 @@
-"""Short libFuzzer run (<= 60 s) of the node harness linked with a generated q31 controller.
+"""Short libFuzzer runs (5 s each) of the node harness linked with a generated q31 controller.
 
 `make fuzz` runs the same harness for long.  INVCTL_TEST_DESIGN_DIR may name an existing
-design directory with DESIGN_DIR/c generated (saves the design run when iterating locally).
+design directory with DESIGN_DIR/c generated instead of the exact fixture.
 """
 from __future__ import annotations
 
@@ -10,22 +10,20 @@ from pathlib import Path
 
 import pytest
 
-from codegen.cli import main
 from hil import fuzz
 
-SHORT_S = 40
+from .fixture_designs import fixture_design
+
+SHORT_S = 5
 
 
 @pytest.fixture(scope="module")
-def design_dir(tmp_path_factory, request):
+def design_dir(tmp_path_factory):
+    """The exact law's controller (tests/fixtures/design_exact): the 16-state frame, the larger input space."""
     given = os.environ.get("INVCTL_TEST_DESIGN_DIR")
     if given:
         return Path(given)
-    from codegen.report.design_report import write_design
-    d = tmp_path_factory.mktemp("fuzz_design") / "design"
-    write_design(request.getfixturevalue("design_result"), d)
-    assert main(["generate", str(d), "--quiet"]) == 0
-    return d
+    return fixture_design(tmp_path_factory, "design_exact")
 
 
 @pytest.fixture(scope="module")
@@ -46,12 +44,8 @@ def test_short_fuzz_run_finds_nothing(design_dir, clang, tmp_path):
 
 @pytest.fixture(scope="module")
 def robust_dir(tmp_path_factory):
-    """The robust structure's controller, on test_gen_robust's config (6 periods)."""
-    from .cli_designs import design_from_config
-    from .test_gen_robust import CONFIG
-    d = design_from_config(tmp_path_factory, "fuzz_robust", CONFIG)
-    assert main(["generate", str(d), "--quiet"]) == 0
-    return d
+    """The robust structure's controller (tests/fixtures/design_robust, 6 periods at 2 kHz)."""
+    return fixture_design(tmp_path_factory, "design_robust")
 
 
 def test_short_fuzz_run_of_the_robust_controller_finds_nothing(robust_dir, clang, tmp_path):

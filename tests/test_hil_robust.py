@@ -25,21 +25,17 @@ from hil.busload import BusLoadError, bus_load, check_bus_load
 from hil.codegen_bus import write_bus_sources
 from codegen.ctrlgen.manifest import MANIFEST_FILE, ManifestError, load_manifest
 
-from .cli_designs import design_from_config
+from .fixture_designs import fixture_design
 from .hil_realtime import run_realtime
 
-# 1.5 Hz servo: at 1 kHz the preset's 2 Hz needs a Kd that 2 ticks of delay margin do not leave stable on the
-# corner plants (joint_servo.build_servo refuses it, naming both numbers)
-CONFIG = ('[control]\nstructure = "robust"\njoint_bandwidth_hz = 1.5\n'
-          '[move]\nperiods = 4\nhold_s = 1.5\ncontrol_rate_hz = 1000.0\n')
 PLANT = "stiffness_scale=1.1,payload_scale=1.5,delay_ticks=1"
 
 
 @pytest.fixture(scope="module")
 def design_dir(tmp_path_factory):
-    out = design_from_config(tmp_path_factory, "hil_robust", CONFIG)
-    assert main(["generate", str(out), "--quiet"]) == 0
-    return out
+    """tests/fixtures/design_small: 4 periods, 1.5 s hold, 1 kHz and a 1.5 Hz servo (at 1 kHz the preset's
+    2 Hz needs a Kd that 2 ticks of delay margin do not leave stable on the corner plants)."""
+    return fixture_design(tmp_path_factory, "design_small")
 
 
 @pytest.fixture(scope="module")
@@ -163,7 +159,7 @@ uint16_t tn_rej_crc(void); uint16_t tn_rej_repeated(void);
 def test_e2e_node_c_on_robust_frame(iface, design_dir, tmp_path, fd):
     """The node (firmware_c/node/ivc_node.c + generated bus code + the generated robust controller,
     strict C99 flags) takes the counts of an intact group and rejects a corrupted or replayed one."""
-    from codegen.ctrlgen.robust import encoder_lsb
+    from codegen.ctrlgen.encoders import encoder_lsb
     from codegen.ctrlgen.spec import load_spec
     proto = _proto(iface, fd)
     write_bus_sources(proto, tmp_path)

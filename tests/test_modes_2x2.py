@@ -16,9 +16,10 @@ from .cli_designs import design_from_config
 
 # 2 kHz (the preset's rate): at 1 kHz the 2+2 arm's servo finds no derivative gain that the corner plants
 # keep stable with 2 ticks of delay (design refuses it, naming the bandwidth); a short move keeps it cheap
+# (2 periods: the preset's harmonics k = 0.5, 1, 2.5 need an even count)
 CONFIG = ('[model.link1]\ndamping_ratio = [0.01, 0.01]\n[model.link2]\ndamping_ratio = [0.01, 0.01]\n'
           '[control]\nstructure = "robust"\n'
-          '[move]\nperiods = 4\nhold_s = 1.5\n')
+          '[move]\nperiods = 2\nhold_s = 1.0\n')
 
 
 @pytest.fixture(scope="module")

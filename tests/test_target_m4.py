@@ -125,4 +125,9 @@ def test_generate_for_cortex_m4_prints_the_budget(tmp_path, capsys, cpu_hz, warn
     line = next(ln for ln in out.splitlines() if ln.startswith("cortex-m4 estimate:"))
     assert f"at {cpu_hz / 1e6:g} MHz" in line and "flash" in line and "stack" in line
     assert ("warning: ivc_ctrl_step takes" in err) == warns
-    assert (d / "c" / "Makefile").is_file()
+    # the Makefile for the user's firmware build: the one Cortex-M4 flag set, every firmware source
+    from codegen.common.cbuild import CORTEX_M4_FLAGS
+    from codegen.ctrlgen.emit import FIRMWARE_SOURCES
+    mk = (d / "c" / "Makefile").read_text()
+    assert [ln for ln in mk.splitlines() if ln.startswith("CFLAGS = ")] == ["CFLAGS = " + " ".join(CORTEX_M4_FLAGS)]
+    assert all((d / "c" / n).is_file() and n in mk for n in FIRMWARE_SOURCES)

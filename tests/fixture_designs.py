@@ -1,0 +1,31 @@
+"""The checked-in designs of tests/fixtures/ (``design_small``, ``design_robust``, ``design_exact``).
+
+Each is what ``invctl design --config config.toml`` writes there (design.json only; the report and
+figures are not needed downstream). Tests of generate, verify, the node and the HIL copy one into a
+temporary directory instead of running a design; tests/test_fixture_designs.py designs each again
+and checks the file is what the pipeline writes today (``pytest --update-golden`` rewrites them).
+"""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from codegen.cli import main
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+DESIGNS = ("design_small", "design_robust", "design_exact")
+#: design.json fields that measure this run's wall time, not the design
+TIMING_FIELDS = (("optimizer", "wall_s"),)
+
+
+def fixture_design(tmp_path_factory, name: str, *generate_args: str, generate: bool = True) -> Path:
+    """A copy of tests/fixtures/NAME/design.json in its own temporary design directory, with
+    ``invctl generate`` run there (``generate_args`` added) unless ``generate`` is false."""
+    if name not in DESIGNS:
+        raise ValueError(f"no fixture design {name!r} (have {', '.join(DESIGNS)})")
+    d = tmp_path_factory.mktemp(name) / "design"
+    d.mkdir()
+    shutil.copy(FIXTURES / name / "design.json", d / "design.json")
+    if generate:
+        assert main(["generate", str(d), "--quiet", *generate_args]) == 0
+    return d
