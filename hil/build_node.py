@@ -14,6 +14,8 @@ from pathlib import Path
 from typing import Sequence
 
 from codegen.common.cache import cache_dir, file_lock
+from codegen.common.cbuild import STRICT_CFLAGS, compile_objects
+from codegen.common.cbuild import BuildError as CBuildError
 from codegen.common.resources import firmware_dir
 
 from .codegen_bus import write_bus_sources
@@ -41,28 +43,39 @@ def build_node(proto: BusProtocol, ctrl_sources: Sequence[str | Path], ctrl_incl
                extra_cflags: Sequence[str] = ()) -> NodeBuild:
     """Generate the bus code for `proto` into out_dir/bus and compile the node executable.
 
-    The executable is cached under the hash of what the compile reads (flags, compiler, every source
-    and every header of the include dirs, by name and text): the exact law's controller takes gcc
-    about 10 s at -O2, and each HIL run of the same controller builds the same node."""
+    With gcc the controller's sources are compiled as verify's builds compile them (STRICT_CFLAGS,
+    through cbuild's object cache): the node links the object the bit-exact checks ran, and the exact
+    law's 10 s compile is not repeated; the node's own POSIX sources take CFLAGS. The executable is
+    cached under the hash of what the build reads (flags, compiler, every source and every header of
+    the include dirs, by name and text), so each HIL run of the same controller reuses it."""
     out = Path(out_dir)
     bus_dir = out / "bus"
     write_bus_sources(proto, bus_dir)
     fw = firmware_dir("node")
     exe = out / name
     includes = [bus_dir, fw, *[Path(d) for d in ctrl_include_dirs]]
-    sources = [bus_dir / "ivc_bus.c", *[fw / s for s in NODE_SOURCES], *[Path(s) for s in ctrl_sources]]
+    node_sources = [bus_dir / "ivc_bus.c", *[fw / s for s in NODE_SOURCES]]
+    ctrl = [Path(s) for s in ctrl_sources]
     flags = [*CFLAGS, *extra_cflags]
-    cmd = [cc, *flags, *[f"-I{d}" for d in includes], *map(str, sources), "-o", str(exe)]
+    shared = cc == "gcc" and not extra_cflags
     h = hashlib.sha256()
-    for part in [*flags, _cc_version(cc), *(f"{p.name}\0{p.read_text()}" for p in sources),
+    for part in [*flags, *STRICT_CFLAGS, str(shared), _cc_version(cc),
+                 *(f"{p.name}\0{p.read_text()}" for p in [*node_sources, *ctrl]),
                  *(f"{i}\0{hdr.name}\0{hdr.read_text()}" for i, d in enumerate(includes) for hdr in sorted(d.glob("*.h")))]:
         h.update(part.encode())
         h.update(b"\1")
     cached = cache_dir() / "node" / f"{name}_{h.hexdigest()[:20]}"
+    cmd = [cc, *flags, *[f"-I{d}" for d in includes], *map(str, node_sources), *map(str, ctrl), "-o", str(exe)]
     with file_lock(f"node-{cached.name}"):
         if not cached.is_file():
             cached.parent.mkdir(parents=True, exist_ok=True)
             tmp = cached.with_name(cached.name + ".tmp")
+            if shared:
+                try:
+                    objs = compile_objects(ctrl, out, STRICT_CFLAGS, ctrl_include_dirs)
+                except CBuildError as e:
+                    raise BuildError(f"node build: the controller does not compile:\n{e}") from e
+                cmd = [cc, *flags, *[f"-I{d}" for d in includes], *map(str, node_sources), *map(str, objs), "-o", str(exe)]
             r = subprocess.run([*cmd[:-1], str(tmp)], capture_output=True, text=True)
             if r.returncode != 0:
                 tmp.unlink(missing_ok=True)

@@ -107,22 +107,25 @@ def _without_preload() -> dict[str, str]:
     return env
 
 
-def _compile_units(units: Sequence[str], build_dir: Path, cflags: list[str], include_dirs: list[str]) -> list[Path]:
-    """Compile each translation unit once, with the module's full flag set (warnings are errors in a
-    strict build), to position-independent objects that cffi links next to its own wrapper; up to
-    one compiler per core at a time.
+def compile_objects(sources: Sequence[Path], obj_dir: Path, cflags: Sequence[str],
+                    include_dirs: Sequence[str | os.PathLike]) -> list[Path]:
+    """Compile each source once, with the full flag set (warnings are errors in a strict build), to
+    position-independent objects in ``obj_dir`` (cffi links them beside its own wrapper; the HIL node
+    links the controller's); up to one compiler per core at a time.
 
     Objects are cached under the hash of the flags, the compiler and the unit's preprocessed text
     (ccache's preprocessor mode): controller variants that differ only in a header's macros or in
     another file (--safe-torque, the float32 twin's hooks) share the exact law's object, which takes
     gcc about 10 s at -O2."""
-    incs = [f"-I{d}" for d in [str(build_dir), *include_dirs]]
+    cflags = list(cflags)
+    incs = [f"-I{d}" for d in include_dirs]
     objects, jobs = [], []
-    for name in units:
-        obj = build_dir / (Path(name).stem + ".o")
+    for src in sources:
+        name = Path(src).name
+        obj = obj_dir / (Path(name).stem + ".o")
         objects.append(obj)
-        cmd = ["gcc", *cflags, "-fPIC", *incs, "-c", str(build_dir / name), "-o", str(obj)]
-        pre = subprocess.run(["gcc", *cflags, "-fPIC", *incs, "-E", "-P", str(build_dir / name)],
+        cmd = ["gcc", *cflags, "-fPIC", *incs, "-c", str(src), "-o", str(obj)]
+        pre = subprocess.run(["gcc", *cflags, "-fPIC", *incs, "-E", "-P", str(src)],
                              capture_output=True, env=_without_preload())
         cached = None
         if pre.returncode == 0:      # else the compile itself reports the error
@@ -224,7 +227,7 @@ def _build_module(name: str, final: Path, files: dict[str, str], cdef: str, prea
     try:
         for fname, text in files.items():
             (tmp / fname).write_text(text)
-        objects = _compile_units(units, tmp, cflags, incs)
+        objects = compile_objects([tmp / u for u in units], tmp, cflags, [str(tmp), *incs])
         ffi = cffi.FFI()
         ffi.cdef(cdef)
         ffi.set_source(
