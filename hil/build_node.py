@@ -5,16 +5,14 @@ the generated controller exactly as the tests build against tests/fixtures/stub_
 """
 from __future__ import annotations
 
-import functools
-import hashlib
 import shutil
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from codegen.common.cache import cache_dir, file_lock
-from codegen.common.cbuild import STRICT_CFLAGS, compile_objects
+from codegen.common.cache import cache_dir, cached_file, content_key
+from codegen.common.cbuild import STRICT_CFLAGS, compile_objects, compiler_version
 from codegen.common.cbuild import BuildError as CBuildError
 from codegen.common.resources import firmware_dir
 
@@ -48,6 +46,8 @@ def build_node(proto: BusProtocol, ctrl_sources: Sequence[str | Path], ctrl_incl
     law's 10 s compile is not repeated; the node's own POSIX sources take CFLAGS. The executable is
     cached under the hash of what the build reads (flags, compiler, every source and every header of
     the include dirs, by name and text), so each HIL run of the same controller reuses it."""
+    if shutil.which(cc) is None:
+        raise BuildError(f"C compiler {cc!r} not found (Debian: apt-get install gcc, or clang for the fuzz build)")
     out = Path(out_dir)
     bus_dir = out / "bus"
     write_bus_sources(proto, bus_dir)
@@ -58,36 +58,22 @@ def build_node(proto: BusProtocol, ctrl_sources: Sequence[str | Path], ctrl_incl
     ctrl = [Path(s) for s in ctrl_sources]
     flags = [*CFLAGS, *extra_cflags]
     shared = cc == "gcc" and not extra_cflags
-    h = hashlib.sha256()
-    for part in [*flags, *STRICT_CFLAGS, str(shared), _cc_version(cc),
-                 *(f"{p.name}\0{p.read_text()}" for p in [*node_sources, *ctrl]),
-                 *(f"{i}\0{hdr.name}\0{hdr.read_text()}" for i, d in enumerate(includes) for hdr in sorted(d.glob("*.h")))]:
-        h.update(part.encode())
-        h.update(b"\1")
-    cached = cache_dir() / "node" / f"{name}_{h.hexdigest()[:20]}"
-    cmd = [cc, *flags, *[f"-I{d}" for d in includes], *map(str, node_sources), *map(str, ctrl), "-o", str(exe)]
-    with file_lock(f"node-{cached.name}"):
-        if not cached.is_file():
-            cached.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cached.with_name(cached.name + ".tmp")
-            if shared:
-                try:
-                    objs = compile_objects(ctrl, out, STRICT_CFLAGS, ctrl_include_dirs)
-                except CBuildError as e:
-                    raise BuildError(f"node build: the controller does not compile:\n{e}") from e
-                cmd = [cc, *flags, *[f"-I{d}" for d in includes], *map(str, node_sources), *map(str, objs), "-o", str(exe)]
-            r = subprocess.run([*cmd[:-1], str(tmp)], capture_output=True, text=True)
-            if r.returncode != 0:
-                tmp.unlink(missing_ok=True)
-                raise BuildError(f"node build failed ({' '.join(cmd)}):\n{r.stderr}")
-            tmp.replace(cached)
-    shutil.copy2(cached, exe)
+    # shared: the controller's objects (out/*.o, compiled below) stand in for its sources
+    ctrl_inputs = [out / (p.stem + ".o") for p in ctrl] if shared else ctrl
+    cmd = [cc, *flags, *[f"-I{d}" for d in includes], *map(str, node_sources), *map(str, ctrl_inputs), "-o", str(exe)]
+    key = content_key([*flags, *STRICT_CFLAGS, str(shared), compiler_version(cc),
+                       *(f"{p.name}\0{p.read_text()}" for p in [*node_sources, *ctrl]),
+                       *(f"{i}\0{hdr.name}\0{hdr.read_text()}" for i, d in enumerate(includes) for hdr in sorted(d.glob("*.h")))])
+
+    def compile_node(tmp: Path) -> None:
+        if shared:
+            try:
+                compile_objects(ctrl, out, STRICT_CFLAGS, ctrl_include_dirs)
+            except CBuildError as e:
+                raise BuildError(f"node build: the controller does not compile:\n{e}") from e
+        r = subprocess.run([*cmd[:-1], str(tmp)], capture_output=True, text=True)
+        if r.returncode != 0:
+            raise BuildError(f"node build failed ({' '.join(cmd)}):\n{r.stderr}")
+
+    shutil.copy2(cached_file(cache_dir() / "node" / f"{name}_{key}", compile_node), exe)
     return NodeBuild(exe, bus_dir, cmd)
-
-
-@functools.lru_cache(maxsize=None)
-def _cc_version(cc: str) -> str:
-    try:
-        return subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
-    except OSError as e:
-        raise BuildError(f"C compiler {cc!r} not found ({e})") from e

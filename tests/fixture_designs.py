@@ -18,12 +18,13 @@ DESIGNS = ("design_small", "design_robust", "design_exact")
 TIMING_FIELDS = (("optimizer", "wall_s"),)
 
 
-def fixture_design(tmp_path_factory, name: str, *generate_args: str, generate: bool = True) -> Path:
-    """A copy of tests/fixtures/NAME/design.json in its own temporary design directory, with
-    ``invctl generate`` run there (``generate_args`` added) unless ``generate`` is false."""
+def fixture_design(base: Path, name: str, *generate_args: str, generate: bool = True) -> Path:
+    """BASE/design holding a copy of tests/fixtures/NAME/design.json, with ``invctl generate`` run
+    there (``generate_args`` added) unless ``generate`` is false; BASE is a fresh temporary directory
+    (``tmp_path``, or ``tmp_path_factory.mktemp(...)`` for a module fixture)."""
     if name not in DESIGNS:
         raise ValueError(f"no fixture design {name!r} (have {', '.join(DESIGNS)})")
-    d = tmp_path_factory.mktemp(name) / "design"
+    d = base / "design"
     d.mkdir()
     shutil.copy(FIXTURES / name / "design.json", d / "design.json")
     if generate:

@@ -22,7 +22,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 @pytest.fixture(scope="module")
 def design_dir(tmp_path_factory):
     """The exact law of eq. (28) (tests/fixtures/design_exact: 6 periods at 2 kHz)."""
-    return fixture_design(tmp_path_factory, "design_exact", generate=False)
+    return fixture_design(tmp_path_factory.mktemp("design_exact"), "design_exact", generate=False)
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from .fixture_designs import fixture_design
 @pytest.fixture(scope="module")
 def design_dir(tmp_path_factory):
     """tests/fixtures/design_robust: the preset's robust structure on a 6-period move (2 kHz)."""
-    return fixture_design(tmp_path_factory, "design_robust", generate=False)
+    return fixture_design(tmp_path_factory.mktemp("design_robust"), "design_robust", generate=False)
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,6 @@ must really be different code (the plain build's bit-exactness is verify's, test
 law (3+3 modes, 2 kHz) and the robust structure's law (1 kHz)."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +16,8 @@ from codegen.ctrlgen.generate import Options, build_controller
 from codegen.ctrlgen.verify import build
 from codegen.fixedpoint import evaluate
 
-FIXTURES = Path(__file__).resolve().parent / "fixtures"
+from .fixture_designs import FIXTURES
+
 N = 4000
 
 

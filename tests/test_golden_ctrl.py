@@ -9,19 +9,16 @@ design.json's schema (codegen/design/schema.py).
 """
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import pytest
 
-from codegen.cli import main
 from codegen.ctrlgen.emit import CONTROLLER_FILES
 from codegen.fixedpoint.cverify import RUNTIME_FILES as RUNTIME
 
 from .ctrl_trace import q_start_of, trace
+from .fixture_designs import FIXTURES, fixture_design
 from .golden_files import check_golden
-
-FIXTURES = Path(__file__).resolve().parent / "fixtures"
 
 CASES = {
     "ctrl_robust_q31": ("design_small", []),
@@ -36,11 +33,7 @@ STATIC = set(RUNTIME) | set(CONTROLLER_FILES)
 
 def generate(case: str, tmp_path: Path) -> Path:
     fixture, args = CASES[case]
-    d = tmp_path / "design"
-    d.mkdir()
-    shutil.copy(FIXTURES / fixture / "design.json", d / "design.json")
-    assert main(["generate", str(d), "--out", str(tmp_path / "c"), "--quiet", *args]) == 0
-    return tmp_path / "c"
+    return fixture_design(tmp_path, fixture, *args) / "c"
 
 
 @pytest.mark.parametrize("case", sorted(CASES))

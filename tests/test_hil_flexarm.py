@@ -19,7 +19,7 @@ from .fixture_designs import fixture_design
 @pytest.fixture(scope="module")
 def design_dir(tmp_path_factory):
     """The exact law's q31 controller (tests/fixtures/design_exact: 6 periods at 2 kHz, 1 s hold)."""
-    return fixture_design(tmp_path_factory, "design_exact")
+    return fixture_design(tmp_path_factory.mktemp("design_exact"), "design_exact")
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,7 @@ def design_dir(tmp_path_factory):
     given = os.environ.get("INVCTL_TEST_DESIGN_DIR")
     if given:
         return Path(given)
-    return fixture_design(tmp_path_factory, "design_exact")
+    return fixture_design(tmp_path_factory.mktemp("design_exact"), "design_exact")
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +45,7 @@ def test_short_fuzz_run_finds_nothing(design_dir, clang, tmp_path):
 @pytest.fixture(scope="module")
 def robust_dir(tmp_path_factory):
     """The robust structure's controller (tests/fixtures/design_robust, 6 periods at 2 kHz)."""
-    return fixture_design(tmp_path_factory, "design_robust")
+    return fixture_design(tmp_path_factory.mktemp("design_robust"), "design_robust")
 
 
 def test_short_fuzz_run_of_the_robust_controller_finds_nothing(robust_dir, clang, tmp_path):

@@ -35,7 +35,7 @@ PLANT = "stiffness_scale=1.1,payload_scale=1.5,delay_ticks=1"
 def design_dir(tmp_path_factory):
     """tests/fixtures/design_small: 4 periods, 1.5 s hold, 1 kHz and a 1.5 Hz servo (at 1 kHz the preset's
     2 Hz needs a Kd that 2 ticks of delay margin do not leave stable on the corner plants)."""
-    return fixture_design(tmp_path_factory, "design_small")
+    return fixture_design(tmp_path_factory.mktemp("design_small"), "design_small")
 
 
 @pytest.fixture(scope="module")

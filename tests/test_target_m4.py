@@ -7,8 +7,6 @@ compiler and newlib from scripts/setup.sh test."""
 from __future__ import annotations
 
 import json
-import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +14,8 @@ import pytest
 from codegen.cli import main
 from codegen.ctrlgen.target_m4 import instruction_cycles
 
-FIXTURES = Path(__file__).resolve().parent / "fixtures"
+from .fixture_designs import FIXTURES, fixture_design
+
 
 
 @pytest.mark.parametrize("mnemonic, ops, cycles, branch", [
@@ -36,10 +35,7 @@ def test_cycle_table(mnemonic, ops, cycles, branch):
 
 @pytest.fixture(scope="module")
 def robust_target(tmp_path_factory):
-    d = tmp_path_factory.mktemp("m4") / "design"
-    d.mkdir()
-    shutil.copy(FIXTURES / "design_small" / "design.json", d / "design.json")
-    assert main(["generate", str(d), "--quiet"]) == 0
+    d = fixture_design(tmp_path_factory.mktemp("m4"), "design_small")
     (d / "verify.json").write_text(json.dumps({"ok": True, "kept": "from an earlier verify"}))
     rc = main(["verify", str(d), "--target", "cortex-m4", "--quiet"])
     return rc, json.loads((d / "verify.json").read_text()), d
@@ -68,9 +64,7 @@ def test_verify_target_cortex_m4_robust(robust_target, capsys):
 
 
 def test_verify_target_refuses_without_sources(tmp_path, capsys):
-    d = tmp_path / "design"
-    d.mkdir()
-    shutil.copy(FIXTURES / "design_small" / "design.json", d / "design.json")
+    d = fixture_design(tmp_path, "design_small", generate=False)
     assert main(["verify", str(d), "--target", "cortex-m4", "--quiet"]) == 2
     assert "generate.json not found" in capsys.readouterr().err and not (d / "verify.json").exists()
 

@@ -6,11 +6,12 @@
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import os
 import pickle
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Iterator, TypeVar
+from typing import Callable, Iterable, Iterator, TypeVar
 
 T = TypeVar("T")
 
@@ -54,3 +55,30 @@ def cached_pickle(name: str, build: Callable[[], T]) -> T:
             pickle.dump(value, fh)
         tmp.replace(path)
         return value
+
+
+def content_key(parts: Iterable[str | bytes], length: int = 20) -> str:
+    """A build's name from everything it reads: sha256 over ``parts`` (each closed by a separator
+    byte, so ("ab", "c") and ("a", "bc") differ), hex, ``length`` digits."""
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(part if isinstance(part, bytes) else part.encode())
+        h.update(b"\1")
+    return h.hexdigest()[:length]
+
+
+def cached_file(path: Path, build: Callable[[Path], None]) -> Path:
+    """``path``, built once: under a lock, ``build(tmp)`` writes a temporary file beside it, which
+    then replaces ``path``; parallel callers wait and take that file. A failed build (``build``
+    raises) leaves neither file behind."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with file_lock(f"{path.parent.name}-{path.name}"):
+        if not path.is_file():
+            tmp = path.with_name(path.name + ".tmp")
+            try:
+                build(tmp)
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
+            tmp.replace(path)
+    return path

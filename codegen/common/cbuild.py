@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import functools
-import hashlib
 import importlib.machinery
 import importlib.util
 import os
@@ -31,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from codegen.common.cache import cache_dir as invctl_cache_dir
-from codegen.common.cache import file_lock
+from codegen.common.cache import content_key, file_lock
 
 # -ffp-contract=off: no fused multiply-add behind the C (a float32 build then computes the bits the target does)
 STRICT_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fno-wrapv", "-ffp-contract=off", "-O2")
@@ -93,10 +92,11 @@ class BuiltModule:
     sanitize: bool
 
 
-@functools.lru_cache(maxsize=None)   # part of every cache key: one gcc --version per process
-def _cc_version() -> str:
+@functools.lru_cache(maxsize=None)   # part of every cache key: one --version per compiler and process
+def compiler_version(cc: str = "gcc") -> str:
+    """``cc --version`` (a build cache's key must change with the compiler); "unknown" if it will not run."""
     try:
-        return subprocess.run(["gcc", "--version"], capture_output=True, text=True, check=True).stdout
+        return subprocess.run([cc, "--version"], capture_output=True, text=True, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -129,9 +129,7 @@ def compile_objects(sources: Sequence[Path], obj_dir: Path, cflags: Sequence[str
                              capture_output=True, env=_without_preload())
         cached = None
         if pre.returncode == 0:      # else the compile itself reports the error
-            h = hashlib.sha256("\1".join([*cflags, _cc_version()]).encode())
-            h.update(pre.stdout)
-            cached = _object_cache() / f"{Path(name).stem}_{h.hexdigest()[:24]}.o"
+            cached = _object_cache() / f"{Path(name).stem}_{content_key([*cflags, compiler_version(), pre.stdout], 24)}.o"
             if cached.is_file():
                 shutil.copyfile(cached, obj)
                 continue
@@ -200,12 +198,8 @@ def compile_module(sources: Sources, cdef: str, include_dirs: Sequence[str | os.
         raise ValueError(f"translation units {missing} are not among the sources")
     if preamble is None:
         preamble = "\n".join(f'#include "{n}"' for n in files if n.endswith(".h"))
-    h = hashlib.sha256()
-    for part in [cdef, preamble, *cflags, *ldflags, *units, *inc_texts, sys.version, cffi.__version__, _cc_version(),
-                 *(f"{k}\0{v}" for k, v in sorted(files.items()))]:
-        h.update(part.encode())
-        h.update(b"\1")
-    name = f"{stem}_" + h.hexdigest()[:20]
+    name = f"{stem}_" + content_key([cdef, preamble, *cflags, *ldflags, *units, *inc_texts, sys.version, cffi.__version__,
+                                     compiler_version(), *(f"{k}\0{v}" for k, v in sorted(files.items()))])
     final = cache_dir() / name
     found = sorted(final.glob(f"{name}*.so")) if final.is_dir() else []
     if found:

@@ -18,8 +18,6 @@ taken is seen from the next block executed (it does not start at the fall-throug
 """
 from __future__ import annotations
 
-import functools
-import hashlib
 import re
 import shutil
 import subprocess
@@ -28,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.common.cache import cache_dir, file_lock
-from codegen.common.cbuild import CORTEX_M4_FLAGS, BuildError, arm_tool
+from codegen.common.cache import cache_dir, cached_file, content_key
+from codegen.common.cbuild import CORTEX_M4_FLAGS, BuildError, arm_tool, compiler_version
 from codegen.common.resources import firmware_dir
 
 FLASH, FLASH_SIZE = 0x0000_0000, 1 << 20
@@ -85,29 +83,17 @@ def build_image(cdir: Path, numeric: str, sources: tuple[str, ...], out_dir: Pat
     keep = ",".join(f"--undefined={s}" for s in ENTRY_POINTS)
     opts = [*flags, "-ffunction-sections", "-fdata-sections", "-nostartfiles", "--specs=nano.specs",
             "--specs=nosys.specs", f"-Wl,--gc-sections,{keep}", "-T", str(tgt / "ivc_m4.ld")]
-    h = hashlib.sha256()
     inputs = [Path(p) for p in srcs] + [tgt / "ivc_m4.ld"] + sorted(cdir.glob("*.h")) + sorted(tgt.glob("*.h"))
-    for part in [*opts, _gcc_version(gcc), *(f"{p.name}\0{p.read_text()}" for p in inputs)]:
-        h.update(part.encode())
-        h.update(b"\1")
-    cached = cache_dir() / "m4" / f"ivc_m4_{numeric}_{h.hexdigest()[:20]}.elf"
+    key = content_key([*opts, compiler_version(gcc), *(f"{p.name}\0{p.read_text()}" for p in inputs)])
+
+    def link(tmp: Path) -> None:
+        res = subprocess.run([gcc, *opts, f"-I{cdir}", *srcs, "-lm", "-o", str(tmp)], capture_output=True, text=True)
+        if res.returncode != 0:
+            raise TargetError(f"arm-none-eabi-gcc could not link the Cortex-M4 image ({numeric}):\n{res.stderr[-4000:]}")
+
     elf = out_dir / "ivc_m4.elf"
-    with file_lock(f"m4-{cached.stem}"):
-        if not cached.is_file():
-            cached.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cached.with_suffix(".tmp")
-            res = subprocess.run([gcc, *opts, f"-I{cdir}", *srcs, "-lm", "-o", str(tmp)], capture_output=True, text=True)
-            if res.returncode != 0:
-                tmp.unlink(missing_ok=True)
-                raise TargetError(f"arm-none-eabi-gcc could not link the Cortex-M4 image ({numeric}):\n{res.stderr[-4000:]}")
-            tmp.replace(cached)
-    shutil.copyfile(cached, elf)
+    shutil.copyfile(cached_file(cache_dir() / "m4" / f"ivc_m4_{numeric}_{key}.elf", link), elf)
     return _read_elf(elf, numeric)
-
-
-@functools.lru_cache(maxsize=None)
-def _gcc_version(gcc: str) -> str:
-    return subprocess.run([gcc, "--version"], capture_output=True, text=True).stdout
 
 
 def _read_elf(elf: Path, numeric: str) -> M4Image:
