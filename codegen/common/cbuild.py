@@ -35,8 +35,8 @@ from codegen.common.cache import content_key, file_lock
 # -ffp-contract=off: no fused multiply-add behind the C (a float32 build then computes the bits the target does)
 STRICT_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fno-wrapv", "-ffp-contract=off", "-O2")
 # -O0 (after STRICT_CFLAGS' -O2, so it wins): the instrumentation is source-level, so no check is
-# optimized away, and gcc builds the exact law's 3,800-op function in 0.5 s instead of 200 s and 13 GB
-# of memory at -O2 (measured on this project's 2-core machine).
+# optimized away, and gcc's sanitized build of the exact law's 3,800-op function stays quick (at -O2
+# it took minutes and most of a 24 GB machine's memory).
 SANITIZE_FLAGS = ("-fsanitize=undefined,address", "-fno-sanitize-recover=undefined",
                   "-fno-omit-frame-pointer", "-g", "-O0")
 # cffi's own wrapper code is not -pedantic clean (function/object pointer
