@@ -146,18 +146,41 @@ class NodeLink:
             self.send_raw(cid, data)
 
     def wait_ready(self, timeout: float = 5.0) -> dict:
-        """Ask for status until the node answers: its socket is bound and it is listening.
+        """Ask for status until the node answers, then synchronise its sensor receivers.
 
-        A fixed sleep after starting the node is a race (a lost first tick skews every count).
+        A fixed sleep after starting the node is a race (a lost first tick skews every count),
+        and so is a sync group sent before the node listens: it is lost, the node's receivers
+        then spend tick 0's group on synchronising, tick 0 gets no command and the plant steps
+        on the initial zero torque (CI: the exact law faulted SATURATION at tick 4 on a loaded
+        host).  So the sync group goes out only after a status reply proves the socket bound,
+        and the node's ``rx_sync`` counter must show every sensor part synchronised before the
+        run may start.  Frames of one socket are handled in order, so the status answering a
+        request sent after the sync group reflects it.
         """
         deadline = time.monotonic() + timeout
+        first = self._status_until(deadline, lambda st: True)
+        if first is None:
+            raise TimeoutError(f"the controller node did not answer a status request within {timeout:g} s")
+        want = int(first["rx_sync"]) + len(self.proto.group("sensor").parts)
         self.sync_sensor_receivers()
+        synced = self._status_until(deadline, lambda st: int(st["rx_sync"]) >= want)
+        if synced is None:
+            raise TimeoutError(f"the controller node answered but did not synchronise its sensor receivers on "
+                               f"the sync group within {timeout:g} s (status rx_sync < {want})")
+        return synced
+
+    def _status_until(self, deadline: float, ok: Callable[[dict], bool]) -> dict | None:
+        """Request status (every 50 ms) until a status group satisfies ``ok``; None at the deadline."""
         while time.monotonic() < deadline:
             self.request_status()
-            got = self.recv(min(0.05, max(0.0, deadline - time.monotonic())))
-            if got and got[0] == "status":
-                return got[1]
-        raise TimeoutError(f"the controller node did not answer a status request within {timeout:g} s")
+            end = time.monotonic() + min(0.05, max(0.0, deadline - time.monotonic()))
+            while (left := end - time.monotonic()) > 0:
+                got = self.recv(left)
+                if got is None:
+                    break
+                if got[0] == "status" and ok(got[1]):
+                    return got[1]
+        return None
 
     def recv(self, timeout: float) -> tuple[str, dict] | None:
         """One complete, E2E-valid group from the node: ("command"|"status", values), or None."""
@@ -242,6 +265,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     state_changes: list[tuple[int, str]] = []
     last_state = None
     missing_replies = stale_replies = 0
+    first_missing: int | None = None     # the first tick whose command did not come back in time
     t_start = time.monotonic()
     t_last_sensor: float | None = None   # wall time of the last sensor group sent
     fault_wall: dict = {}
@@ -302,6 +326,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
                     want.discard(int(v["tick"]))
             if want:
                 missing_replies += 1
+                first_missing = k if first_missing is None else first_missing
         row.update(u0=u[0], u1=u[1], state=last_state)
         trace.append(row)
         plant.step(u, cfg.dt)
@@ -315,7 +340,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     wall = time.monotonic() - t_start
     res = _result_base(link, faults, cfg, load)
     res.update(mode="lockstep", wall_s=wall, ticks_per_s=cfg.n_ticks / wall, missing_replies=missing_replies,
-               stale_replies=stale_replies, state_changes=state_changes, first_fault=fault_wall or None, last_status=statuses[-1] if statuses else None,
+               first_missing_reply_tick=first_missing, stale_replies=stale_replies, state_changes=state_changes, first_fault=fault_wall or None, last_status=statuses[-1] if statuses else None,
                final_q=plant.sensors()[0][:2], trace=trace,
                fault_events=faults.events if faults else [])
     return res

@@ -95,6 +95,11 @@ def outcome_error(result: dict, fault: str | None, rate_hz: float, watchdog_tick
             if reason == "WATCHDOG" and gap_ms is not None and span_s and gap_ms >= 1e3 * span_s:
                 exp += (f"; the plant loop itself sent nothing for {gap_ms:.0f} ms before it (watchdog span "
                         f"{1e3 * span_s:.0f} ms): a host stall, this host did not keep real time")
+            miss = (result.get("frames") or {}).get("first_missing_reply_tick")
+            if result.get("mode") == "lockstep" and miss is not None and miss <= fault_at:
+                exp += (f"; the node's command for tick {miss} did not come back within the lock-step reply "
+                        f"timeout, so the plant stepped on the previous torque (one tick of delay) first: "
+                        f"a host stall or a lost frame, not the controller's own behaviour")
             return f"controller FAULT ({reason}) at tick {fault_at}, {where}{spec}{exp}"
         return None
     if want is not None:
@@ -267,7 +272,8 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
                               "signals": [s.signal.name for s in p.signals]} for p in proto.group("sensor").parts],
             "bus_load": load.load, "bus_load_text": load.describe(),
             "frames": {"sent": sess["frames_sent"], "received": sess["frames_received"], "rx_class": sess["rx_class"],
-                       "missing_replies": sess.get("missing_replies"), "stale_replies": sess.get("stale_replies")},
+                       "missing_replies": sess.get("missing_replies"), "stale_replies": sess.get("stale_replies"),
+                       "first_missing_reply_tick": sess.get("first_missing_reply_tick")},
             "node_status": sess.get("last_status"), "faults_injected": sess.get("faults_injected", {}),
             "state_changes": sess.get("state_changes"), "states_seen": sess.get("states_seen"),
             "first_fault": sess.get("first_fault"),

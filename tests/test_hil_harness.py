@@ -67,6 +67,17 @@ def test_realtime_watchdog_after_a_host_stall_is_named(gap_ms, reason, stall):
     assert ("host stall" in err) == stall
 
 
+@pytest.mark.parametrize("miss,named", [(0, True), (4, True), (5, False), (None, False)])
+def test_lockstep_fault_after_a_missing_reply_names_it(miss, named):
+    """A lock-step fault that a missing command preceded (the plant stepped on the previous torque)
+    is named as such; it still fails the run."""
+    r = _result([(0, "IDLE"), (4, "FAULT")], "SATURATION")
+    r.update(mode="lockstep", frames={"first_missing_reply_tick": miss})
+    err = harness.outcome_error(r, None, RATE)
+    assert "FAULT (SATURATION) at tick 4" in err
+    assert (f"command for tick {miss} did not come back" in err) == named
+
+
 def test_metrics_never_nan():
     assert harness._finite_or_none({"a": math.nan, "b": 1.0, "c": math.inf, "d": 3}) == {
         "a": None, "b": 1.0, "c": None, "d": 3}

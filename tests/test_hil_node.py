@@ -10,6 +10,7 @@ import random
 import subprocess
 from pathlib import Path
 
+import can
 import cffi
 import pytest
 
@@ -32,6 +33,7 @@ int32_t tn_last_q(int i);
 uint16_t tn_status(int i);
 uint32_t tn_watchdog_ticks(void);
 int tn_nsent(void);
+int tn_pop(uint32_t *id, uint8_t *data, uint8_t *len);
 """
 
 HELPER = r"""
@@ -40,18 +42,38 @@ HELPER = r"""
 static ivc_node_t g_node;
 static int g_sent;
 static uint32_t g_groups;
+/* the frames the node sent, for tests that read them back (a ring; the oldest is overwritten) */
+#define TN_RING 256
+static uint32_t g_ids[TN_RING];
+static uint8_t g_data[TN_RING][64];
+static uint8_t g_len[TN_RING];
+static unsigned g_head, g_tail;
 static int cap(void *ctx, uint32_t id, const uint8_t *d, uint8_t len)
 {
-    (void)ctx; (void)d; (void)len;
+    (void)ctx;
     if (id == IVC_BUS_COMMAND_ID || id == IVC_BUS_PARTS_FIRST_COMMAND_ID) { g_groups++; }
     g_sent++;
+    g_ids[g_head % TN_RING] = id;
+    g_len[g_head % TN_RING] = len;
+    memcpy(g_data[g_head % TN_RING], d, len);
+    g_head++;
+    if (g_head - g_tail > TN_RING) { g_tail = g_head - TN_RING; }
     return 0;
+}
+int tn_pop(uint32_t *id, uint8_t *data, uint8_t *len)
+{
+    if (g_tail == g_head) { return 0; }
+    *id = g_ids[g_tail % TN_RING];
+    *len = g_len[g_tail % TN_RING];
+    memcpy(data, g_data[g_tail % TN_RING], *len);
+    g_tail++;
+    return 1;
 }
 int tn_init(uint32_t period_us, uint32_t watchdog_ticks, uint8_t max_delta)
 {
     ivc_node_config_t c;
     c.period_us = period_us; c.watchdog_ticks = watchdog_ticks; c.status_every = 1000000u; c.max_delta = max_delta;
-    g_sent = 0; g_groups = 0;
+    g_sent = 0; g_groups = 0; g_head = g_tail = 0;
     return ivc_node_init(&g_node, &c, cap, 0);
 }
 int tn_frame(uint32_t id, const uint8_t *data, uint8_t len, uint64_t now_us)
@@ -332,3 +354,54 @@ def test_bad_options_refused_naming_the_option(node_exe, args, needle):
     assert needle in r.stderr
     if needle == "--watchdog-ticks" and len(args) == 2:
         assert "cannot be disabled" in r.stderr and "1..200" in r.stderr
+
+
+class _LateNodeBus:
+    """A python-can style bus to the in-process node whose socket binds only after ``bind_after``
+    frames were sent (those are lost, as on vcan before the node process listens)."""
+
+    def __init__(self, lib, proto, bind_after: int):
+        self.lib, self.proto, self.bind_after = lib, proto, bind_after
+        self.lost = 0
+        self.now = 0
+        self.ffi = cffi.FFI()
+        self.buf = self.ffi.new("uint8_t[64]")
+
+    def send(self, msg) -> None:
+        if self.lost < self.bind_after:
+            self.lost += 1
+            return
+        self.now += 10
+        self.lib.tn_frame(msg.arbitration_id, bytes(msg.data), len(msg.data), self.now)
+
+    def recv(self, timeout: float = 0.0):
+        ffi = self.ffi
+        cid, ln = ffi.new("uint32_t *"), ffi.new("uint8_t *")
+        if not self.lib.tn_pop(cid, self.buf, ln):
+            return None
+        return can.Message(arbitration_id=cid[0], data=bytes(ffi.buffer(self.buf, ln[0])), is_extended_id=False,
+                           is_fd=self.proto.fd)
+
+
+@pytest.mark.parametrize("bind_after", [0, 1, 2, 3, 5, 8])
+def test_tick_zero_gets_its_command_however_late_the_node_binds(layout, bind_after):
+    """CI defect: the sync group went out before the node listened, so tick 0's group only
+    synchronised the node's receivers, tick 0 got no command and the exact law, fed one tick of
+    zero torque, faulted SATURATION at tick 4.  wait_ready must leave the node synchronised."""
+    from hil.bus_plant import NodeLink
+    _, lib, proto = layout
+    lib.tn_init(PERIOD_US, 20, 2)
+    bus = _LateNodeBus(lib, proto, bind_after)
+    link = NodeLink(bus, proto, 2)  # type: ignore[arg-type]
+    status = link.wait_ready(timeout=1.0)
+    assert bus.lost == bind_after
+    assert status["rx_sync"] >= len(proto.group("sensor").parts)
+    for tick in range(3):
+        q = [0.01 * tick] * len(proto.coord_names)
+        for cid, data in link.pack("sensor", protocol.sensor_values(q, [0.0] * len(q), tick, proto.coord_names)):
+            link.send_raw(cid, data)
+        got = link.recv(0.0)
+        while got is not None and got[0] != "command":
+            got = link.recv(0.0)
+        assert got is not None, f"no command for tick {tick} (node bound after {bind_after} frames)"
+        assert int(got[1]["tick"]) == tick
