@@ -22,7 +22,7 @@ from robust_config import robust_config  # noqa: E402
 
 def main() -> None:
     cfg = robust_config("bench_encoder_floor", "the encoder floor")
-    from codegen.design.problem import Reference, run_methods, tip_deflection_m
+    from codegen.design.problem import Reference, run_methods
     from codegen.design.pipeline import design
 
     t = time.perf_counter()
@@ -39,7 +39,7 @@ def main() -> None:
     print(f"{'encoder':>14} {'method':>16} {'peak residual [m]':>18} {'from 1 s on [m]':>16}")
     for r in runs:
         T = r.duration
-        d = np.max(np.abs(tip_deflection_m(pr, r.x[:, :pr.model.n]) - tip_deflection_m(pr, r.plant.q_end)), axis=1)
+        d = pr.model.residual_deflection_m(r.x[:, :pr.model.n], r.plant.q_end, pr.params)
         after = (r.t >= T) & (r.t <= T + hold)
         late = (r.t >= T + 1.0) & (r.t <= T + hold)
         s = r.plant.encoder_lsb_rad / lsb if lsb else math.nan

@@ -63,11 +63,10 @@ def main() -> None:
 
 
 def _peak(problem, r) -> float:
-    from codegen.design.problem import tip_deflection_m
     T = r.duration
     after = (r.t >= T) & (r.t <= T + problem.config.move.hold_s)
-    d = tip_deflection_m(problem, r.x[:, :problem.model.n]) - tip_deflection_m(problem, r.plant.q_end)
-    return float(np.max(np.abs(d[after])))
+    d = problem.model.residual_deflection_m(r.x[:, :problem.model.n], r.plant.q_end, problem.params)
+    return float(np.max(d[after]))
 
 
 if __name__ == "__main__":

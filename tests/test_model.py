@@ -127,3 +127,31 @@ def test_a_cache_pickle_that_no_longer_loads_is_rebuilt(tmp_path, monkeypatch):
         pickle.loads((tmp_path / "x.pkl").read_bytes())
     assert cache.cached_pickle("x.pkl", lambda: {"rebuilt": True}) == {"rebuilt": True}
     assert cache.cached_pickle("x.pkl", lambda: {"rebuilt": False}) == {"rebuilt": True}   # now cached
+
+
+@pytest.mark.parametrize("modes", [(3, 3), (2, 2), (1, 3)])
+def test_kernel_forces_equal_the_expanded_derivation(modes):
+    """The simulator prints F with its Coriolis terms in Christoffel form (F_kernel, CSE'd with M);
+    the fixed-point law takes the expanded F.  Both must be one function: compared at random
+    states, parameters and rates, the kernel's ivm_forces and ivm_mass_forces against the expanded
+    sympy expressions evaluated in float64."""
+    import sympy as sp
+    from codegen.model.arm import ArmModel, symbolic_arm
+    sym = symbolic_arm(*modes)
+    model = ArmModel.get(*modes)
+    f_expanded = sp.lambdify([sym.q, sym.qd, sym.params], list(sym.F), "numpy")
+    n = len(sym.q)
+    rng = np.random.default_rng(sum(modes))
+    for _ in range(20):
+        p = rng.uniform(0.2, 2.0, len(sym.params))    # a function identity: any parameters
+        q = np.concatenate([rng.uniform(-math.pi, math.pi, 2), rng.normal(0, 0.02, n - 2)])
+        qd = rng.normal(0, 3.0, n)
+        want = np.array(f_expanded(q, qd, p), dtype=float)
+        got = model.forces(q, qd, p)
+        scale = np.abs(want).max()
+        assert np.allclose(got, want, rtol=0, atol=1e-12 * scale), (q, qd)
+        M, F = np.zeros(n * n), np.zeros(n)
+        model.lib.ivm_mass_forces(model._ptr(q), model._ptr(qd), model._ptr(p), model._ptr(M), model._ptr(F))
+        assert np.array_equal(F, got)
+        mass = model.mass(q, p)   # printed on its own (another CSE): equal to round-off
+        assert np.allclose(M.reshape(n, n), mass, rtol=0, atol=1e-13 * np.abs(mass).max())

@@ -27,10 +27,11 @@ class _Printer(C99CodePrinter):
         return super()._print_Pow(expr)
 
 
-def _function(name: str, args: list[tuple[str, list[sp.Symbol]]], outputs: list[tuple[str, list[sp.Expr]]]) -> str:
+def _function(name: str, args: list[tuple[str, list[sp.Symbol]]], outputs: list[tuple[str, list[sp.Expr]]],
+              optimizations: str | None = "basic") -> str:
     printer = _Printer()
     exprs = [sp.sympify(e) for _, es in outputs for e in es]
-    repl, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("t"), optimizations="basic")
+    repl, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("t"), optimizations=optimizations)
     used: set[sp.Symbol] = set()
     for e in list(reduced) + [e for _, e in repl]:
         used |= e.free_symbols
@@ -57,9 +58,16 @@ def model_c_source(arm: SymbolicArm) -> tuple[str, str]:
     """Return ``(c_source, cdef)`` of the model kernel."""
     q, qd, p = arm.q, arm.qd, arm.params
     n = len(q)
+    # the simulator's hot path: M and F in one function, CSE'd together.  optimizations=None:
+    # "basic" saves 7 % of the operations here but takes 16 s instead of 1 s (cold cache).
+    mass_forces = _function("mass_forces", [("q", q), ("qd", qd), ("p", p)],
+                            [("M", list(arm.M)), ("F", list(arm.F_kernel))], optimizations=None)
     funcs = [
         _function("mass", [("q", q), ("p", p)], [("M", list(arm.M))]),
-        _function("forces", [("q", q), ("qd", qd), ("p", p)], [("F", list(arm.F))]),
+        mass_forces,
+        # F alone (off the hot path): the same numbers as mass_forces' F
+        f"void {PREFIX}forces(const double *q, const double *qd, const double *p, double *F)\n"
+        f"{{\n    double M[{n * n}];\n    {PREFIX}mass_forces(q, qd, p, M, F);\n}}",
         _function("output", [("q", q), ("p", p)], [("y", list(arm.y)), ("J", list(arm.Jy))]),
         _function("output_dJ", [("q", q), ("qd", qd), ("p", p)], [("out", list(arm.dJy_qd))]),
         _function(
@@ -77,6 +85,7 @@ def model_c_source(arm: SymbolicArm) -> tuple[str, str]:
         [
             f"void {PREFIX}mass(const double *q, const double *p, double *M);",
             f"void {PREFIX}forces(const double *q, const double *qd, const double *p, double *F);",
+            f"void {PREFIX}mass_forces(const double *q, const double *qd, const double *p, double *M, double *F);",
             f"void {PREFIX}output(const double *q, const double *p, double *y, double *J);",
             f"void {PREFIX}output_dJ(const double *q, const double *qd, const double *p, double *out);",
             f"void {PREFIX}points(const double *q, const double *p, double *out);",

@@ -39,7 +39,8 @@ class SymbolicArm:
     qd: list[sp.Symbol]
     params: list[sp.Symbol]
     M: sp.Matrix           # n x n mass matrix
-    F: sp.Matrix           # n x 1: Coriolis/centrifugal, gravity, elastic, damping
+    F: sp.Matrix           # n x 1: Coriolis/centrifugal, gravity, elastic, damping (expanded)
+    F_kernel: list         # the same F, Coriolis terms in Christoffel form (see _christoffel_forces)
     B: sp.Matrix           # n x 2 input matrix of eq. (20)
     V: sp.Expr             # potential energy (gravity + elastic)
     y: sp.Matrix           # 2 x 1 controlled point
@@ -85,6 +86,28 @@ def _beam_gravity(mass, g, c0, cxi, cx, ints) -> sp.Expr:
     for i, c in enumerate(cx):
         v += ints.int1[i] * c[1]
     return mass * g * v
+
+
+def _christoffel_forces(dM: list[sp.Matrix], qd: list[sp.Symbol]) -> list[sp.Expr]:
+    """Coriolis/centrifugal forces ``-sum_{j<=k} w_jk Gamma_ijk qd_j qd_k`` (w = 1 on the diagonal, 2 off it).
+
+    ``Gamma_ijk = (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) / 2`` from the mass matrix's derivatives
+    ``dM[k] = dM/dq_k``.  The same function as the expanded Coriolis part of ``F``, left factored:
+    printed together with ``M`` (the simulator's mass_forces) its coefficients share the mass
+    matrix's subexpressions, where the expanded sum of products cannot (3+3 modes: about 4,400
+    operations for M and F together after CSE against 6,700 for the two functions as printed before).
+    """
+    n = len(qd)
+    out = []
+    for i in range(n):
+        terms = []
+        for j in range(n):
+            for k in range(j, n):
+                g = dM[k][i, j] + dM[j][i, k] - dM[i][j, k]
+                if g != 0:
+                    terms.append(sp.Rational(-1 if j == k else -2, 2) * g * qd[j] * qd[k])
+        out.append(sp.Add(*terms))
+    return out
 
 
 def derive(n1: int = 3, n2: int = 3) -> SymbolicArm:
@@ -156,6 +179,8 @@ def derive(n1: int = 3, n2: int = 3) -> SymbolicArm:
     ]
     gradV = sp.Matrix([V]).jacobian(qm).T
     F = sp.Matrix([sp.expand(Fc[i]) - gradV[i] - damping[i] for i in range(n)])
+    Fc_christoffel = _christoffel_forces(dM, qd)
+    F_kernel = [Fc_christoffel[i] - gradV[i] - damping[i] for i in range(n)]
 
     B = sp.zeros(n, 2)
     B[0, 0], B[0, 1], B[1, 1] = 1, -1, 1
@@ -164,6 +189,6 @@ def derive(n1: int = 3, n2: int = 3) -> SymbolicArm:
     Jy = y.jacobian(qm)
     dJy_qd = (Jy * qdm).jacobian(qm) * qdm
     return SymbolicArm(
-        n1=n1, n2=n2, q=q, qd=qd, params=params, M=M, F=F, B=B, V=V, y=y, Jy=Jy,
+        n1=n1, n2=n2, q=q, qd=qd, params=params, M=M, F=F, F_kernel=F_kernel, B=B, V=V, y=y, Jy=Jy,
         dJy_qd=dJy_qd, tip=tip, rigid_tip=rigid_tip, elbow=elbow,
     )

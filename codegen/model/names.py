@@ -5,7 +5,7 @@ inside User-Mode Linux)."""
 from __future__ import annotations
 
 #: Bump when the derivation changes: it is part of the cache key.
-DERIVATION_VERSION = 4
+DERIVATION_VERSION = 5   # 5: SymbolicArm.F_kernel (Christoffel-form F for the simulator)
 
 #: Physical parameters entering the symbolic model, in the order of the parameter vector.
 SCALAR_PARAMS = (

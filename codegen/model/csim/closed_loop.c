@@ -66,8 +66,7 @@ static int law_impl(const double *q, const double *qd, const double *pc, const d
 {
     double M[N * N], R[N * 3], F[N], y[2], J[2 * N], dJ[2];
     double P[2], dP[2], ddP[2];
-    ivm_mass(q, pc, M);
-    ivm_forces(q, qd, pc, F);
+    ivm_mass_forces(q, qd, pc, M, F);
     ivm_output(q, pc, y, J);
     ivm_output_dJ(q, qd, pc, dJ);
     path_eval(path, ref[0], P, dP, ddP);
@@ -115,8 +114,7 @@ int ivm_law(const double *q, const double *qd, const double *pc, const double *p
 int ivm_accel(const double *q, const double *qd, const double *pp, const double *u, double *qdd)
 {
     double M[N * N], F[N];
-    ivm_mass(q, pp, M);
-    ivm_forces(q, qd, pp, F);
+    ivm_mass_forces(q, qd, pp, M, F);
     F[0] += u[0] - u[1];
     F[1] += u[1];
     if (!chol_solve(M, F, N, 1)) return 0;
@@ -148,8 +146,7 @@ int ivm_joint_ff(const double *jc, const double *pc, const double *ref, double *
     q[0] = th[0]; q[1] = th[0] + th[1];
     qd[0] = thd[0]; qd[1] = thd[0] + thd[1];
     const double a0 = thdd[0], a1 = thdd[0] + thdd[1];
-    ivm_mass(q, pc, M);
-    ivm_forces(q, qd, pc, F);
+    ivm_mass_forces(q, qd, pc, M, F);
     const double r0 = M[0] * a0 + M[1] * a1 - F[0];
     const double r1 = M[N] * a0 + M[N + 1] * a1 - F[1];
     u[1] = r1;                 /* B_a = [[1, -1], [0, 1]] */
