@@ -133,7 +133,7 @@ def cmd_frontier(args) -> int:
     from codegen.report.frontier_report import write_frontier
     cfg = _load_cfg(args)
     say = _progress(args.quiet)
-    data = run_frontier(cfg, args.workers, say)
+    data = run_frontier(cfg, args.workers, say, scheduler=args.scheduler)
     say(f"writing {args.out}")
     with atomic_directory(Path(args.out)) as tmp:
         write_frontier(data, tmp)
@@ -141,6 +141,36 @@ def cmd_frontier(args) -> int:
         print(m, " ".join(f"<= {b}: band {v[b]['band_s']}" for b in v))
     print(f"frontier written to {args.out} ({data['wall_s']:.1f} s)")
     return 0
+
+
+def cmd_sweep(args) -> int:
+    from codegen.common.atomic import atomic_directory
+    from codegen.common.tasks import check_workers, run_tasks
+    from codegen.design.sweep import load_grid
+    from codegen.report.sweep_report import design_point, write_sweep
+    check_workers(args.workers, args.scheduler)     # before the grid's designs start
+    grid = load_grid(args.grid)                      # every point validated: nothing runs on a bad grid
+    say = _progress(args.quiet)
+    backend = (f"Dask scheduler {args.scheduler}" if args.scheduler else
+               f"a local Dask cluster of {args.workers} workers" if args.workers > 1 else "this process")
+    say(f"sweep: {len(grid.points)} designs ({' x '.join(str(len(v)) for v in grid.values)}) on {backend}")
+    t0 = time.perf_counter()
+    results = run_tasks(design_point, [(p.config, f"{Path(args.grid).stem}-{p.folder}") for p in grid.points],
+                        workers=args.workers, scheduler=args.scheduler, label="sweep",
+                        names=[f"point {p.folder}: {p.label}" for p in grid.points], say=None if args.quiet else say)
+    execution = {"backend": backend, "workers": args.workers, "scheduler": args.scheduler,
+                 "wall_s": time.perf_counter() - t0}
+    say(f"writing {args.out}")
+    with atomic_directory(Path(args.out)) as tmp:
+        data = write_sweep(grid, results, execution, tmp)
+    failed = [p for p in data["points"] if "error" in p]
+    for p in data["points"]:
+        what = (f"refused: {p['error']}" if "error" in p else
+                f"attenuation {p['attenuation_db']:.1f} dB, torque change {100 * p['torque_change_ratio']:.2f} %")
+        print(f"{p['index']:03d} {', '.join(f'{k}={v}' for k, v in p['values'].items())}: {what}")
+    print(f"sweep of {len(data['points'])} points written to {args.out} ({execution['wall_s']:.1f} s)"
+          + (f"; {len(failed)} refused by the design (exit 1)" if failed else ""))
+    return 1 if failed else 0
 
 
 def cmd_hil(args) -> int:
@@ -179,6 +209,15 @@ def cmd_hil(args) -> int:
     if res["mode"] == "realtime":
         print(f"latency us {res['latency_us']}, missed deadlines {res['missed_deadlines']}")
     return 0
+
+
+def _add_workers(p: argparse.ArgumentParser, what: str) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=1,
+                   help=f"run the {what} on a local Dask cluster of N single-threaded worker processes (default 1: "
+                        "in this process)")
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run them on an existing Dask cluster, e.g. tcp://HOST:8786 (workers need invctl installed)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -250,9 +289,19 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--preset", help="built-in preset (default: neusser2022)")
     f.add_argument("--config", help="TOML configuration file")
     f.add_argument("--out", required=True, help="output directory")
-    f.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    _add_workers(f, "move times")
     f.add_argument("--quiet", action="store_true", help="no progress messages")
     f.set_defaults(func=cmd_frontier)
+    w = sub.add_parser("sweep", help="one design per point of a grid over config values (serial or on Dask)",
+                       description="Reads GRID.toml ([base] preset or config; [grid] \"section.field\" = [values], "
+                                   "the product is swept), validates every point, designs each and writes "
+                                   "DIR/points/NNN/ (a design folder each), DIR/sweep.json, DIR/sweep.md and "
+                                   "DIR/sweep.png. DIR is replaced as a whole or not at all.")
+    w.add_argument("grid", help="grid file (TOML)")
+    w.add_argument("--out", required=True, help="output directory")
+    _add_workers(w, "grid points")
+    w.add_argument("--quiet", action="store_true", help="no progress messages")
+    w.set_defaults(func=cmd_sweep)
     h = sub.add_parser("hil", help="run the generated controller on SocketCAN (vcan) against the plant simulator",
                        description="Builds the node from DESIGN_DIR/c (run 'invctl generate' first), runs it on vcan "
                                    "(natively, or inside User-Mode Linux where the kernel has no CAN) against the "
@@ -288,14 +337,18 @@ def main(argv: list[str] | None = None) -> int:
     from hil.faults import FaultSpecError
     from hil.harness import HilError
     from hil.vcan import VcanUnavailable
+    from codegen.common.tasks import TaskError, WorkersError
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
         return args.func(args)
     except (ConfigError, DesignError, UnstableZeroDynamics, GenerateError, BusLoadError, FaultSpecError,
-            ManifestError) as e:
+            ManifestError, WorkersError) as e:
         print(f"invctl: error: {e}", file=sys.stderr)
         return 2
+    except TaskError as e:
+        print(f"invctl: error: {e}", file=sys.stderr)
+        return 3
     except (HilError, BuildError, VcanUnavailable) as e:
         print(f"invctl: error: {e}", file=sys.stderr)
         return 3

@@ -31,7 +31,7 @@ HIL_FIXTURES = {"hil", "nominal", "perturbed"}
 # ones fill the tail; the second needs no arm model, so its worker does not wait on the first's derivation.
 LONGEST_FIRST = ("test_joint_servo", "test_hil_vcan", "test_target_m4", "test_hil_flexarm", "test_design", "test_gen_robust",
                  "test_hil_robust", "test_gen_controller", "test_fixture_designs", "test_robust_design",
-                 "test_hil_fuzz", "test_frontier_bookkeeping", "test_modes_2x2", "test_golden_ctrl",
+                 "test_hil_fuzz", "test_frontier_bookkeeping", "test_modes_2x2", "test_sweep", "test_golden_ctrl",
                  "test_gen_specialize")
 
 

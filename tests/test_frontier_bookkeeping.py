@@ -76,7 +76,7 @@ def test_small_frontier_end_to_end(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "codegen.cli", "frontier", "--config", str(cfg), "--out", str(out),
                            "--workers", "2"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
-    assert "move times done" in proc.stderr
+    assert "frontier: 2/2 done" in proc.stderr
     data = json.loads((out / "frontier.json").read_text())
     for key in ("f_n_hz", "points", "shortest_arrival_s", "bounds", "band_stiffness_scales", "wall_s"):
         assert key in data

@@ -4,21 +4,19 @@ For each move time ``T = n / f_N`` (``n`` from ``[frontier] periods``) one job d
 nominal and the robust invariant harmonics, evaluates computed torque, ZV, ZVD and EI
 shaping and both invariant designs on the nominal plant and on the stiffness band, and
 returns plain numbers. Jobs are independent (a config in, a dict out, no global state),
-so they run in parallel processes.
+so they run as independent tasks (serially or on Dask, :mod:`codegen.common.tasks`).
 
 Harmonics must fit the move: at ``T = n / f_N`` the harmonic ``k f_N`` has ``k n``
 periods, which must be integral; each job keeps the candidates ``k`` that fit.
 """
 from __future__ import annotations
 
-import concurrent.futures as cf
 import math
-import multiprocessing as mp
-import os
 import time
 from dataclasses import replace
 from typing import Callable
 
+from codegen.common.tasks import check_workers, run_tasks
 from codegen.design.config import ConfigError, DesignConfig
 
 METHODS = ("computed_torque", "zv", "zvd", "ei", "invariant", "robust")
@@ -114,35 +112,17 @@ def summarize(points: list[dict], bounds: tuple[float, ...]) -> dict:
     return out
 
 
-def _worker_init() -> None:
-    # The C kernel parallelizes over runs with OpenMP; with several worker processes that
-    # would oversubscribe the cores. Spawned workers read this before loading the kernel.
-    os.environ["OMP_NUM_THREADS"] = "1"
-
-
-def run_frontier(cfg: DesignConfig, workers: int = 1, progress: Progress | None = None) -> dict:
-    """All frontier points (in parallel processes when ``workers > 1``) and their summary."""
-    say = progress or (lambda s: None)
+def run_frontier(cfg: DesignConfig, workers: int = 1, progress: Progress | None = None,
+                 scheduler: str | None = None) -> dict:
+    """All frontier points and their summary; the points are tasks of
+    :func:`codegen.common.tasks.run_tasks` (serial, a local Dask cluster of ``workers``, or ``scheduler``)."""
     fc = cfg.frontier
-    if workers < 1:
-        raise ConfigError(f"--workers must be >= 1 (got {workers})")
+    check_workers(workers, scheduler)
     for n in fc.periods:
         point_config(cfg, n)            # fail fast on a move no harmonic fits
     t0 = time.perf_counter()
-    points: list[dict] = []
-    if workers == 1:
-        for i, n in enumerate(fc.periods):
-            points.append(frontier_point(cfg, n))
-            say(f"frontier: {i + 1}/{len(fc.periods)} move times done (T = {n}/f_N, {points[-1]['wall_s']:.1f} s)")
-    else:
-        # spawn, not fork: a forked child inherits the parent's initialized OpenMP runtime
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as ex:
-            futs = {ex.submit(frontier_point, cfg, n): n for n in fc.periods}
-            for i, f in enumerate(cf.as_completed(futs)):
-                points.append(f.result())
-                say(f"frontier: {i + 1}/{len(futs)} move times done (T = {futs[f]}/f_N, {points[-1]['wall_s']:.1f} s)")
-    points.sort(key=lambda p: p["periods"])
+    points = run_tasks(frontier_point, [(cfg, n) for n in fc.periods], workers=workers, scheduler=scheduler,
+                       label="frontier", names=[f"T = {n}/f_N" for n in fc.periods], say=progress)
     return {
         "preset": cfg.name,
         "f_n_hz": points[0]["f_n_hz"],
@@ -155,6 +135,7 @@ def run_frontier(cfg: DesignConfig, workers: int = 1, progress: Progress | None 
         "points": points,
         "shortest_arrival_s": summarize(points, fc.bounds),
         "workers": workers,
+        "scheduler": scheduler,
         "wall_s": time.perf_counter() - t0,
     }
 

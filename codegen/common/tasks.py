@@ -1,0 +1,140 @@
+"""Independent tasks, run serially or on a Dask cluster, with progress.
+
+One entry point, :func:`run_tasks`: ``fn(*args)`` for every ``args`` of a list, results in
+the list's order whatever order the tasks finish in.
+
+* ``workers == 1`` and no scheduler: in this process, one after the other.
+* ``workers > 1``: a ``dask.distributed.LocalCluster`` of that many single-threaded worker
+  processes, started for the call and closed after it.
+* ``scheduler = "tcp://HOST:8786"``: the tasks go to that existing cluster (its workers need
+  invctl installed; each builds the C kernel into its own cache on first use).
+
+Worker processes get ``OMP_NUM_THREADS=1``: the simulation kernel parallelizes a batch over
+OpenMP threads, which several workers per machine would oversubscribe.  The thread count does
+not change any result (every simulation of a batch is independent), so a distributed run gives
+the serial run's numbers bit for bit (tests/test_sweep.py compares them).
+
+Progress: on a terminal a tqdm bar with ETA on stderr; otherwise (CI logs, pipes) the caller's
+plain timestamped lines, one per finished task.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from typing import Any, Callable, Sequence
+
+Say = Callable[[str], None]
+
+#: environment of every Dask worker process this module starts
+WORKER_ENV = {"OMP_NUM_THREADS": "1"}
+
+
+class TaskError(RuntimeError):
+    """A task failed, or the cluster could not be reached; names the task or the address."""
+
+
+class WorkersError(ValueError):
+    """A bad --workers / --scheduler value."""
+
+
+def _bar_wanted(say: Say | None, stream=None) -> bool:
+    s = stream if stream is not None else sys.stderr
+    return say is not None and hasattr(s, "isatty") and s.isatty()
+
+
+class _Progress:
+    """A tqdm bar on a terminal, else one ``say`` line per finished task."""
+
+    def __init__(self, total: int, label: str, say: Say | None):
+        self.total, self.label, self.say, self.done = total, label, say, 0
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if _bar_wanted(say):
+            from tqdm import tqdm
+            self.bar = tqdm(total=total, desc=label, unit="task", file=sys.stderr, dynamic_ncols=True)
+
+    def step(self, what: str) -> None:
+        self.done += 1
+        if self.bar is not None:
+            self.bar.set_postfix_str(what, refresh=False)
+            self.bar.update(1)
+        elif self.say is not None:
+            el = time.perf_counter() - self.t0
+            eta = el / self.done * (self.total - self.done)
+            self.say(f"{self.label}: {self.done}/{self.total} done ({what}; ETA {eta:.0f} s)")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def check_workers(workers: int, scheduler: str | None) -> None:
+    """Refuse a bad ``--workers``/``--scheduler`` pair before any work starts."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise WorkersError(f"--workers must be an integer >= 1 (got {workers!r})")
+    if scheduler is not None:
+        if workers != 1:
+            raise WorkersError("give either --workers N (a local cluster) or --scheduler ADDRESS (an existing one), not both")
+        if not isinstance(scheduler, str) or "://" not in scheduler:
+            raise WorkersError(f"--scheduler wants a Dask scheduler address such as tcp://HOST:8786 (got {scheduler!r})")
+
+
+def run_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], *, workers: int = 1, scheduler: str | None = None,
+              label: str = "tasks", names: Sequence[str] | None = None, say: Say | None = None) -> list:
+    """``[fn(*t) for t in tasks]``, serially or on Dask (see the module docstring)."""
+    check_workers(workers, scheduler)
+    names = list(names) if names is not None else [f"{label} {i}" for i in range(len(tasks))]
+    if len(names) != len(tasks):
+        raise ValueError(f"{len(names)} names for {len(tasks)} tasks")
+    prog = _Progress(len(tasks), label, say)
+    try:
+        if workers == 1 and scheduler is None:
+            out = []
+            for t, nm in zip(tasks, names):
+                try:
+                    out.append(fn(*t))
+                except Exception as e:
+                    raise TaskError(f"{nm}: {type(e).__name__}: {e}") from e
+                prog.step(nm)
+            return out
+        return _run_dask(fn, tasks, names, workers, scheduler, prog)
+    finally:
+        prog.close()
+
+
+def _run_dask(fn, tasks, names, workers: int, scheduler: str | None, prog: _Progress) -> list:
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError as e:   # a broken install; dask is a dependency
+        raise TaskError(f"distributed execution needs dask.distributed ({e}); pip install 'dask[distributed]'") from e
+    cluster = None
+    if scheduler is None:
+        # processes, one thread each (the kernel is not GIL-free Python); no dashboard port to
+        # collide with another run's
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               env=dict(WORKER_ENV), silence_logs=40)
+        client = Client(cluster)
+    else:
+        try:
+            client = Client(scheduler, timeout=30)
+        except OSError as e:
+            raise TaskError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from e
+    try:
+        # pure=False: equal arguments are still separate tasks (never merged by key)
+        futs = [client.submit(fn, *t, pure=False, key=f"invctl-{i}-{os.getpid()}-{time.time_ns()}")
+                for i, t in enumerate(tasks)]
+        index = {f.key: i for i, f in enumerate(futs)}
+        results: list = [None] * len(futs)
+        for f in as_completed(futs):
+            i = index[f.key]
+            if f.status == "error":
+                err = f.exception()
+                raise TaskError(f"{names[i]}: {type(err).__name__}: {err}") from err
+            results[i] = f.result()
+            prog.step(names[i])
+        return results
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
