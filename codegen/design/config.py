@@ -426,16 +426,20 @@ def config_from_dict(data: dict, name: str = "custom") -> DesignConfig:
     return replace(cfg, name=name)
 
 
-def load_config(path: str | Path) -> DesignConfig:
-    """Read and validate a TOML design configuration."""
+def read_toml(path: str | Path, what: str = "config file", error: type[ConfigError] = ConfigError) -> dict:
+    """The table of a TOML file, or ``error`` naming the file (missing, unreadable TOML)."""
     p = Path(path)
     if not p.is_file():
-        raise ConfigError(f"config file {p} does not exist")
+        raise error(f"{what} {p} does not exist")
     try:
-        data = tomllib.loads(p.read_text())
+        return tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML: {e}") from None
-    return config_from_dict(data, name=p.stem)
+        raise error(f"{p}: not valid TOML: {e}") from None
+
+
+def load_config(path: str | Path) -> DesignConfig:
+    """Read and validate a TOML design configuration."""
+    return config_from_dict(read_toml(path), name=Path(path).stem)
 
 
 def preset_names() -> list[str]:

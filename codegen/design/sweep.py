@@ -20,12 +20,11 @@ from __future__ import annotations
 import copy
 import itertools
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from codegen.design.config import ConfigError, DesignConfig, config_from_dict, load_config, load_preset
+from codegen.design.config import ConfigError, DesignConfig, config_from_dict, load_config, load_preset, read_toml
 
 #: refuse grids larger than this (a typo such as a 1000-element list should not start a week of work)
 MAX_POINTS = 1000
@@ -116,12 +115,7 @@ def _set(data: dict, key: str, value: Any) -> None:
 def load_grid(path: str | Path) -> Grid:
     """Read and validate a grid file (see the module docstring); raises :class:`GridError`."""
     p = Path(path)
-    if not p.is_file():
-        raise GridError(f"grid file {p} does not exist")
-    try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise GridError(f"{p.name}: not valid TOML: {e}") from None
+    data = read_toml(p, "grid file", GridError)
     unknown = sorted(set(data) - {"base", "grid"})
     if unknown:
         raise GridError(f"{p.name}: unknown table(s) {', '.join(unknown)}; a grid file has [base] and [grid]")
