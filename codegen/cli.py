@@ -31,12 +31,19 @@ def cmd_design(args) -> int:
     from codegen.common.atomic import atomic_directory
     from codegen.design.pipeline import design
     from codegen.report.design_report import write_design
+    from codegen.common.tasks import WorkersError, check_workers
+    from codegen.design.robust import Execution
+    check_workers(args.workers, args.scheduler)
     cfg = _load_cfg(args)
     if getattr(args, "robust", False):
         from dataclasses import replace
         cfg = replace(cfg, robust=replace(cfg.robust, enabled=True))
+    execution = Execution(args.workers, args.scheduler)
+    if execution.distributed and not cfg.robust.enabled:
+        raise WorkersError("--workers/--scheduler distribute the robust design's plant batches: give --robust "
+                           "(or [robust] enabled = true)")
     say = _progress(args.quiet)
-    res = design(cfg, say)
+    res = design(cfg, say, execution)
     say(f"writing {args.out}")
     with atomic_directory(Path(args.out)) as tmp:
         write_design(res, tmp)
@@ -238,6 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", action="store_true", help="no progress messages")
     d.add_argument("--robust", action="store_true",
                    help="also design the amplitudes against the [robust] plant set (method 'robust')")
+    _add_workers(d, "robust design's plant batches (model set and screening grid)")
     d.set_defaults(func=cmd_design)
     g = sub.add_parser("generate", help="emit the controller C sources from DESIGN_DIR/design.json")
     g.add_argument("design_dir")

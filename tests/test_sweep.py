@@ -191,3 +191,29 @@ def test_bad_workers_or_scheduler_is_refused(workers, scheduler, needle):
     from codegen.common.tasks import WorkersError, check_workers
     with pytest.raises(WorkersError, match=needle):
         check_workers(workers, scheduler)
+
+
+def test_robust_design_on_a_local_cluster_equals_the_serial_one(tmp_path):
+    """`invctl design --robust --workers 2`: the model set's and screening grid's plant batches run as
+    Dask tasks, each worker rebuilding the problem from the config; the design is the serial one bit
+    for bit (wall times aside)."""
+    cfg = tmp_path / "rob.toml"
+    cfg.write_text(BASE_CONFIG + "[robust]\nstiffness_scales = [0.9, 1.1]\npayload_scales = [1.0]\nexchange_rounds = 1\n"
+                   "screen_stiffness_step = 0.1\nscreen_payload_step = 0.1\nsweep_stiffness_scales = [0.9, 1.1]\n"
+                   "sweep_payload_scales = [1.0]\n")
+    outs = []
+    for extra in ([], ["--workers", "2"]):
+        out = tmp_path / ("dask" if extra else "serial")
+        assert main(["design", "--config", str(cfg), "--robust", "--out", str(out), "--quiet", *extra]) == 0
+        outs.append(json.loads((out / "design.json").read_text()))
+    a, b = (_strip_walls(x) for x in outs)
+    for x in (a, b):
+        x["robust"]["optimizer"].pop("wall_s")
+    assert a["robust"]["optimizer"]["simulations"] == b["robust"]["optimizer"]["simulations"] > 0
+    assert a == b
+
+
+def test_workers_without_a_robust_design_are_refused(tmp_path):
+    assert main(["design", "--config", str(FIXTURES / "design_small" / "config.toml"), "--out", str(tmp_path / "o"),
+                 "--workers", "2", "--quiet"]) == 2
+    assert not (tmp_path / "o").exists()

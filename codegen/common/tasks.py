@@ -112,8 +112,13 @@ def _run_dask(fn, tasks, names, workers: int, scheduler: str | None, prog: _Prog
     if scheduler is None:
         # processes, one thread each (the kernel is not GIL-free Python); no dashboard port to
         # collide with another run's
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                               env=dict(WORKER_ENV), silence_logs=40)
+        try:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   env=dict(WORKER_ENV), silence_logs=40)
+        except RuntimeError as e:   # typically "Nanny failed to start"
+            raise TaskError(f"could not start a local Dask cluster of {workers} workers ({e}); a script that runs "
+                            "tasks must guard its entry point with `if __name__ == \"__main__\":` (the worker "
+                            "processes import the main module)") from e
         client = Client(cluster)
     else:
         try:

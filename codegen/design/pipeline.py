@@ -18,7 +18,7 @@ from codegen.design.optimize import OptimizerResult
 from codegen.design.problem import (MethodRun, Problem, Progress, strain_record, configured_plant,
                                     lambda_stability_limit, metrics, optimize_harmonics, optimizer_rcond, path_errors,
                                     prepare, run_methods, shaped_reference)
-from codegen.design.robust import robust_design, robust_summary
+from codegen.design.robust import Execution, robust_design, robust_summary
 from codegen.design.artifact import ControlRecord, DesignArtifact, MoveRecord, TorqueEnvelope
 from codegen.motion.trajectory import Reference
 
@@ -46,8 +46,9 @@ class DesignResult:
         return self.summary
 
 
-def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
-    """Run the whole offline design on ``cfg``."""
+def design(cfg: DesignConfig, progress: Progress | None = None, execution: Execution = Execution()) -> DesignResult:
+    """Run the whole offline design on ``cfg``; ``execution``: where the robust design's plant
+    batches run (serially here, or as Dask tasks)."""
     say = progress or (lambda s: None)
     timings = {}
     t = time.perf_counter()
@@ -63,7 +64,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None) -> DesignResult:
     rob = None
     if cfg.robust.enabled:
         t = time.perf_counter()
-        rob = robust_design(problem, cfg.robust, say)
+        rob = robust_design(problem, cfg.robust, say, execution)
         timings["robust_s"] = time.perf_counter() - t
 
     t = time.perf_counter()

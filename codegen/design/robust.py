@@ -23,9 +23,11 @@ move time is the nominal one.
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -96,13 +98,55 @@ def grid(lo_hi: tuple[float, float], step: float) -> list[float]:
     return [round(lo + (hi - lo) * i / n, 6) for i in range(n + 1)]
 
 
+def local_residuals(problem, base: Reference, dt: float, n_steps: int, plants, amps: list[np.ndarray]) -> np.ndarray:
+    """``(len(plants), len(amps), n_res)`` end residuals of ``base`` with each amplitude vector on
+    each plant, one batched simulation in this process."""
+    from codegen.design.problem import end_residual, residual_weights
+    pr = problem
+    if pr.servo is not None:   # the real loop's residual over the hold window (Problem.residuals)
+        R = pr.residuals([(base.with_amplitudes(a), pl) for pl in plants for a in amps])
+        return R.reshape(len(plants), len(amps), -1)
+    runs = [pr.run(base.with_amplitudes(a), pl) for pl in plants for a in amps]
+    res = simulate(pr.model, runs, dt, n_steps, decimate=n_steps, ctrl_substeps=pr.ctrl_substeps)
+    xf = res.x_final.reshape(len(plants), len(amps), -1)
+    return np.stack([end_residual(pr, xf[i], pl, "lsq", residual_weights(pr, pl)) for i, pl in enumerate(plants)])
+
+
+@lru_cache(maxsize=2)
+def _worker_problem(config_json: str):
+    """The design problem of a config, built once per worker process (prepare is deterministic:
+    the same config gives the client's problem, natural motion and servo included)."""
+    from codegen.design.config import config_from_dict
+    from codegen.design.problem import prepare
+    data = json.loads(config_json)
+    return prepare(config_from_dict(data, name=data.get("name", "custom")))[0]
+
+
+def residuals_task(config_json: str, base: Reference, dt: float, n_steps: int, plants, amps) -> np.ndarray:
+    """:func:`local_residuals` on a worker (the task ``design --robust --workers/--scheduler`` submits)."""
+    return local_residuals(_worker_problem(config_json), base, dt, n_steps, plants, amps)
+
+
+@dataclass(frozen=True)
+class Execution:
+    """Where the robust design's plant batches run: here (``workers == 1``, no scheduler) or as
+    tasks of :func:`codegen.common.tasks.run_tasks`, one per group of plants."""
+
+    workers: int = 1
+    scheduler: str | None = None
+
+    @property
+    def distributed(self) -> bool:
+        return self.workers > 1 or self.scheduler is not None
+
+
 class _Models:
     """Per-model offsets, sensitivities and weights, extended model by model."""
 
-    def __init__(self, problem, base: Reference, dt: float, n_steps: int, step: float):
-        from codegen.design.problem import end_residual, residual_weights
+    def __init__(self, problem, base: Reference, dt: float, n_steps: int, step: float,
+                 execution: Execution = Execution()):
         self.problem, self.base, self.dt, self.n, self.step = problem, base, dt, n_steps, step
-        self._end_residual, self._weights = end_residual, residual_weights
+        self.execution = execution
         self.n_amp = len(base.amplitude_vector())
         self.keys: list[tuple[float, float]] = []
         self.r0: list[np.ndarray] = []
@@ -110,18 +154,20 @@ class _Models:
         self.simulations = 0
 
     def residuals(self, plants, amps: list[np.ndarray]) -> np.ndarray:
-        """``(len(plants), len(amps), n_res)`` end residuals, one batched simulation."""
-        pr = self.problem
-        if pr.servo is not None:   # the real loop's residual over the hold window (Problem.residuals)
-            R = pr.residuals([(self.base.with_amplitudes(a), pl) for pl in plants for a in amps])
-            self.simulations += len(R)
-            return R.reshape(len(plants), len(amps), -1)
-        runs = [pr.run(self.base.with_amplitudes(a), pl) for pl in plants for a in amps]
-        res = simulate(pr.model, runs, self.dt, self.n, decimate=self.n, ctrl_substeps=pr.ctrl_substeps)
-        self.simulations += len(runs)
-        xf = res.x_final.reshape(len(plants), len(amps), -1)
-        return np.stack([self._end_residual(pr, xf[i], pl, "lsq", self._weights(pr, pl))
-                         for i, pl in enumerate(plants)])
+        """``(len(plants), len(amps), n_res)`` end residuals: one batch here, or one task per group
+        of plants (every simulation is independent, so the split changes no number)."""
+        self.simulations += len(plants) * len(amps)
+        ex = self.execution
+        if not ex.distributed or len(plants) < 2:
+            return local_residuals(self.problem, self.base, self.dt, self.n, plants, amps)
+        from codegen.common.tasks import run_tasks
+        n_chunks = min(len(plants), 4 * max(ex.workers, 2))
+        chunks = [c for c in np.array_split(np.arange(len(plants)), n_chunks) if len(c)]
+        cfg = json.dumps(self.problem.config.to_dict())
+        parts = run_tasks(residuals_task, [(cfg, self.base, self.dt, self.n, [plants[i] for i in c], amps)
+                                           for c in chunks],
+                          workers=ex.workers, scheduler=ex.scheduler, label="robust batch")
+        return np.concatenate(parts, axis=0)
 
     def add(self, keys: list[tuple[float, float]]) -> None:
         keys = [k for k in keys if k not in self.keys]
@@ -196,8 +242,9 @@ def _nominal_bounded(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.n
     return solve_minimax(r0, G, w, D, u_max, 0.8 * rc.max_torque_change, rc.l1_penalty, hard)
 
 
-def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult:
-    """Amplitudes against the plant set of ``rc`` (a :class:`codegen.design.config.RobustConfig`)."""
+def robust_design(problem, rc, progress: Progress | None = None, execution: Execution = Execution()) -> RobustResult:
+    """Amplitudes against the plant set of ``rc`` (a :class:`codegen.design.config.RobustConfig`);
+    the model set's and the screening grid's plant batches run where ``execution`` says."""
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
     ks = robust_harmonic_ks(problem, rc)
@@ -205,7 +252,7 @@ def robust_design(problem, rc, progress: Progress | None = None) -> RobustResult
     dt_s = rc.sensitivity_dt_s or problem.config.move.dt_s
     dt, n_steps = _aligned_steps(problem, base, dt_s)
     step = problem.config.optimizer.step
-    M = _Models(problem, base, dt, n_steps, step)
+    M = _Models(problem, base, dt, n_steps, step, execution)
     initial = [(float(k), float(m)) for k in rc.stiffness_scales for m in rc.payload_scales]
     say(f"robust: sensitivities of {M.n_amp} amplitudes (k = {', '.join(f'{k:g}' for k in ks)}) on "
         f"{len(initial)} plant models, {(M.n_amp + 1) * len(initial)} simulations at dt {dt:.3g} s")
