@@ -29,8 +29,8 @@ def run_metrics(model: ArmModel, params: np.ndarray, path: ArcPath,
     t_ref = np.clip((k - k0) * dt, 0.0, None)
     p = reference.eval(t_ref)[0]
     P = path.eval(p)[0]
-    y = np.array([model.output(xx[:n], params)[0] for xx in x])
-    tip = np.array([model.points(xx[:n], params)["tip"] for xx in x])
+    y = model.output_many(x[:, :n], params)
+    tip = model.points_many(x[:, :n], params)["tip"]
     T = reference.duration
     move_end = k0 + int(round(T / dt))
     after = (k >= move_end) & (k <= move_end + int(round(hold_s / dt)))

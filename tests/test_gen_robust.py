@@ -462,3 +462,25 @@ def test_a_design_with_strain_gauges_is_refused_by_generate(design_dir, tmp_path
     assert main(["generate", str(d), "--quiet"]) != 0
     assert "control.strain" in capsys.readouterr().err
     assert not (d / "c").exists()
+
+
+@pytest.mark.parametrize("numeric", ["q31", "float32"])
+def test_batched_closed_loop_is_each_plant_alone(design_dir, both_numerics, numeric):
+    """verify's mismatch grid steps all its plants together (ivc_hook_step_many, one batched kernel
+    call per tick); each plant's run must be the one it has alone: different delays (the command
+    FIFO), encoder resolutions and seeds (offsets), stiffness, payload, damping and run lengths in
+    one batch."""
+    from codegen.ctrlgen.plants import parse_plant
+    from codegen.ctrlgen.verify_robust import closed_loop, closed_loop_many
+    (ffi, lib), _, _ = both_numerics[numeric]
+    c, _ = _nominal_counts(design_dir)
+    plants = [parse_plant(t) for t in ("stiffness_scale=1.0", "stiffness_scale=1.2,payload_scale=0.5,delay_ticks=2",
+                                       "damping_scale=0.5,delay_ticks=1,encoder_counts_per_rev=65536,seed=4",
+                                       "payload_scale=1.5,damping_scale=2,seed=9")]
+    ticks = [1500, 1200, 1500, 900]
+    many = closed_loop_many(c, (ffi, lib), plants, ticks)
+    for ps, n, got in zip(plants, ticks, many):
+        alone = closed_loop(c, (ffi, lib), ps, ticks=n)
+        assert len(got["u"]) == n and got["diverged"] == alone["diverged"]
+        for key in ("t", "x", "raw", "u", "states", "flags", "z_before", "z_after"):
+            assert np.array_equal(got[key], alone[key], equal_nan=True), (ps, key)

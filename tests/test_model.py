@@ -155,3 +155,19 @@ def test_kernel_forces_equal_the_expanded_derivation(modes):
         assert np.array_equal(F, got)
         mass = model.mass(q, p)   # printed on its own (another CSE): equal to round-off
         assert np.allclose(M.reshape(n, n), mass, rtol=0, atol=1e-13 * np.abs(mass).max())
+
+
+def test_batched_output_and_points_are_the_pointwise_functions(model, arm):
+    """ivm_output_many / ivm_points_many (the metrics over whole trajectories) give ivm_output's
+    and ivm_points' numbers bit for bit, and take no rows too."""
+    rng = np.random.default_rng(5)
+    p = arm.vector()
+    Q = np.concatenate([rng.uniform(-math.pi, math.pi, (40, 2)), rng.normal(0, 0.02, (40, 6))], axis=1)
+    y = model.output_many(Q, p)
+    pts = model.points_many(Q, p)
+    for i, q in enumerate(Q):
+        assert np.array_equal(y[i], model.output(q, p)[0])
+        one = model.points(q, p)
+        for k in ("elbow", "tip", "rigid_tip"):
+            assert np.array_equal(pts[k][i], one[k])
+    assert model.output_many(Q[:0], p).shape == (0, 2) and model.points_many(Q[:0], p)["tip"].shape == (0, 2)

@@ -17,8 +17,14 @@ def encoder_lsb(counts_per_rev: int) -> float:
 
 def measured_joint_angles(x: np.ndarray, ps: PlantSpec, offset: np.ndarray) -> np.ndarray:
     """Joint angles th = (phi1, phi2 - phi1) as the plant's encoder reports them (float rad)."""
-    th = np.array([x[0], x[1] - x[0]])
-    if ps.encoder_counts_per_rev:
-        lsb = encoder_lsb(ps.encoder_counts_per_rev)
-        th = lsb * np.floor((th - offset) / lsb + 0.5) + offset
-    return th
+    lsb = encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else 0.0
+    return measured_joint_angles_many(np.asarray(x)[None, :], np.array([lsb]), np.asarray(offset)[None, :])[0]
+
+
+def measured_joint_angles_many(x: np.ndarray, lsb: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """:func:`measured_joint_angles` of many plants at once: states ``x`` ``(P, 2n)``, each plant's
+    encoder count ``lsb`` ``(P,)`` in rad (0: exact angles) and count offsets ``(P, 2)``."""
+    th = np.stack([x[:, 0], x[:, 1] - x[:, 0]], axis=1)
+    quantized = (lsb > 0)[:, None]
+    step = np.where(lsb > 0, lsb, 1.0)[:, None]
+    return np.where(quantized, step * np.floor((th - offsets) / step + 0.5) + offsets, th)

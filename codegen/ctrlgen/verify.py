@@ -88,6 +88,50 @@ class CController:
         return out.astype(np.int64), fl
 
 
+def _field(ffi, buf, ctype: str, n: int, name: str, dtype, count: int) -> np.ndarray:
+    """A writable ``(n, count)`` numpy view of field ``name`` of the C array ``buf`` of ``n`` ``ctype``s
+    (offsets and size from cffi, so the view follows the compiled layout)."""
+    size = ffi.sizeof(ctype)
+    raw = np.frombuffer(ffi.buffer(buf, n * size), dtype=np.uint8).reshape(n, size)
+    off = ffi.offsetof(ctype, name)
+    width = np.dtype(dtype).itemsize * count
+    return raw[:, off:off + width].view(dtype)
+
+
+class CControllers:
+    """``n`` independent instances of the generated C, stepped in one call (``ivc_hook_step_many``):
+    the sensors are written into, the commands (and, robust, the law states ``z``) read from numpy
+    views of the C arrays."""
+
+    def __init__(self, ffi, lib, n: int, robust: bool, nx: int = 0):
+        self.ffi, self.lib, self.n = ffi, lib, n
+        self.c = ffi.new("ivc_ctrl_t[]", n)
+        self.s = ffi.new("ivc_sensors_t[]", n)
+        self.o = ffi.new("ivc_command_t[]", n)
+        for i in range(n):
+            lib.ivc_ctrl_init(self.ptr(i))
+        f = lambda buf, ct, name, dt, cnt: _field(ffi, buf, ct, n, name, dt, cnt)  # noqa: E731
+        if robust:
+            self.enc = f(self.s, "ivc_sensors_t", "enc", np.int32, 2)
+            self.z = f(self.c, "ivc_ctrl_t", "z", np.int32, 3)
+        else:
+            self.q = f(self.s, "ivc_sensors_t", "q", np.int32, nx)
+            self.qd = f(self.s, "ivc_sensors_t", "qd", np.int32, nx)
+        self.tick = f(self.s, "ivc_sensors_t", "tick", np.uint32, 1)
+        self.u = f(self.o, "ivc_command_t", "u", np.int32, 2)
+        self.state = f(self.o, "ivc_command_t", "state", np.uint8, 1)
+        self.flags = f(self.o, "ivc_command_t", "flags", np.uint32, 1)
+
+    def ptr(self, i: int):
+        return self.ffi.addressof(self.c, i)
+
+    def step(self, tick: int) -> None:
+        """One ivc_ctrl_step of every instance on the sensors already in the views."""
+        self.tick[:] = tick
+        self.lib.ivc_hook_step_many(self.c, self.s, self.o, self.n)
+
+
+
 def prev_over_gap(now: int, prev: int, gap: int) -> int:
     """Python twin of the runtime's ivc_prev_over_gap: the previous sample as one tick back when
     ``gap`` ticks passed (now - round((now - prev) / gap), halves away from zero, int32-saturated)."""
@@ -194,8 +238,8 @@ def loop_metrics(c: Controller, run: dict) -> dict:
     T = c.tables.move_ticks / c.opts.rate_hz
     p = np.array(spec.reference.eval(np.minimum(t, spec.duration))[0])
     P = spec.path.eval(p)[0]
-    y = np.array([model.output(q, spec.params)[0] for q in x[:, :n]])
-    tip = np.array([model.points(q, spec.params)["tip"] for q in x[:, :n]])
+    y = model.output_many(x[:, :n], spec.params)
+    tip = model.points_many(x[:, :n], spec.params)["tip"]
     after = t >= T
     return {"max_path_error_m": float(np.max(np.linalg.norm(y - P, axis=1))),
             "true_endpoint_max_deviation_m": float(np.max(spec.path.distance_from_arc(tip))),

@@ -22,12 +22,12 @@ from codegen.model.statics import static_equilibrium
 from codegen.motion.trajectory import Quintic, Reference
 
 from codegen.ctrlgen import robust
-from codegen.ctrlgen.encoders import encoder_lsb, measured_joint_angles
+from codegen.ctrlgen.encoders import encoder_lsb, measured_joint_angles_many
 from codegen.ctrlgen.generate import Controller
 from codegen.ctrlgen.plant import ZohPlant
 from codegen.ctrlgen.plants import END_ERROR_BOUND_M, SETTLE_S, PlantSpec, arm_params, grid
 from codegen.ctrlgen.reference import eval_ref
-from codegen.ctrlgen.verify import STATE_NAMES, CController, build, loop_metrics, sanitizer_run
+from codegen.ctrlgen.verify import STATE_NAMES, CController, CControllers, build, loop_metrics, sanitizer_run
 
 N_RANDOM = 10_000
 FAULT = 3
@@ -112,69 +112,95 @@ def closed_loop(c: Controller, lib_ffi, ps: PlantSpec, ticks: int | None = None,
     design's RK4 substeps, commands through a FIFO of ``delay_ticks``.  ``controls`` (tick -> names
     of CONTROLS, called before that tick's step; their return codes in ``control_returns``)
     replaces the single START before tick 0."""
+    return closed_loop_many(c, lib_ffi, [ps], [ticks] if ticks else None, controls)[0]
+
+
+def closed_loop_many(c: Controller, lib_ffi, plants: list[PlantSpec], ticks: list[int] | None = None,
+                     controls: dict[int, list[str]] | None = None) -> list[dict]:
+    """:func:`closed_loop` on several plants at once: one controller instance per plant, all of
+    them stepped in one C call per tick (``ivc_hook_step_many``) and all plants integrated in one
+    batched kernel call.  Each plant's run is what it is alone: its own controller, command delay
+    and encoder offset; the kernel's batch elements are independent and the sensor arithmetic is
+    elementwise (tests/test_gen_robust.py compares with one plant at a time)."""
     ffi, lib = lib_ffi
     spec, rate = c.spec, c.opts.rate_hz
-    model, pp, q0, q1 = plant_arrangement(c, ps)
-    n = model.n
-    plant = ZohPlant(model, pp, rate, substeps=spec.substeps)
-    ticks = ticks or loop_ticks(c, ps)
+    arr = [plant_arrangement(c, ps) for ps in plants]
+    model = arr[0][0]
+    n, P = model.n, len(plants)
+    plant = ZohPlant(model, np.stack([a[1] for a in arr]), rate, substeps=spec.substeps)
+    ticks = list(ticks) if ticks else [loop_ticks(c, ps) for ps in plants]
+    T = max(ticks)
     rob = c.structure == "robust"
-    cc = RobustCController(ffi, lib) if rob else CController(ffi, lib)
-    rng = np.random.default_rng(ps.seed)
-    lsb_p = encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else 0.0
-    offset = rng.uniform(0.0, lsb_p, 2) if ps.seed and lsb_p else np.zeros(2)
-    x = np.concatenate([q0, np.zeros(n)])
-    xs = np.full((ticks + 1, 2 * n), np.nan)
-    xs[0] = x
+    cc = CControllers(ffi, lib, P, rob, n)
+    offsets = np.zeros((P, 2))
+    lsb_p = np.zeros(P)
+    for i, ps in enumerate(plants):
+        rng = np.random.default_rng(ps.seed)
+        lsb_p[i] = encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else 0.0
+        if ps.seed and lsb_p[i]:
+            offsets[i] = rng.uniform(0.0, lsb_p[i], 2)
+    delays = np.array([ps.delay_ticks for ps in plants])
+    x = np.stack([np.concatenate([a[2], np.zeros(n)]) for a in arr])
+    xs = np.full((P, T + 1, 2 * n), np.nan)
+    xs[:, 0] = x
     width = 2 if rob else 2 * n
-    raw_in = np.zeros((ticks, width), np.int64)
-    z_before = np.zeros((ticks, robust.N_Z), np.int64)
-    z_after = np.zeros((ticks, robust.N_Z), np.int64)
-    u_c = np.zeros((ticks, 2), np.int64)
-    states = np.zeros(ticks, np.int64)
-    flags = np.zeros(ticks, np.int64)
-    fifo: list = []
+    raw_in = np.zeros((P, T, width), np.int64)
+    z_before = np.zeros((P, T, robust.N_Z), np.int64)
+    z_after = np.zeros((P, T, robust.N_Z), np.int64)
+    u_c = np.zeros((P, T, 2), np.int64)
+    states = np.zeros((P, T), np.int64)
+    flags = np.zeros((P, T), np.int64)
     sq = None if rob else np.array(c.sensor_q)
     if controls is None:
-        assert lib.ivc_ctrl_start(cc.c) == 0
-    returns: list[tuple[int, str, int]] = []
-    diverged = False
-    done = 0
-    for k in range(ticks):
+        for i in range(P):
+            assert lib.ivc_ctrl_start(cc.ptr(i)) == 0
+    returns: list[list[tuple[int, str, int]]] = [[] for _ in plants]
+    live = np.ones(P, bool)
+    done = np.zeros(P, np.int64)
+    lsb_c = encoder_lsb(spec.encoder_counts_per_rev) if rob else 0.0
+    ticks_a = np.array(ticks)
+    rows = np.arange(P)
+    scale = 2.0 ** -c.q_torque
+    for k in range(T):
+        live &= k < ticks_a
+        if not live.any():
+            break
         for name in (controls or {}).get(k, ()):
-            returns.append((k, name, int(CONTROLS[name](lib, cc.c))))
-        th = measured_joint_angles(x, ps, offset)
+            for i in np.flatnonzero(live):
+                returns[i].append((k, name, int(CONTROLS[name](lib, cc.ptr(int(i))))))
+        # the plants' encoders, every plant at once
+        th = measured_joint_angles_many(x, lsb_p, offsets)
         if rob:
-            raw = np.floor(th / encoder_lsb(spec.encoder_counts_per_rev) + 0.5)
-            raw = np.clip(raw, -2**31, 2**31 - 1).astype(np.int64)
-            z_before[k] = cc.z
-            ui, st, _, fl = cc.step(raw)
-            z_after[k] = cc.z
+            raw = np.clip(np.floor(th / lsb_c + 0.5), -2**31, 2**31 - 1).astype(np.int64)
+            z_before[:, k] = cc.z
+            cc.enc[:] = raw
         else:
             xm = x.copy()
-            xm[0], xm[1] = th[0], th[0] + th[1]
+            xm[:, 0], xm[:, 1] = th[:, 0], th[:, 0] + th[:, 1]
             raw = np.clip(np.floor(xm * 2.0 ** sq + 0.5), -2**31, 2**31 - 1).astype(np.int64)
-            ui, st, _, fl = cc.step(raw[:n], raw[n:])
-        raw_in[k], u_c[k], states[k], flags[k] = raw, ui, st, fl
-        u_new = np.array(ui, float) * 2.0 ** -c.q_torque
-        if k == 0:
-            fifo = [u_new] * ps.delay_ticks   # before the first command arrives the plant holds it
-        fifo.append(u_new)                    # (the kernel's FIFO: tick k applies command k - delay)
-        u_apply = fifo.pop(0)
-        try:
-            x = plant.step(x, u_apply)
-        except RuntimeError:
-            diverged = True
-            break
-        if not np.all(np.isfinite(x)) or np.max(np.abs(x[:2])) > 100:
-            diverged = True
-            break
-        xs[k + 1] = x
-        done = k + 1
-    return {"t": np.arange(done + 1) / rate, "x": xs[: done + 1], "raw": raw_in[:done], "u": u_c[:done],
-            "states": states[:done], "flags": flags[:done], "z_before": z_before[:done], "z_after": z_after[:done],
-            "diverged": diverged, "q_end_static": q1, "q_start_static": q0, "model": model, "plant_params": pp,
-            "control_returns": returns}
+            cc.q[:], cc.qd[:] = raw[:, :n], raw[:, n:]
+        cc.step(k)
+        if rob:
+            z_after[:, k] = cc.z
+        raw_in[:, k], u_c[:, k], states[:, k], flags[:, k] = raw, cc.u, cc.state[:, 0], cc.flags[:, 0]
+        # the command delay (the kernel's FIFO): tick k applies command k - delay, and before the
+        # first command arrives the plant holds it
+        u_apply = u_c[rows, np.maximum(k - delays, 0)] * scale
+        x_next, ok = plant.step_many(x, u_apply)
+        good = ok & np.all(np.isfinite(x_next), axis=1) & (np.max(np.abs(x_next[:, :2]), axis=1) <= 100)
+        live &= good
+        x[live] = x_next[live]
+        xs[live, k + 1] = x_next[live]
+        done[live] = k + 1
+    runs = []
+    for i, (ps, (_, pp, q0, q1)) in enumerate(zip(plants, arr)):
+        d = int(done[i])
+        diverged = d < ticks[i]
+        runs.append({"t": np.arange(d + 1) / rate, "x": xs[i, : d + 1], "raw": raw_in[i, :d], "u": u_c[i, :d],
+                     "states": states[i, :d], "flags": flags[i, :d], "z_before": z_before[i, :d],
+                     "z_after": z_after[i, :d], "diverged": bool(diverged), "q_end_static": q1,
+                     "q_start_static": q0, "model": model, "plant_params": pp, "control_returns": returns[i]})
+    return runs
 
 
 def plant_metrics(c: Controller, run: dict) -> dict:
@@ -188,11 +214,11 @@ def plant_metrics(c: Controller, run: dict) -> dict:
     p = np.array(spec.reference.eval(np.minimum(t, spec.duration))[0])
     P = spec.path.eval(p)[0]
     pp = run["plant_params"]
-    y = np.array([model.output(q, pp)[0] for q in x[::4, :n]])
+    y = model.output_many(x[::4, :n], pp)
     after = t >= T
     settled = t >= T + SETTLE_S
     end = spec.path.eval(spec.path.length)[0]
-    rigid = np.array([model.points(q, pp)["rigid_tip"] for q in x[settled, :n]]) if settled.any() else np.zeros((0, 2))
+    rigid = model.points_many(x[settled, :n], pp)["rigid_tip"]
     fin = float(np.max(np.linalg.norm(rigid - end, axis=1))) if len(rigid) else math.inf
     dev = model.residual_deflection_m(x[after, :n], run["q_end_static"], pp)
     peak = float(np.max(dev)) if after.any() else math.inf
@@ -207,8 +233,9 @@ def plant_metrics(c: Controller, run: dict) -> dict:
             "stable": bool(stable)}
 
 
-def plant_result(c: Controller, lib_ffi, ps: PlantSpec) -> dict:
-    run = closed_loop(c, lib_ffi, ps)
+def plant_result(c: Controller, lib_ffi, ps: PlantSpec, run: dict | None = None) -> dict:
+    """The verdict on plant ``ps`` from its closed loop (``run``: from :func:`closed_loop_many`)."""
+    run = run if run is not None else closed_loop(c, lib_ffi, ps)
     m = plant_metrics(c, run)
     faulted = bool(np.any(run["states"] == FAULT))
     sat = bool(np.any(run["flags"] != 0))
@@ -252,8 +279,9 @@ def mismatch_grid(c: Controller, lib_ffi, say=lambda s: None, full: bool = False
     t0 = time.perf_counter()
     ct = computed_torque_peaks(c, plants)
     rows = []
-    for ps, ctp in zip(plants, ct):
-        r = plant_result(c, lib_ffi, ps)
+    runs = closed_loop_many(c, lib_ffi, plants)
+    for ps, ctp, run in zip(plants, ct, runs):
+        r = plant_result(c, lib_ffi, ps, run)
         rows.append({"stiffness_scale": ps.stiffness_scale, "payload_scale": ps.payload_scale,
                      "damping_scale": ps.damping_scale, "delay_ticks": ps.delay_ticks, "stable": r["stable"],
                      "faulted": r["faulted"], "peak_beam_deflection_m": r["peak_beam_deflection_m"],

@@ -253,7 +253,7 @@ def metrics(problem: Problem, r: MethodRun, hold_s: float) -> dict:
     ripple = float(np.max(np.abs(r.u[after] - r.plant.u_end)))
     settle = r.t >= T + min(1.0, hold_s) - 1e-12
     y_end = problem.path.eval(problem.path.length)[0]
-    y = np.array([problem.model.output(q_i, problem.params)[0] for q_i in q[settle][:: max(1, int(settle.sum() // 50))]])
+    y = problem.model.output_many(q[settle][:: max(1, int(settle.sum() // 50))], problem.params)
     pa = Reference(r.reference.quintic).eval(r.t)[0]
     dp = r.reference.eval(r.t)[0] - pa
     return {
@@ -274,11 +274,8 @@ def path_errors(problem: Problem, r: MethodRun, stride: int = 1) -> dict:
     idx = np.arange(0, len(r.t), stride)
     p_t = r.reference.eval(r.t[idx])[0]
     P = problem.path.eval(p_t)[0]
-    ctrl, tip = np.empty((len(idx), 2)), np.empty((len(idx), 2))
-    for j, i in enumerate(idx):
-        q = r.x[i, : m.n]
-        ctrl[j] = m.output(q, pc)[0]
-        tip[j] = m.points(q, r.plant.params)["tip"]
+    ctrl = m.output_many(r.x[idx, : m.n], pc)
+    tip = m.points_many(r.x[idx, : m.n], r.plant.params)["tip"]
     tip_arc = problem.arc.distance_from_arc(tip)
     return {
         "controlled_point_max_error_m": float(np.max(np.linalg.norm(ctrl - P, axis=1))),

@@ -110,6 +110,20 @@ class ArmModel:
         self.lib.ivm_output(self._ptr(self._vec(q)), self._ptr(self._vec(p)), self._ptr(y), self._ptr(J))
         return y, J
 
+    def output_many(self, q, p) -> np.ndarray:
+        """The controlled point ``y`` at each row of ``q`` (``(m, n)`` -> ``(m, 2)``); :meth:`output`'s numbers."""
+        q = np.ascontiguousarray(np.asarray(q, dtype=float).reshape(-1, self.n))
+        y = np.empty((len(q), 2))
+        self.lib.ivm_output_many(self._ptr(q), self._ptr(self._vec(p)), len(q), self._ptr(y))
+        return y
+
+    def points_many(self, q, p) -> dict[str, np.ndarray]:
+        """:meth:`points` at each row of ``q``: ``(m, 2)`` arrays."""
+        q = np.ascontiguousarray(np.asarray(q, dtype=float).reshape(-1, self.n))
+        out = np.empty((len(q), 6))
+        self.lib.ivm_points_many(self._ptr(q), self._ptr(self._vec(p)), len(q), self._ptr(out))
+        return {"elbow": out[:, 0:2], "tip": out[:, 2:4], "rigid_tip": out[:, 4:6]}
+
     def output_dJ(self, q, qd, p) -> np.ndarray:
         out = np.empty(2)
         self.lib.ivm_output_dJ(self._ptr(self._vec(q)), self._ptr(self._vec(qd)), self._ptr(self._vec(p)), self._ptr(out))

@@ -369,3 +369,14 @@ void ivm_simulate(const ivm_sim_t *s, int *status)
 #pragma omp parallel for schedule(dynamic) if (s->batch > 1)
     for (b = 0; b < s->batch; ++b) status[b] = simulate_one(s, b);
 }
+
+void ivm_output_many(const double *q, const double *p, int n, double *y)
+{
+    double J[2 * N];
+    for (int i = 0; i < n; ++i) ivm_output(q + (size_t)i * N, p, y + 2 * (size_t)i, J);
+}
+
+void ivm_points_many(const double *q, const double *p, int n, double *out)
+{
+    for (int i = 0; i < n; ++i) ivm_points(q + (size_t)i * N, p, out + 6 * (size_t)i);
+}

@@ -43,3 +43,8 @@ int ivm_law(const double *q, const double *qd, const double *pc, const double *p
 int ivm_accel(const double *q, const double *qd, const double *pp, const double *u, double *qdd);
 int ivm_joint_ff(const double *jc, const double *pc, const double *ref, double *u, double *phi, double *phid);
 void ivm_simulate(const ivm_sim_t *s, int *status);
+/* ivm_output (y only) and ivm_points at each of n configurations q (n x IVM_N, row-major):
+ * y: n x 2; points: n x 6 (elbow, tip, rigid tip).  The pointwise functions in a loop, so the
+ * metrics over a whole trajectory need one call instead of one per sample. */
+void ivm_output_many(const double *q, const double *p, int n, double *y);
+void ivm_points_many(const double *q, const double *p, int n, double *out);

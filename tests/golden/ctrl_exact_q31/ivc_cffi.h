@@ -13,4 +13,5 @@ void ivc_ctrl_step(ivc_ctrl_t *c, const ivc_sensors_t *s, ivc_command_t *out);
 void ivc_ctrl_fault(ivc_ctrl_t *c, uint8_t reason);
 int ivc_ctrl_enable(ivc_ctrl_t *c);
 void ivc_hook_law_batch(const int32_t *x, int32_t *u, uint32_t *flags, int n);
+void ivc_hook_step_many(ivc_ctrl_t *c, const ivc_sensors_t *s, ivc_command_t *out, int n);
 void ivc_hook_ref_batch(const uint32_t *k, int32_t *out, uint32_t *flags, int n);

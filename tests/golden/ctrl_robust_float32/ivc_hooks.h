@@ -6,6 +6,8 @@
 #ifndef IVC_HOOKS_H
 #define IVC_HOOKS_H
 #include <stdint.h>
+#include "ivc_ctrl.h"
+void ivc_hook_step_many(ivc_ctrl_t *c, const ivc_sensors_t *s, ivc_command_t *out, int n);
 void ivc_hook_law_batch(const int32_t *x, int32_t *u, uint32_t *flags, int n);
 void ivc_hook_ref_batch(const uint32_t *k, int32_t *out, uint32_t *flags, int n);
 #endif
