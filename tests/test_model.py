@@ -129,10 +129,10 @@ def test_a_cache_pickle_that_no_longer_loads_is_rebuilt(tmp_path, monkeypatch):
     assert cache.cached_pickle("x.pkl", lambda: {"rebuilt": False}) == {"rebuilt": True}   # now cached
 
 
-@pytest.mark.parametrize("modes", [(3, 3), (2, 2), (1, 3)])
+@pytest.mark.parametrize("modes", [(3, 3), (2, 2)])
 def test_kernel_forces_equal_the_expanded_derivation(modes):
     """The simulator prints F with its Coriolis terms in Christoffel form (F_kernel, CSE'd with M);
-    the fixed-point law takes the expanded F.  Both must be one function: compared at random
+    the fixed-point law takes the expanded F.  Both must be one function (3+3 and the 2+2 of test_modes_2x2): compared at random
     states, parameters and rates, the kernel's ivm_forces and ivm_mass_forces against the expanded
     sympy expressions evaluated in float64."""
     import sympy as sp

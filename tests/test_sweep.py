@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
-import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from codegen.cli import main
@@ -17,6 +16,9 @@ FIXTURES = Path(__file__).resolve().parent / "fixtures"
 # design_small's config (1 kHz, 1.5 Hz servo, short robustness sweep), shortened further: the
 # sweep test designs each point twice
 BASE_CONFIG = (FIXTURES / "design_small" / "config.toml").read_text().replace("periods = 4", "periods = 2")
+# the 2-point grid designed twice: no robustness rows beyond the nominal plant (ZVD stays, as a method)
+LEAN_CONFIG = (BASE_CONFIG.replace("stiffness_scales = [1.1]", "stiffness_scales = []")
+               .replace("damping_scales = [0.5]", "damping_scales = []").replace("delay_ticks = [2]", "delay_ticks = []"))
 
 
 def _grid(tmp_path: Path, text: str, base: str | None = None) -> Path:
@@ -66,17 +68,16 @@ def test_bad_grid_is_refused_naming_what_is_wrong(tmp_path, text, base, needle):
     assert needle in str(e.value) and "grid.toml" in str(e.value)
 
 
-def test_bad_grid_on_the_cli_exits_2_and_writes_nothing(tmp_path):
+def test_bad_grid_on_the_cli_exits_2_and_writes_nothing(tmp_path, capsys):
     g = _grid(tmp_path, "[base]\npreset = \"neusser2022\"\n[grid]\n\"model.payload_mass_kg\" = [1.0, 0.0]\n")
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "codegen.cli", "sweep", str(g), "--out", str(out)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "grid point 1" in proc.stderr and "payload_mass_kg" in proc.stderr
+    assert main(["sweep", str(g), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "grid point 1" in err and "payload_mass_kg" in err
     assert not out.exists()
     for args, needle in ((["--workers", "0"], "--workers must be"), (["--scheduler", "localhost"], "tcp://HOST:8786")):
-        proc = subprocess.run([sys.executable, "-m", "codegen.cli", "sweep", str(g), "--out", str(out), *args],
-                              capture_output=True, text=True, timeout=120)
-        assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+        assert main(["sweep", str(g), "--out", str(out), *args]) == 2
+        assert needle in capsys.readouterr().err
         assert not out.exists()
     assert not list(tmp_path.glob(".out.tmp-*"))
 
@@ -105,7 +106,7 @@ def _strip_walls(design: dict) -> dict:
 def two_runs(tmp_path_factory):
     """The same 2-point grid serially and on a 2-worker LocalCluster."""
     d = tmp_path_factory.mktemp("sweep")
-    (d / "base.toml").write_text(BASE_CONFIG)
+    (d / "base.toml").write_text(LEAN_CONFIG)
     g = d / "grid.toml"
     g.write_text("[base]\nconfig = \"base.toml\"\n[grid]\n\"model.payload_mass_kg\" = [0.5, 0.8]\n")
     serial, dist = d / "serial", d / "dask"
@@ -157,7 +158,7 @@ def test_a_point_the_design_refuses_is_recorded_and_the_rest_is_written(tmp_path
     """payload 1.5 kg needs more servo damping than 2 ticks of delay margin allow at 1 kHz (a
     DesignError): that point is recorded with the design's message, the other is designed, exit 1."""
     g = _grid(tmp_path, "[base]\nconfig = \"base.toml\"\n[grid]\n\"model.payload_mass_kg\" = [1.5, 0.5]\n",
-              BASE_CONFIG)
+              LEAN_CONFIG)
     out = tmp_path / "out"
     assert main(["sweep", str(g), "--out", str(out), "--quiet"]) == 1
     data = json.loads((out / "sweep.json").read_text())
@@ -175,14 +176,23 @@ def _slow_square(x: float) -> float:
     return x * x
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_run_tasks_keeps_the_input_order_and_names_a_failing_task(workers):
+@pytest.mark.parametrize("where", ["here", "cluster"])
+def test_run_tasks_keeps_the_input_order_and_names_a_failing_task(where, request):
     from codegen.common.tasks import TaskError, run_tasks
+    kw = {"scheduler": request.getfixturevalue("scheduler")} if where == "cluster" else {}
     lines: list[str] = []
-    assert run_tasks(_slow_square, [(0.0,), (2.0,), (3.0,)], workers=workers, label="sq", say=lines.append) == [0.0, 4.0, 9.0]
+    assert run_tasks(_slow_square, [(0.0,), (2.0,), (3.0,)], label="sq", say=lines.append, **kw) == [0.0, 4.0, 9.0]
     assert len(lines) == 3 and lines[-1].startswith("sq: 3/3 done")
     with pytest.raises(TaskError, match=r"point b: ValueError: negative -1.0"):
-        run_tasks(_slow_square, [(1.0,), (-1.0,)], workers=workers, names=["point a", "point b"])
+        run_tasks(_slow_square, [(1.0,), (-1.0,)], names=["point a", "point b"], **kw)
+
+
+def test_an_unreachable_scheduler_is_named(monkeypatch):
+    from codegen.common import tasks
+    from codegen.common.tasks import TaskError, run_tasks
+    monkeypatch.setattr(tasks, "CONNECT_TIMEOUT_S", 1.0)
+    with pytest.raises(TaskError, match="cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
+        run_tasks(_slow_square, [(1.0,)], scheduler="tcp://127.0.0.1:9")
 
 
 @pytest.mark.parametrize("workers,scheduler,needle", [(0, None, "--workers must be"), (True, None, "--workers must be"),
@@ -193,24 +203,36 @@ def test_bad_workers_or_scheduler_is_refused(workers, scheduler, needle):
         check_workers(workers, scheduler)
 
 
-def test_robust_design_on_a_local_cluster_equals_the_serial_one(tmp_path):
-    """`invctl design --robust --workers 2`: the model set's and screening grid's plant batches run as
-    Dask tasks, each worker rebuilding the problem from the config; the design is the serial one bit
-    for bit (wall times aside)."""
-    cfg = tmp_path / "rob.toml"
-    cfg.write_text(BASE_CONFIG + "[robust]\nstiffness_scales = [0.9, 1.1]\npayload_scales = [1.0]\nexchange_rounds = 1\n"
-                   "screen_stiffness_step = 0.1\nscreen_payload_step = 0.1\nsweep_stiffness_scales = [0.9, 1.1]\n"
-                   "sweep_payload_scales = [1.0]\n")
-    outs = []
-    for extra in ([], ["--workers", "2"]):
-        out = tmp_path / ("dask" if extra else "serial")
-        assert main(["design", "--config", str(cfg), "--robust", "--out", str(out), "--quiet", *extra]) == 0
-        outs.append(json.loads((out / "design.json").read_text()))
-    a, b = (_strip_walls(x) for x in outs)
-    for x in (a, b):
-        x["robust"]["optimizer"].pop("wall_s")
-    assert a["robust"]["optimizer"]["simulations"] == b["robust"]["optimizer"]["simulations"] > 0
-    assert a == b
+@pytest.fixture(scope="module")
+def scheduler():
+    """A 2-worker LocalCluster of the kind `--workers 2` starts, reached by address (`--scheduler`)."""
+    from dask.distributed import LocalCluster
+    from codegen.common.tasks import WORKER_ENV
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                      env=dict(WORKER_ENV), silence_logs=40) as cluster:
+        yield cluster.scheduler_address
+
+
+def test_robust_design_on_a_cluster_equals_the_serial_one(scheduler):
+    """`invctl design --robust --scheduler ADDR` (and --workers): the model set's and screening grid's
+    plant batches run as tasks, each worker rebuilding the problem from the config; the robust
+    design is the serial one bit for bit."""
+    from dataclasses import replace
+    from codegen.design.config import config_from_dict
+    from codegen.design.problem import prepare
+    from codegen.design.robust import Execution, robust_design
+    import tomllib
+    cfg = config_from_dict(tomllib.loads(BASE_CONFIG))
+    rc = replace(cfg.robust, enabled=True, stiffness_scales=(0.9, 1.1), payload_scales=(1.0,), exchange_rounds=1,
+                 screen_stiffness_step=0.1, screen_payload_step=0.1)
+    problem = prepare(replace(cfg, robust=rc))[0]
+    serial = robust_design(problem, rc)
+    dist = robust_design(problem, rc, execution=Execution(scheduler=scheduler))
+    assert serial.simulations == dist.simulations > 0 and len(serial.screening) >= 3
+    assert np.array_equal(serial.reference.amplitude_vector(), dist.reference.amplitude_vector())
+    assert np.any(serial.reference.amplitude_vector() != 0)
+    for key in ("models", "added_models", "screening", "history", "harmonics_k", "predicted_torque_change"):
+        assert getattr(serial, key) == getattr(dist, key), key
 
 
 def test_workers_without_a_robust_design_are_refused(tmp_path):

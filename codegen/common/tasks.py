@@ -28,6 +28,8 @@ Say = Callable[[str], None]
 
 #: environment of every Dask worker process this module starts
 WORKER_ENV = {"OMP_NUM_THREADS": "1"}
+#: seconds to wait for a --scheduler to answer
+CONNECT_TIMEOUT_S = 30.0
 
 
 class TaskError(RuntimeError):
@@ -122,9 +124,9 @@ def _run_dask(fn, tasks, names, workers: int, scheduler: str | None, prog: _Prog
         client = Client(cluster)
     else:
         try:
-            client = Client(scheduler, timeout=30)
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
         except OSError as e:
-            raise TaskError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from e
+            raise TaskError(f"cannot reach the Dask scheduler at {scheduler} within {CONNECT_TIMEOUT_S:g} s: {e}") from e
     try:
         # pure=False: equal arguments are still separate tasks (never merged by key)
         futs = [client.submit(fn, *t, pure=False, key=f"invctl-{i}-{os.getpid()}-{time.time_ns()}")
