@@ -154,7 +154,7 @@ def cmd_sweep(args) -> int:
     from codegen.common.atomic import atomic_directory
     from codegen.common.tasks import check_workers, run_tasks
     from codegen.design.sweep import load_grid
-    from codegen.report.sweep_report import design_point, write_sweep
+    from codegen.report.sweep_report import design_point, write_point, write_sweep
     check_workers(args.workers, args.scheduler)     # before the grid's designs start
     grid = load_grid(args.grid)                      # every point validated: nothing runs on a bad grid
     say = _progress(args.quiet)
@@ -162,13 +162,16 @@ def cmd_sweep(args) -> int:
                f"a local Dask cluster of {args.workers} workers" if args.workers > 1 else "this process")
     say(f"sweep: {len(grid.points)} designs ({' x '.join(str(len(v)) for v in grid.values)}) on {backend}")
     t0 = time.perf_counter()
-    results = run_tasks(design_point, [(p.config, f"{Path(args.grid).stem}-{p.folder}") for p in grid.points],
-                        workers=args.workers, scheduler=args.scheduler, label="sweep",
-                        names=[f"point {p.folder}: {p.label}" for p in grid.points], say=None if args.quiet else say)
-    execution = {"backend": backend, "workers": args.workers, "scheduler": args.scheduler,
-                 "wall_s": time.perf_counter() - t0}
-    say(f"writing {args.out}")
+    # each point's folder is written as it finishes (into the new directory, which replaces
+    # --out only when the whole sweep is done): a large grid's PNGs never sit in memory together
     with atomic_directory(Path(args.out)) as tmp:
+        results = run_tasks(design_point, [(p.config, f"{Path(args.grid).stem}-{p.folder}") for p in grid.points],
+                            workers=args.workers, scheduler=args.scheduler, label="sweep",
+                            names=[f"point {p.folder}: {p.label}" for p in grid.points],
+                            say=None if args.quiet else say, on_result=lambda i, r: write_point(grid, i, r, tmp))
+        execution = {"backend": backend, "workers": args.workers, "scheduler": args.scheduler,
+                     "wall_s": time.perf_counter() - t0}
+        say(f"writing {args.out}")
         data = write_sweep(grid, results, execution, tmp)
     failed = [p for p in data["points"] if "error" in p]
     for p in data["points"]:

@@ -239,3 +239,28 @@ def test_workers_without_a_robust_design_are_refused(tmp_path):
     assert main(["design", "--config", str(FIXTURES / "design_small" / "config.toml"), "--out", str(tmp_path / "o"),
                  "--workers", "2", "--quiet"]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_a_failing_point_leaves_nothing_half_written(tmp_path, monkeypatch, capsys):
+    """Points are written as they finish, into the directory that replaces --out only at the end: a
+    task that fails (a bug, not a design refusal) after another point was written leaves neither
+    --out nor a temporary directory, and exits 3 naming the point."""
+    from codegen.report import sweep_report
+    calls = []
+
+    def fake(config, name):
+        calls.append(name)
+        if len(calls) == 2:
+            raise RuntimeError("kernel exploded")
+        return {"metrics": {}, "files": {"design.json": b"{}"}, "wall_s": 0.0}
+
+    monkeypatch.setattr(sweep_report, "design_point", fake)
+    g = _grid(tmp_path, "[base]\nconfig = \"base.toml\"\n[grid]\n\"model.payload_mass_kg\" = [0.5, 0.6, 0.7]\n",
+              LEAN_CONFIG)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("an earlier sweep")
+    assert main(["sweep", str(g), "--out", str(out), "--quiet"]) == 3
+    assert "point 001" in capsys.readouterr().err and len(calls) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["base.toml", "grid.toml", "out"]
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]     # the earlier result untouched

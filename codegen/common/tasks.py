@@ -83,8 +83,15 @@ def check_workers(workers: int, scheduler: str | None) -> None:
 
 
 def run_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], *, workers: int = 1, scheduler: str | None = None,
-              label: str = "tasks", names: Sequence[str] | None = None, say: Say | None = None) -> list:
-    """``[fn(*t) for t in tasks]``, serially or on Dask (see the module docstring)."""
+              label: str = "tasks", names: Sequence[str] | None = None, say: Say | None = None,
+              on_result: Callable[[int, Any], Any] | None = None) -> list:
+    """``[fn(*t) for t in tasks]``, serially or on Dask (see the module docstring).
+
+    ``on_result(i, result)``, when given, is called in this process as each task finishes (in
+    completion order) and what it returns is kept instead of the result: a caller that writes a
+    large result to disk keeps only a summary in memory.
+    """
+    keep = on_result or (lambda i, r: r)
     check_workers(workers, scheduler)
     names = list(names) if names is not None else [f"{label} {i}" for i in range(len(tasks))]
     if len(names) != len(tasks):
@@ -93,19 +100,20 @@ def run_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], *, workers: int = 
     try:
         if workers == 1 and scheduler is None:
             out = []
-            for t, nm in zip(tasks, names):
+            for i, (t, nm) in enumerate(zip(tasks, names)):
                 try:
-                    out.append(fn(*t))
+                    r = fn(*t)
                 except Exception as e:
                     raise TaskError(f"{nm}: {type(e).__name__}: {e}") from e
+                out.append(keep(i, r))
                 prog.step(nm)
             return out
-        return _run_dask(fn, tasks, names, workers, scheduler, prog)
+        return _run_dask(fn, tasks, names, workers, scheduler, prog, keep)
     finally:
         prog.close()
 
 
-def _run_dask(fn, tasks, names, workers: int, scheduler: str | None, prog: _Progress) -> list:
+def _run_dask(fn, tasks, names, workers: int, scheduler: str | None, prog: _Progress, keep) -> list:
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError as e:   # a broken install; dask is a dependency
@@ -138,7 +146,8 @@ def _run_dask(fn, tasks, names, workers: int, scheduler: str | None, prog: _Prog
             if f.status == "error":
                 err = f.exception()
                 raise TaskError(f"{names[i]}: {type(err).__name__}: {err}") from err
-            results[i] = f.result()
+            results[i] = keep(i, f.result())
+            f.release()          # the result lives on only as what keep returned
             prog.step(names[i])
         return results
     finally:

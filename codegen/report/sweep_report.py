@@ -109,16 +109,21 @@ def _markdown(data: dict) -> str:
     return "\n".join(lines)
 
 
-def write_sweep(grid: Grid, results: list[dict], execution: dict, out: Path) -> dict:
-    """Write sweep.json, sweep.md, sweep.png and each point's design folder into the (new) ``out``."""
-    data = sweep_json(grid, results, execution)
-    for pt, r in zip(grid.points, results):
-        if "error" in r:
-            continue
-        d = out / "points" / pt.folder
+def write_point(grid: Grid, index: int, result: dict, out: Path) -> dict:
+    """Write one finished point's design folder into ``out/points/NNN``; returns the result without
+    its files (what the sweep keeps in memory)."""
+    if "error" not in result:
+        d = out / "points" / grid.points[index].folder
         d.mkdir(parents=True)
-        for name, blob in r["files"].items():
+        for name, blob in result["files"].items():
             (d / name).write_bytes(blob)
+    return {k: v for k, v in result.items() if k != "files"}
+
+
+def write_sweep(grid: Grid, results: list[dict], execution: dict, out: Path) -> dict:
+    """Write sweep.json, sweep.md and sweep.png into ``out`` (the points' folders are written by
+    :func:`write_point` as they finish)."""
+    data = sweep_json(grid, results, execution)
     (out / "sweep.json").write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
     if any("error" not in p for p in data["points"]):
         _fig(data, out / "sweep.png")
