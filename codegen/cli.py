@@ -31,19 +31,19 @@ def cmd_design(args) -> int:
     from codegen.common.atomic import atomic_directory
     from codegen.design.pipeline import design
     from codegen.report.design_report import write_design
-    from codegen.common.tasks import WorkersError, check_workers
+    from codegen.common.tasks import TaskPool, WorkersError
     from codegen.design.robust import Execution
-    check_workers(args.workers, args.scheduler)
+    pool = TaskPool(args.workers, args.scheduler)     # checks the values; a cluster starts on entry
     cfg = _load_cfg(args)
     if getattr(args, "robust", False):
         from dataclasses import replace
         cfg = replace(cfg, robust=replace(cfg.robust, enabled=True))
-    execution = Execution(args.workers, args.scheduler)
-    if execution.distributed and not cfg.robust.enabled:
+    if pool.distributed and not cfg.robust.enabled:
         raise WorkersError("--workers/--scheduler distribute the robust design's plant batches: give --robust "
                            "(or [robust] enabled = true)")
     say = _progress(args.quiet)
-    res = design(cfg, say, execution)
+    with pool:                                        # one cluster for all of the design's batches
+        res = design(cfg, say, Execution(pool))
     say(f"writing {args.out}")
     with atomic_directory(Path(args.out)) as tmp:
         write_design(res, tmp)

@@ -208,7 +208,7 @@ def scheduler():
     """A 2-worker LocalCluster of the kind `--workers 2` starts, reached by address (`--scheduler`)."""
     from dask.distributed import LocalCluster
     from codegen.common.tasks import WORKER_ENV
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                       env=dict(WORKER_ENV), silence_logs=40) as cluster:
         yield cluster.scheduler_address
 
@@ -220,6 +220,7 @@ def test_robust_design_on_a_cluster_equals_the_serial_one(scheduler):
     from dataclasses import replace
     from codegen.design.config import config_from_dict
     from codegen.design.problem import prepare
+    from codegen.common.tasks import TaskPool
     from codegen.design.robust import Execution, robust_design
     import tomllib
     cfg = config_from_dict(tomllib.loads(BASE_CONFIG))
@@ -227,7 +228,8 @@ def test_robust_design_on_a_cluster_equals_the_serial_one(scheduler):
                  screen_stiffness_step=0.1, screen_payload_step=0.1)
     problem = prepare(replace(cfg, robust=rc))[0]
     serial = robust_design(problem, rc)
-    dist = robust_design(problem, rc, execution=Execution(scheduler=scheduler))
+    with TaskPool(scheduler=scheduler) as pool:
+        dist = robust_design(problem, rc, execution=Execution(pool))
     assert serial.simulations == dist.simulations > 0 and len(serial.screening) >= 3
     assert np.array_equal(serial.reference.amplitude_vector(), dist.reference.amplitude_vector())
     assert np.any(serial.reference.amplitude_vector() != 0)
@@ -264,3 +266,17 @@ def test_a_failing_point_leaves_nothing_half_written(tmp_path, monkeypatch, caps
     assert "point 001" in capsys.readouterr().err and len(calls) == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["base.toml", "grid.toml", "out"]
     assert [p.name for p in out.iterdir()] == ["keep.txt"]     # the earlier result untouched
+
+
+def test_a_task_pool_keeps_one_local_cluster_for_all_its_batches():
+    """`design --robust --workers N` opens one pool for the whole design: every batch runs on the
+    same LocalCluster (a cluster per batch cost seconds each), and it is closed on exit."""
+    from codegen.common.tasks import TaskPool
+    with TaskPool(workers=2) as pool:
+        addr = pool._client.scheduler.address
+        assert pool.map(_slow_square, [(2.0,), (3.0,)]) == [4.0, 9.0]
+        assert pool.map(_slow_square, [(4.0,)]) == [16.0] and pool._client.scheduler.address == addr
+        cluster = pool._cluster
+    assert pool._client is None and cluster.status.name == "closed"
+    with pytest.raises(RuntimeError, match="outside its with block"):
+        pool.map(_slow_square, [(1.0,)])

@@ -82,65 +82,106 @@ def check_workers(workers: int, scheduler: str | None) -> None:
             raise WorkersError(f"--scheduler wants a Dask scheduler address such as tcp://HOST:8786 (got {scheduler!r})")
 
 
+class TaskPool:
+    """Where tasks run, for as long as the ``with`` block lasts: in this process (``workers == 1``,
+    no scheduler), on a LocalCluster of ``workers`` processes started on entry and closed on exit,
+    or on the cluster of ``scheduler``.  A caller with many batches (the robust design) opens one
+    pool for all of them instead of a cluster per batch."""
+
+    def __init__(self, workers: int = 1, scheduler: str | None = None):
+        check_workers(workers, scheduler)
+        self.workers, self.scheduler = workers, scheduler
+        self._client = None
+        self._cluster = None
+
+    @property
+    def distributed(self) -> bool:
+        return self.workers > 1 or self.scheduler is not None
+
+    def __enter__(self) -> "TaskPool":
+        if self.distributed:
+            self._client, self._cluster = _connect(self.workers, self.scheduler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._client is not None:
+            self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+        self._client = self._cluster = None
+
+    def map(self, fn: Callable[..., Any], tasks: Sequence[tuple], *, label: str = "tasks",
+            names: Sequence[str] | None = None, say: Say | None = None,
+            on_result: Callable[[int, Any], Any] | None = None) -> list:
+        """``[fn(*t) for t in tasks]`` here or on the pool's cluster; see :func:`run_tasks`."""
+        names = list(names) if names is not None else [f"{label} {i}" for i in range(len(tasks))]
+        if len(names) != len(tasks):
+            raise ValueError(f"{len(names)} names for {len(tasks)} tasks")
+        keep = on_result or (lambda i, r: r)
+        prog = _Progress(len(tasks), label, say)
+        try:
+            if not self.distributed:
+                out = []
+                for i, (t, nm) in enumerate(zip(tasks, names)):
+                    try:
+                        r = fn(*t)
+                    except Exception as e:
+                        raise TaskError(f"{nm}: {type(e).__name__}: {e}") from e
+                    out.append(keep(i, r))
+                    prog.step(nm)
+                return out
+            if self._client is None:
+                raise RuntimeError("TaskPool.map outside its with block")
+            return _map_dask(self._client, fn, tasks, names, prog, keep)
+        finally:
+            prog.close()
+
+
 def run_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], *, workers: int = 1, scheduler: str | None = None,
               label: str = "tasks", names: Sequence[str] | None = None, say: Say | None = None,
               on_result: Callable[[int, Any], Any] | None = None) -> list:
-    """``[fn(*t) for t in tasks]``, serially or on Dask (see the module docstring).
+    """``[fn(*t) for t in tasks]``, serially or on Dask (see the module docstring), on a pool opened
+    for this call.
 
     ``on_result(i, result)``, when given, is called in this process as each task finishes (in
     completion order) and what it returns is kept instead of the result: a caller that writes a
     large result to disk keeps only a summary in memory.
     """
-    keep = on_result or (lambda i, r: r)
-    check_workers(workers, scheduler)
-    names = list(names) if names is not None else [f"{label} {i}" for i in range(len(tasks))]
-    if len(names) != len(tasks):
-        raise ValueError(f"{len(names)} names for {len(tasks)} tasks")
-    prog = _Progress(len(tasks), label, say)
-    try:
-        if workers == 1 and scheduler is None:
-            out = []
-            for i, (t, nm) in enumerate(zip(tasks, names)):
-                try:
-                    r = fn(*t)
-                except Exception as e:
-                    raise TaskError(f"{nm}: {type(e).__name__}: {e}") from e
-                out.append(keep(i, r))
-                prog.step(nm)
-            return out
-        return _run_dask(fn, tasks, names, workers, scheduler, prog, keep)
-    finally:
-        prog.close()
+    with TaskPool(workers, scheduler) as pool:
+        return pool.map(fn, tasks, label=label, names=names, say=say, on_result=on_result)
 
 
-def _run_dask(fn, tasks, names, workers: int, scheduler: str | None, prog: _Progress, keep) -> list:
+def _connect(workers: int, scheduler: str | None):
+    """A Dask client and the LocalCluster it runs on (None for an existing scheduler)."""
     try:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import Client, LocalCluster
     except ImportError as e:   # a broken install; dask is a dependency
         raise TaskError(f"distributed execution needs dask.distributed ({e}); pip install 'dask[distributed]'") from e
-    cluster = None
-    if scheduler is None:
-        # processes, one thread each (the kernel is not GIL-free Python); no dashboard port to
-        # collide with another run's
+    if scheduler is not None:
         try:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   env=dict(WORKER_ENV), silence_logs=40)
-        except RuntimeError as e:   # typically "Nanny failed to start"
-            raise TaskError(f"could not start a local Dask cluster of {workers} workers ({e}); a script that runs "
-                            "tasks must guard its entry point with `if __name__ == \"__main__\":` (the worker "
-                            "processes import the main module)") from e
-        client = Client(cluster)
-    else:
-        try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+            return Client(scheduler, timeout=CONNECT_TIMEOUT_S), None
         except OSError as e:
             raise TaskError(f"cannot reach the Dask scheduler at {scheduler} within {CONNECT_TIMEOUT_S:g} s: {e}") from e
+    # processes, one thread each (the kernel is not GIL-free Python); the dashboard on a free port
+    # (":0"), so two runs on one machine do not compete for 8787
     try:
-        # pure=False: equal arguments are still separate tasks (never merged by key)
-        futs = [client.submit(fn, *t, pure=False, key=f"invctl-{i}-{os.getpid()}-{time.time_ns()}")
-                for i, t in enumerate(tasks)]
-        index = {f.key: i for i, f in enumerate(futs)}
-        results: list = [None] * len(futs)
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               env=dict(WORKER_ENV), silence_logs=40)
+    except RuntimeError as e:   # typically "Nanny failed to start"
+        raise TaskError(f"could not start a local Dask cluster of {workers} workers ({e}); a script that runs "
+                        "tasks must guard its entry point with `if __name__ == \"__main__\":` (the worker "
+                        "processes import the main module)") from e
+    return Client(cluster), cluster
+
+
+def _map_dask(client, fn, tasks, names, prog: _Progress, keep) -> list:
+    from dask.distributed import as_completed
+    # pure=False: equal arguments are still separate tasks (never merged by key)
+    futs = [client.submit(fn, *t, pure=False, key=f"invctl-{i}-{os.getpid()}-{time.time_ns()}")
+            for i, t in enumerate(tasks)]
+    index = {f.key: i for i, f in enumerate(futs)}
+    results: list = [None] * len(futs)
+    try:
         for f in as_completed(futs):
             i = index[f.key]
             if f.status == "error":
@@ -149,8 +190,7 @@ def _run_dask(fn, tasks, names, workers: int, scheduler: str | None, prog: _Prog
             results[i] = keep(i, f.result())
             f.release()          # the result lives on only as what keep returned
             prog.step(names[i])
-        return results
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    except BaseException:
+        client.cancel(futs)      # a pool that stays open must not keep computing a failed batch
+        raise
+    return results

@@ -129,15 +129,18 @@ def residuals_task(config_json: str, base: Reference, dt: float, n_steps: int, p
 
 @dataclass(frozen=True)
 class Execution:
-    """Where the robust design's plant batches run: here (``workers == 1``, no scheduler) or as
-    tasks of :func:`codegen.common.tasks.run_tasks`, one per group of plants."""
+    """Where the robust design's plant batches run: here (no pool, or a pool of one process) or as
+    tasks on an open :class:`codegen.common.tasks.TaskPool`, one per group of plants."""
 
-    workers: int = 1
-    scheduler: str | None = None
+    pool: object | None = None      # a TaskPool, open for the whole design
 
     @property
     def distributed(self) -> bool:
-        return self.workers > 1 or self.scheduler is not None
+        return self.pool is not None and self.pool.distributed   # type: ignore[attr-defined]
+
+    @property
+    def workers(self) -> int:
+        return self.pool.workers if self.pool is not None else 1   # type: ignore[attr-defined]
 
 
 class _Models:
@@ -160,13 +163,11 @@ class _Models:
         ex = self.execution
         if not ex.distributed or len(plants) < 2:
             return local_residuals(self.problem, self.base, self.dt, self.n, plants, amps)
-        from codegen.common.tasks import run_tasks
         n_chunks = min(len(plants), 4 * max(ex.workers, 2))
         chunks = [c for c in np.array_split(np.arange(len(plants)), n_chunks) if len(c)]
         cfg = json.dumps(self.problem.config.to_dict())
-        parts = run_tasks(residuals_task, [(cfg, self.base, self.dt, self.n, [plants[i] for i in c], amps)
-                                           for c in chunks],
-                          workers=ex.workers, scheduler=ex.scheduler, label="robust batch")
+        parts = ex.pool.map(residuals_task, [(cfg, self.base, self.dt, self.n, [plants[i] for i in c], amps)  # type: ignore[union-attr]
+                                             for c in chunks], label="robust batch")
         return np.concatenate(parts, axis=0)
 
     def add(self, keys: list[tuple[float, float]]) -> None:
