@@ -50,6 +50,18 @@ def main() -> None:
     print(f"  total                            : {total:7.2f} s")
     print(f"  optimizer: {res.summary['optimizer']['simulations']} simulations; attenuation "
           f"{res.summary['attenuation_db']:.1f} dB")
+    # the kernel-bound estimate (issue 12): simulations x time per simulation, the latter measured
+    # as the throughput of one batch of 8 runs of the move and hold on the nominal plant (every core)
+    from codegen.design.problem import Reference
+    pr = res.problem
+    t = time.perf_counter()
+    pr.residuals([(Reference(pr.quintic()), pr.nominal)] * 8)
+    per_sim = (time.perf_counter() - t) / 8
+    n_opt, n_eval = res.summary["optimizer"]["simulations"], len(res.runs)
+    for stage, n, key in (("optimizer", n_opt, "optimizer_s"), ("evaluation", n_eval, "evaluation_s")):
+        est = n * per_sim
+        print(f"  kernel-bound {stage:10s}: {n} simulations x {per_sim * 1e3:.0f} ms = {est:6.2f} s; "
+              f"measured {res.timings[key]:6.2f} s (ratio {res.timings[key] / est:.2f})")
 
 
 if __name__ == "__main__":
