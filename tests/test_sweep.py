@@ -57,6 +57,8 @@ BAD = [
      "\"model.payload_mass_kg\" = [" + ", ".join(f"{0.1 * i:.1f}" for i in range(1, 40)) + "]\n", None,
      f"more than {MAX_POINTS}"),
     ("[base]\npreset = \"neusser2022\"\n[grid\n", None, "not valid TOML"),
+    ("[base]\npreset = \"neusser2022\"\n[grid]\n\"move.periods\" = [4, 5]\n", None,
+     "grid point 1 (move.periods = 5): harmonic(s) k = 0.5, 2.5 do not fit a move of 5"),
 ]
 
 
@@ -83,12 +85,12 @@ def test_bad_grid_on_the_cli_exits_2_and_writes_nothing(tmp_path, capsys):
 
 
 def test_grid_points_are_the_product_in_key_order(tmp_path):
-    g = _grid(tmp_path, "[base]\nconfig = \"base.toml\"\n[grid]\n\"move.periods\" = [2, 3]\n"
+    g = _grid(tmp_path, "[base]\nconfig = \"base.toml\"\n[grid]\n\"move.periods\" = [2, 4]\n"
                         "\"model.link1.EI_Nm2\" = [250, 300.5]\n\"control.structure\" = [\"robust\"]\n", BASE_CONFIG)
     grid = load_grid(g)
     assert [p.values for p in grid.points] == [
         {"move.periods": a, "model.link1.EI_Nm2": b, "control.structure": "robust"}
-        for a in (2, 3) for b in (250, 300.5)]
+        for a in (2, 4) for b in (250, 300.5)]
     for p in grid.points:
         assert p.config["move"]["periods"] == p.values["move.periods"]
         assert p.config["model"]["link1"]["EI_Nm2"] == float(p.values["model.link1.EI_Nm2"])

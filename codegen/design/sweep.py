@@ -147,14 +147,28 @@ def load_grid(path: str | Path) -> Grid:
         values = dict(zip(keys, combo))
         for k, v in values.items():
             _set(d, k, v)
+        label = ", ".join(f"{k} = {v!r}" for k, v in values.items())
         try:
             cfg = config_from_dict(d, name=f"{p.stem}-{i:03d}")
         except ConfigError as e:
-            label = ", ".join(f"{k} = {v!r}" for k, v in values.items())
             raise GridError(f"{p.name}: grid point {i} ({label}): {e}") from None
+        unfit = _unfit_harmonics(cfg)
+        if unfit:
+            raise GridError(f"{p.name}: grid point {i} ({label}): harmonic(s) k = {', '.join(f'{k:g}' for k in unfit)} "
+                            f"do not fit a move of {cfg.move.periods} first-mode periods (k * move.periods must be a "
+                            f"positive integer; harmonics.k{' and robust.extra_k' if cfg.robust.enabled else ''})")
         # the validated config (numbers normalized), so every backend designs the same input
         points.append(GridPoint(i, values, cfg.to_dict()))
     return Grid(str(p), base_info, keys, tuple(tuple(grid[k]) for k in keys), tuple(points))
+
+
+def _unfit_harmonics(cfg: DesignConfig) -> list[float]:
+    """The harmonics of ``cfg`` whose periods do not fit its move: the design refuses them, and since
+    the move lasts ``move.periods`` first-mode periods the test needs no f_N (frontier.fitting_ks)."""
+    from codegen.design.frontier import fitting_ks
+    ks = tuple(cfg.harmonics.k) + (tuple(cfg.robust.extra_k) if cfg.robust.enabled else ())
+    fit = set(fitting_ks(ks, cfg.move.periods))
+    return [k for k in ks if k not in fit]
 
 
 def point_metrics(design_json: dict) -> dict:
