@@ -32,7 +32,6 @@ def cmd_design(args) -> int:
     from codegen.design.pipeline import design
     from codegen.report.design_report import write_design
     from codegen.common.tasks import TaskPool, WorkersError
-    from codegen.design.robust import Execution
     pool = TaskPool(args.workers, args.scheduler)     # checks the values; a cluster starts on entry
     cfg = _load_cfg(args)
     if getattr(args, "robust", False):
@@ -43,7 +42,7 @@ def cmd_design(args) -> int:
                            "(or [robust] enabled = true)")
     say = _progress(args.quiet)
     with pool:                                        # one cluster for all of the design's batches
-        res = design(cfg, say, Execution(pool))
+        res = design(cfg, say, pool)
     say(f"writing {args.out}")
     with atomic_directory(Path(args.out)) as tmp:
         write_design(res, tmp)

@@ -17,7 +17,7 @@ import numpy as np
 
 from codegen.ctrlgen import verify_robust as vr
 from codegen.ctrlgen.plants import PlantSpec, parse_plant
-from codegen.ctrlgen.encoders import encoder_lsb
+from codegen.ctrlgen.encoders import plant_encoder
 from codegen.ctrlgen.spec import DesignSpec
 
 __all__ = ["PlantSetup", "VerifyView", "parse_plant", "plant_setup", "plant_metrics", "hold_ticks"]
@@ -41,10 +41,7 @@ class PlantSetup:
 
 def plant_setup(view: VerifyView, ps: PlantSpec) -> PlantSetup:
     model, pp, q0, q1 = vr.plant_arrangement(view, ps)
-    # the same draw as verify_robust.closed_loop: a seeded shift of the plant's encoder grid
-    rng = np.random.default_rng(ps.seed)
-    lsb_p = encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else 0.0
-    offset = rng.uniform(0.0, lsb_p, 2) if ps.seed and lsb_p else np.zeros(2)
+    offset = plant_encoder(ps)[1]      # the seeded shift of the plant's encoder grid verify draws
     x0 = np.concatenate([np.asarray(q0, float), np.zeros(model.n)])
     return PlantSetup(ps, np.asarray(pp, float), x0, np.asarray(q1, float), (float(offset[0]), float(offset[1])))
 

@@ -223,7 +223,7 @@ def test_robust_design_on_a_cluster_equals_the_serial_one(scheduler):
     from codegen.design.config import config_from_dict
     from codegen.design.problem import prepare
     from codegen.common.tasks import TaskPool
-    from codegen.design.robust import Execution, robust_design
+    from codegen.design.robust import robust_design
     import tomllib
     cfg = config_from_dict(tomllib.loads(BASE_CONFIG))
     rc = replace(cfg.robust, enabled=True, stiffness_scales=(0.9, 1.1), payload_scales=(1.0,), exchange_rounds=1,
@@ -231,7 +231,7 @@ def test_robust_design_on_a_cluster_equals_the_serial_one(scheduler):
     problem = prepare(replace(cfg, robust=rc))[0]
     serial = robust_design(problem, rc)
     with TaskPool(scheduler=scheduler) as pool:
-        dist = robust_design(problem, rc, execution=Execution(pool))
+        dist = robust_design(problem, rc, pool=pool)
     assert serial.simulations == dist.simulations > 0 and len(serial.screening) >= 3
     assert np.array_equal(serial.reference.amplitude_vector(), dist.reference.amplitude_vector())
     assert np.any(serial.reference.amplitude_vector() != 0)

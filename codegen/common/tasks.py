@@ -1,7 +1,8 @@
 """Independent tasks, run serially or on a Dask cluster, with progress.
 
-One entry point, :func:`run_tasks`: ``fn(*args)`` for every ``args`` of a list, results in
-the list's order whatever order the tasks finish in.
+:func:`run_tasks`: ``fn(*args)`` for every ``args`` of a list, results in the list's order
+whatever order the tasks finish in; :class:`TaskPool` keeps one cluster open across several such
+calls (the robust design's batches).
 
 * ``workers == 1`` and no scheduler: in this process, one after the other.
 * ``workers > 1``: a ``dask.distributed.LocalCluster`` of that many single-threaded worker
@@ -40,9 +41,8 @@ class WorkersError(ValueError):
     """A bad --workers / --scheduler value."""
 
 
-def _bar_wanted(say: Say | None, stream=None) -> bool:
-    s = stream if stream is not None else sys.stderr
-    return say is not None and hasattr(s, "isatty") and s.isatty()
+def _bar_wanted(say: Say | None) -> bool:
+    return say is not None and hasattr(sys.stderr, "isatty") and sys.stderr.isatty()
 
 
 class _Progress:

@@ -15,9 +15,23 @@ def encoder_lsb(counts_per_rev: int) -> float:
     return 2 * math.pi / counts_per_rev
 
 
+def plant_encoder_lsb(ps: PlantSpec) -> float:
+    """The plant's encoder count in rad (0: exact angles, no --plant encoder_counts_per_rev)."""
+    return encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else 0.0
+
+
+def plant_encoder(ps: PlantSpec) -> tuple[float, np.ndarray]:
+    """The plant's encoder: its count (:func:`plant_encoder_lsb`) and the shift of its count grid
+    (a seeded draw in [0, count) per joint; none without a seed)."""
+    lsb = plant_encoder_lsb(ps)
+    rng = np.random.default_rng(ps.seed)
+    offset = rng.uniform(0.0, lsb, 2) if ps.seed and lsb else np.zeros(2)
+    return lsb, offset
+
+
 def measured_joint_angles(x: np.ndarray, ps: PlantSpec, offset: np.ndarray) -> np.ndarray:
     """Joint angles th = (phi1, phi2 - phi1) as the plant's encoder reports them (float rad)."""
-    lsb = encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else 0.0
+    lsb = plant_encoder_lsb(ps)
     return measured_joint_angles_many(np.asarray(x)[None, :], np.array([lsb]), np.asarray(offset)[None, :])[0]
 
 

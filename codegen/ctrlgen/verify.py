@@ -131,7 +131,6 @@ class CControllers:
         self.lib.ivc_hook_step_many(self.c, self.s, self.o, self.n)
 
 
-
 def prev_over_gap(now: int, prev: int, gap: int) -> int:
     """Python twin of the runtime's ivc_prev_over_gap: the previous sample as one tick back when
     ``gap`` ticks passed (now - round((now - prev) / gap), halves away from zero, int32-saturated)."""

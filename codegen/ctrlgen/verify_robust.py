@@ -22,7 +22,7 @@ from codegen.model.statics import static_equilibrium
 from codegen.motion.trajectory import Quintic, Reference
 
 from codegen.ctrlgen import robust
-from codegen.ctrlgen.encoders import encoder_lsb, measured_joint_angles_many
+from codegen.ctrlgen.encoders import encoder_lsb, measured_joint_angles_many, plant_encoder
 from codegen.ctrlgen.generate import Controller
 from codegen.ctrlgen.plant import ZohPlant
 from codegen.ctrlgen.plants import END_ERROR_BOUND_M, SETTLE_S, PlantSpec, arm_params, grid
@@ -132,13 +132,9 @@ def closed_loop_many(c: Controller, lib_ffi, plants: list[PlantSpec], ticks: lis
     T = max(ticks)
     rob = c.structure == "robust"
     cc = CControllers(ffi, lib, P, rob, n)
-    offsets = np.zeros((P, 2))
-    lsb_p = np.zeros(P)
-    for i, ps in enumerate(plants):
-        rng = np.random.default_rng(ps.seed)
-        lsb_p[i] = encoder_lsb(ps.encoder_counts_per_rev) if ps.encoder_counts_per_rev else 0.0
-        if ps.seed and lsb_p[i]:
-            offsets[i] = rng.uniform(0.0, lsb_p[i], 2)
+    encoders = [plant_encoder(ps) for ps in plants]
+    lsb_p = np.array([e[0] for e in encoders])
+    offsets = np.stack([e[1] for e in encoders])
     delays = np.array([ps.delay_ticks for ps in plants])
     x = np.stack([np.concatenate([a[2], np.zeros(n)]) for a in arr])
     xs = np.full((P, T + 1, 2 * n), np.nan)

@@ -43,7 +43,8 @@ def point_config(cfg: DesignConfig, periods: int) -> DesignConfig:
 
 def frontier_point(cfg: DesignConfig, periods: int) -> dict:
     """One move time: every method on the nominal plant and the stiffness band (picklable)."""
-    from codegen.design.problem import Reference, metrics, optimize_harmonics, prepare, run_methods, shaped_reference
+    from codegen.design.problem import (Reference, metrics, optimize_harmonics, prepare, residual_ratio, run_methods,
+                                        shaped_reference)
     from codegen.design.robust import robust_design
     t0 = time.perf_counter()
     pc = point_config(cfg, periods)
@@ -62,7 +63,7 @@ def frontier_point(cfg: DesignConfig, periods: int) -> dict:
         m = metrics(problem, r, pc.move.hold_s)
         rows.append({"method": r.name, "stiffness_scale": r.plant.stiffness_scale,
                      "residual_m": m["peak_beam_deflection_m"], "peak_dynamic_m": m["peak_dynamic_deflection_m"],
-                     "ratio": m["peak_beam_deflection_m"] / max(m["peak_dynamic_deflection_m"], 1e-300)})
+                     "ratio": residual_ratio(m)})
     methods = {}
     for name, ref in refs.items():
         mine = [r for r in rows if r["method"] == name]

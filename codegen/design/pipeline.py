@@ -18,7 +18,8 @@ from codegen.design.optimize import OptimizerResult
 from codegen.design.problem import (MethodRun, Problem, Progress, strain_record, configured_plant,
                                     lambda_stability_limit, metrics, optimize_harmonics, optimizer_rcond, path_errors,
                                     prepare, run_methods, shaped_reference)
-from codegen.design.robust import Execution, robust_design, robust_summary
+from codegen.common.tasks import TaskPool
+from codegen.design.robust import robust_design, robust_summary
 from codegen.design.artifact import ControlRecord, DesignArtifact, MoveRecord, TorqueEnvelope
 from codegen.motion.trajectory import Reference
 
@@ -46,9 +47,9 @@ class DesignResult:
         return self.summary
 
 
-def design(cfg: DesignConfig, progress: Progress | None = None, execution: Execution = Execution()) -> DesignResult:
-    """Run the whole offline design on ``cfg``; ``execution``: where the robust design's plant
-    batches run (serially here, or as Dask tasks)."""
+def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool | None = None) -> DesignResult:
+    """Run the whole offline design on ``cfg``; ``pool``: an open TaskPool the robust design's plant
+    batches run on (None: here)."""
     say = progress or (lambda s: None)
     timings = {}
     t = time.perf_counter()
@@ -64,7 +65,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None, execution: Execu
     rob = None
     if cfg.robust.enabled:
         t = time.perf_counter()
-        rob = robust_design(problem, cfg.robust, say, execution)
+        rob = robust_design(problem, cfg.robust, say, pool)
         timings["robust_s"] = time.perf_counter() - t
 
     t = time.perf_counter()

@@ -242,6 +242,13 @@ class MethodRun:
         return self.reference.duration
 
 
+def residual_ratio(m: dict) -> float:
+    """Peak residual deflection over the hold against the move's own peak dynamic deflection, of a
+    :func:`metrics` dict (design.json's ``residual`` rows are such dicts): the frontier's and the
+    sweep's residual ratio."""
+    return m["peak_beam_deflection_m"] / max(m["peak_dynamic_deflection_m"], 1e-300)
+
+
 def metrics(problem: Problem, r: MethodRun, hold_s: float) -> dict:
     n = problem.model.n
     T = r.duration

@@ -33,6 +33,7 @@ from typing import Callable
 import numpy as np
 from scipy.optimize import linprog
 
+from codegen.common.tasks import TaskPool
 from codegen.control.sim import simulate
 from codegen.motion.trajectory import Harmonic, Reference, periods_in_move
 
@@ -127,29 +128,14 @@ def residuals_task(config_json: str, base: Reference, dt: float, n_steps: int, p
     return local_residuals(_worker_problem(config_json), base, dt, n_steps, plants, amps)
 
 
-@dataclass(frozen=True)
-class Execution:
-    """Where the robust design's plant batches run: here (no pool, or a pool of one process) or as
-    tasks on an open :class:`codegen.common.tasks.TaskPool`, one per group of plants."""
-
-    pool: object | None = None      # a TaskPool, open for the whole design
-
-    @property
-    def distributed(self) -> bool:
-        return self.pool is not None and self.pool.distributed   # type: ignore[attr-defined]
-
-    @property
-    def workers(self) -> int:
-        return self.pool.workers if self.pool is not None else 1   # type: ignore[attr-defined]
-
-
 class _Models:
     """Per-model offsets, sensitivities and weights, extended model by model."""
 
-    def __init__(self, problem, base: Reference, dt: float, n_steps: int, step: float,
-                 execution: Execution = Execution()):
+    def __init__(self, problem, base: Reference, dt: float, n_steps: int, step: float, pool: TaskPool | None = None):
         self.problem, self.base, self.dt, self.n, self.step = problem, base, dt, n_steps, step
-        self.execution = execution
+        # a distributed pool gets the batches as tasks, each worker rebuilding the problem from the config
+        self.pool = pool if pool is not None and pool.distributed else None
+        self._config_json = json.dumps(problem.config.to_dict()) if self.pool is not None else ""
         self.n_amp = len(base.amplitude_vector())
         self.keys: list[tuple[float, float]] = []
         self.r0: list[np.ndarray] = []
@@ -160,14 +146,12 @@ class _Models:
         """``(len(plants), len(amps), n_res)`` end residuals: one batch here, or one task per group
         of plants (every simulation is independent, so the split changes no number)."""
         self.simulations += len(plants) * len(amps)
-        ex = self.execution
-        if not ex.distributed or len(plants) < 2:
+        if self.pool is None or len(plants) < 2:
             return local_residuals(self.problem, self.base, self.dt, self.n, plants, amps)
-        n_chunks = min(len(plants), 4 * max(ex.workers, 2))
+        n_chunks = min(len(plants), 4 * max(self.pool.workers, 2))
         chunks = [c for c in np.array_split(np.arange(len(plants)), n_chunks) if len(c)]
-        cfg = json.dumps(self.problem.config.to_dict())
-        parts = ex.pool.map(residuals_task, [(cfg, self.base, self.dt, self.n, [plants[i] for i in c], amps)  # type: ignore[union-attr]
-                                             for c in chunks], label="robust batch")
+        parts = self.pool.map(residuals_task, [(self._config_json, self.base, self.dt, self.n, [plants[i] for i in c], amps)
+                                               for c in chunks], label="robust batch")
         return np.concatenate(parts, axis=0)
 
     def add(self, keys: list[tuple[float, float]]) -> None:
@@ -243,9 +227,10 @@ def _nominal_bounded(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.n
     return solve_minimax(r0, G, w, D, u_max, 0.8 * rc.max_torque_change, rc.l1_penalty, hard)
 
 
-def robust_design(problem, rc, progress: Progress | None = None, execution: Execution = Execution()) -> RobustResult:
+def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool | None = None) -> RobustResult:
     """Amplitudes against the plant set of ``rc`` (a :class:`codegen.design.config.RobustConfig`);
-    the model set's and the screening grid's plant batches run where ``execution`` says."""
+    the model set's and the screening grid's plant batches run on ``pool`` (an open
+    :class:`codegen.common.tasks.TaskPool`; None or a pool of one process: here)."""
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
     ks = robust_harmonic_ks(problem, rc)
@@ -253,7 +238,7 @@ def robust_design(problem, rc, progress: Progress | None = None, execution: Exec
     dt_s = rc.sensitivity_dt_s or problem.config.move.dt_s
     dt, n_steps = _aligned_steps(problem, base, dt_s)
     step = problem.config.optimizer.step
-    M = _Models(problem, base, dt, n_steps, step, execution)
+    M = _Models(problem, base, dt, n_steps, step, pool)
     initial = [(float(k), float(m)) for k in rc.stiffness_scales for m in rc.payload_scales]
     say(f"robust: sensitivities of {M.n_amp} amplitudes (k = {', '.join(f'{k:g}' for k in ks)}) on "
         f"{len(initial)} plant models, {(M.n_amp + 1) * len(initial)} simulations at dt {dt:.3g} s")

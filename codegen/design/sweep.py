@@ -48,7 +48,7 @@ class GridPoint:
 
     @property
     def label(self) -> str:
-        return ", ".join(f"{k.rsplit('.', 1)[-1]}={_fmt(v)}" for k, v in self.values.items())
+        return point_label(self.values)
 
 
 @dataclass(frozen=True)
@@ -60,8 +60,14 @@ class Grid:
     points: tuple[GridPoint, ...]
 
 
-def _fmt(v: Any) -> str:
+def fmt_value(v: Any) -> str:
+    """A grid value as the sweep's tables and labels print it."""
     return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def point_label(values: dict[str, Any]) -> str:
+    """``field=value, ...`` of a point's grid values, by the last part of each key."""
+    return ", ".join(f"{k.rsplit('.', 1)[-1]}={fmt_value(v)}" for k, v in values.items())
 
 
 def _base_config(base: Any, where: Path) -> tuple[dict, DesignConfig]:
@@ -175,13 +181,13 @@ def point_metrics(design_json: dict) -> dict:
     """The sweep's figures of one design (design.json): attenuation, torque change and, per
     method, the residual (peak beam deflection over the hold) and its ratio to the move's own
     peak dynamic deflection (the frontier's residual ratio)."""
+    from codegen.design.problem import residual_ratio   # 0.9 s of imports that load_grid does not need
     methods = {}
     for m in SWEEP_METHODS:
         r = design_json.get("residual", {}).get(m)
         if r is None:
             continue
-        methods[m] = {"residual_m": r["peak_beam_deflection_m"],
-                      "ratio": r["peak_beam_deflection_m"] / max(r["peak_dynamic_deflection_m"], 1e-300)}
+        methods[m] = {"residual_m": r["peak_beam_deflection_m"], "ratio": residual_ratio(r)}
     return {
         "f_n_hz": design_json["natural_frequency_hz"]["psd"],
         "duration_s": design_json["move"]["duration_s"],

@@ -17,7 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from codegen.design.config import config_from_dict  # noqa: E402
-from codegen.design.sweep import SWEEP_METHODS, Grid, point_metrics  # noqa: E402
+from codegen.design.sweep import SWEEP_METHODS, Grid, fmt_value, point_label, point_metrics  # noqa: E402
 from codegen.report.design_report import METHOD_LABEL, write_design  # noqa: E402
 
 SCHEMA_VERSION = 1
@@ -48,12 +48,9 @@ def design_point(config: dict, name: str) -> dict:
 def sweep_json(grid: Grid, results: list[dict], execution: dict) -> dict:
     points = []
     for pt, r in zip(grid.points, results):
-        if "error" in r:
-            points.append({"index": pt.index, "folder": None, "values": pt.values, "error": r["error"],
-                           "wall_s": r["wall_s"]})
-            continue
-        points.append({"index": pt.index, "folder": f"points/{pt.folder}", "values": pt.values, **r["metrics"],
-                       "wall_s": r["wall_s"]})
+        failed = "error" in r
+        points.append({"index": pt.index, "folder": None if failed else f"points/{pt.folder}", "values": pt.values,
+                       **({"error": r["error"]} if failed else r["metrics"]), "wall_s": r["wall_s"]})
     return {"schema_version": SCHEMA_VERSION, "grid_file": grid.source, "base": grid.base,
             "grid": {k: list(v) for k, v in zip(grid.keys, grid.values)}, "points": points, "execution": execution}
 
@@ -61,8 +58,7 @@ def sweep_json(grid: Grid, results: list[dict], execution: dict) -> dict:
 def _fig(data: dict, path: Path) -> None:
     pts = [p for p in data["points"] if "error" not in p]
     x = list(range(len(pts)))
-    labels = [", ".join(f"{k.rsplit('.', 1)[-1]}={v:g}" if isinstance(v, float) else f"{k.rsplit('.', 1)[-1]}={v}"
-                        for k, v in p["values"].items()) for p in pts]
+    labels = [point_label(p["values"]) for p in pts]
     fig, ax = plt.subplots(3, 1, figsize=(max(8.0, 0.6 * len(pts) + 4), 10), sharex=True)
     ax[0].plot(x, [p["attenuation_db"] for p in pts], "o-")
     ax[0].set(ylabel="attenuation [dB]", title="Invariant harmonics against computed torque (same loop)")
@@ -98,7 +94,7 @@ def _markdown(data: dict) -> str:
              "torque change [%] | " + " | ".join(f"{METHOD_LABEL.get(m, m)} ratio" for m in methods) + " |",
              "|" + "---|" * (len(keys) + 5 + len(methods))]
     for p in data["points"]:
-        vals = " | ".join(f"{p['values'][k]:g}" if isinstance(p["values"][k], float) else str(p["values"][k]) for k in keys)
+        vals = " | ".join(fmt_value(p["values"][k]) for k in keys)
         if "error" in p:
             lines.append(f"| {p['index']:03d} | {vals} | refused: {p['error'].replace('|', '/')} |")
             continue
