@@ -57,8 +57,13 @@ def reference_samples(refs: list[Reference], dt: float, n_steps: int) -> np.ndar
     eps = 1e-9 * dt
     t = np.stack([k * dt + eps, (k + 0.5) * dt, (k + 1) * dt - eps], axis=1).ravel()
     out = np.empty((len(refs), n_steps * 3, 3))
+    first: dict[int, int] = {}       # a batch of plants under one reference evaluates it once
     for i, r in enumerate(refs):
-        out[i, :, 0], out[i, :, 1], out[i, :, 2] = r.eval(t)
+        j = first.setdefault(id(r), i)
+        if j != i:
+            out[i] = out[j]
+        else:
+            out[i, :, 0], out[i, :, 1], out[i, :, 2] = r.eval(t)
     return out.reshape(len(refs), n_steps, 3, 3)
 
 

@@ -257,8 +257,10 @@ measures both).
 
 Alternatives measured and rejected (preset, robust loop): a first-order filter on the encoder velocity (cut-off
 down to 0.1 of the rate) and an integrator dead band of 1–3 counts did not lower the residual (measured with
-throwaway probes, not kept); feedforward from a nominal model state propagated on board would run the 16-state model per tick in
-fixed point for the same torques the reference already gives; the harmonics through the uncut pseudo-inverse of the
+throwaway probes, not kept); feedforward from a nominal model state propagated on board (the exact law on the nominal flexible
+model, benchmarks/bench_flexible_feedforward.py, at a matched move time) reaches 61 dB on the nominal plant only with
+exact joint angles (27 dB with the preset's encoders), leaves 3-5x this structure's residual on every payload-mismatched
+plant, and would run the 16-state model and the exact law (about 230,000 q31 instructions) per tick on the target; the harmonics through the uncut pseudo-inverse of the
 sensitivity (rcond 1e-6) bought 2 dB on the model and 30x computed torque's residual at 1.5x payload, hence the
 optimizer's cut (optimizer.rcond, 1e-2 for this structure); strain-rate damping from root strain gauges
 ([sensors] strain, benchmarks/bench_strain_damping.py): the gain the 2-tick delay margin allows (20 N m per strain/s)
