@@ -175,22 +175,37 @@ def joint_inertia(Maa: np.ndarray, Ba: np.ndarray) -> np.ndarray:
 
 def feedforward(model: ArmModel, servo: JointServo, params: np.ndarray, ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Kernel feedforward at one reference ``(p, pd, pdd)``: ``(u_ff, phi_ref, phid_ref)``."""
+    u, phi, phid = feedforward_many(model, servo, params, np.asarray(ref, float)[None, :])
+    return u[0], phi[0], phid[0]
+
+
+def feedforward_many(model: ArmModel, servo: JointServo, params: np.ndarray, refs: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`feedforward` at each row ``(p, pd, pdd)`` of ``refs`` ``(m, 3)``: three ``(m, 2)`` arrays."""
     ffi, lib = model.ffi, model.lib
     jc = np.ascontiguousarray(servo.block(), float)
     pc = np.ascontiguousarray(params, float)
-    r = np.ascontiguousarray(ref, float)
-    u, phi, phid = np.empty(2), np.empty(2), np.empty(2)
+    r = np.ascontiguousarray(refs, float)
+    m = r.shape[0]
+    u, phi, phid = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2))
     ptr = lambda a: ffi.cast("double *", ffi.from_buffer(a))  # noqa: E731
-    if not lib.ivm_joint_ff(ptr(jc), ptr(pc), ptr(r), ptr(u), ptr(phi), ptr(phid)):
-        raise ServoError("feedforward is not finite at the reference")
+    pj, pp, pr, pu, pf, pd = ptr(jc), ptr(pc), ptr(r), ptr(u), ptr(phi), ptr(phid)
+    for i in range(m):
+        if not lib.ivm_joint_ff(pj, pp, pr + 3 * i, pu + 2 * i, pf + 2 * i, pd + 2 * i):
+            raise ServoError(f"feedforward is not finite at the reference {tuple(r[i])}")
     return u, phi, phid
 
 
 def payload_regressor(model: ArmModel, servo: JointServo, params: np.ndarray, ref) -> np.ndarray:
     """``Y = du_ff/dm_p`` at one reference ``(p, pd, pdd)`` (exact: u_ff is affine in the payload mass)."""
+    return payload_regressor_many(model, servo, params, np.asarray(ref, float)[None, :])[0]
+
+
+def payload_regressor_many(model: ArmModel, servo: JointServo, params: np.ndarray, refs: np.ndarray) -> np.ndarray:
+    """:func:`payload_regressor` at each row of ``refs`` ``(m, 3)``: ``(m, 2)``."""
     p1 = np.array(params, float)
     p1[PAYLOAD_INDEX] += 1.0
-    return feedforward(model, servo, p1, ref)[0] - feedforward(model, servo, params, ref)[0]
+    return feedforward_many(model, servo, p1, refs)[0] - feedforward_many(model, servo, params, refs)[0]
 
 
 def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l2: float, elbow_sign: float,

@@ -45,8 +45,10 @@ class SimulationError(RuntimeError):
     pass
 
 
-def reference_samples(refs: list[Reference], dt: float, n_steps: int) -> np.ndarray:
-    """``(batch, n_steps, 3, 3)``: p, pdot, pddot at each step's start, middle and end.
+def reference_samples(refs: list[Reference], dt: float, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(n_unique, n_steps, 3, 3)``: p, pdot, pddot at each step's start, middle and end, of each
+    distinct reference (by identity) in ``refs``, and ``(len(refs),)`` the row of each: a batch of
+    plants under one reference evaluates and stores it once.
 
     The start is taken just after the step's left end and the end just before its right
     end: ``pddot`` of the paper's basis jumps at period boundaries, which fall on step
@@ -56,15 +58,13 @@ def reference_samples(refs: list[Reference], dt: float, n_steps: int) -> np.ndar
     k = np.arange(n_steps)
     eps = 1e-9 * dt
     t = np.stack([k * dt + eps, (k + 0.5) * dt, (k + 1) * dt - eps], axis=1).ravel()
-    out = np.empty((len(refs), n_steps * 3, 3))
-    first: dict[int, int] = {}       # a batch of plants under one reference evaluates it once
-    for i, r in enumerate(refs):
-        j = first.setdefault(id(r), i)
-        if j != i:
-            out[i] = out[j]
-        else:
-            out[i, :, 0], out[i, :, 1], out[i, :, 2] = r.eval(t)
-    return out.reshape(len(refs), n_steps, 3, 3)
+    rows: dict[int, int] = {}
+    index = np.array([rows.setdefault(id(r), len(rows)) for r in refs], dtype=np.int32)
+    unique = list({id(r): r for r in refs}.values())
+    out = np.zeros((len(unique), n_steps * 3, 3))
+    for i, r in enumerate(unique):
+        out[i, :, 0], out[i, :, 1], out[i, :, 2] = r.eval(t)
+    return out.reshape(len(unique), n_steps, 3, 3), index
 
 
 def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate: int = 1,
@@ -84,7 +84,7 @@ def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate
     b = len(runs)
     n = model.n
     ns = 2 * n
-    ref = reference_samples([r.reference for r in runs], dt, n_steps)
+    ref, ref_index = reference_samples([r.reference for r in runs], dt, n_steps)
     x0 = np.ascontiguousarray([r.x0 for r in runs], float)
     pp = np.ascontiguousarray([r.plant_params for r in runs], float)
     pc = np.ascontiguousarray([r.ctrl_params for r in runs], float)
@@ -95,12 +95,13 @@ def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate
     xf = np.zeros((b, ns))
     status = np.zeros(b, dtype=np.int32)
     ffi, lib = model.ffi, model.lib
-    keep = [ref, x0, pp, pc, path, gains, out, xf]
+    keep = [ref, ref_index, x0, pp, pc, path, gains, out, xf]
     s = ffi.new("ivm_sim_t *")
     s.batch, s.n_steps, s.dt, s.mode, s.decimate, s.n_rec = b, n_steps, dt, runs[0].mode, decimate, n_rec
     s.ctrl_substeps = ctrl_substeps
     s.x0, s.plant_params, s.ctrl_params = (ffi.cast("double *", ffi.from_buffer(a)) for a in (x0, pp, pc))
     s.path, s.gains, s.ref = (ffi.cast("double *", ffi.from_buffer(a)) for a in (path, gains, ref))
+    s.ref_index = ffi.cast("int *", ffi.from_buffer(ref_index))
     s.u_fixed = ffi.NULL
     if runs[0].mode == MODE_JOINT:
         if ctrl_substeps <= 0:

@@ -35,7 +35,7 @@ from codegen.fixedpoint import evaluate
 from codegen.fixedpoint.builder import ProgramBuilder
 from codegen.fixedpoint.ir import Node, Program
 from codegen.fixedpoint.formats import qformat_for
-from codegen.control.joint_servo import PAYLOAD_INDEX, JointServo, feedforward, payload_regressor
+from codegen.control.joint_servo import PAYLOAD_INDEX, JointServo, feedforward_many, payload_regressor, payload_regressor_many
 from codegen.model.arm import ArmModel, symbolic_arm
 from codegen.common.cache import cached_pickle
 from codegen.control.sim import MODE_JOINT, Run, simulate
@@ -191,7 +191,6 @@ def joint_margins(spec: DesignSpec) -> tuple[np.ndarray, np.ndarray]:
     JOINT_Q_MARGIN / JOINT_QD_MARGIN, and twice the static joint error that a payload off by
     PAYLOAD_ENVELOPE_SCALE leaves under Kp (gravity torque change over the path at rest / Kp), with the
     rate that error has at the servo's bandwidth."""
-    from codegen.control.joint_servo import PAYLOAD_INDEX, payload_regressor
     sv = spec.servo
     model = ArmModel.get(*spec.n_modes)
     m_p = float(spec.params[PAYLOAD_INDEX])
@@ -269,26 +268,26 @@ def float_law(spec: DesignSpec, rate_hz: float, smp: dict[str, np.ndarray]) -> n
     sv = spec.servo
     lsb = encoder_lsb(spec.encoder_counts_per_rev)
     m = len(smp["p"])
+    refs = np.stack([smp["p"], smp["pd"], smp["pdd"]], axis=1)
+    uff, thr, thdr = feedforward_many(model, sv, spec.params, refs)
+    Y = payload_regressor_many(model, sv, spec.params, refs) if sv.payload_gain > 0 else np.zeros((m, 2))
+    mh = np.asarray(smp["z2"], float)
+    meas = np.stack([smp["enc0"], smp["enc1"]], axis=1) * lsb
+    v = (meas - np.stack([smp["enc_prev0"], smp["enc_prev1"]], axis=1) * lsb) * rate_hz
+    thm = meas + 0.5 * v / rate_hz
+    e, ev = thr - thm, thdr - v
+    kp, kd, ki, zm = (np.asarray(g, float) for g in (sv.kp, sv.kd, sv.ki, sv.z_max))
+    z = np.stack([smp["z0"], smp["z1"]], axis=1)
+    zz = np.minimum(np.maximum(z + ki / rate_hz * e, -zm), zm)
     out = np.empty((m, 5))
-    for i in range(m):
-        ref = (smp["p"][i], smp["pd"][i], smp["pdd"][i])
-        uff, thr, thdr = feedforward(model, sv, spec.params, ref)
-        Y = payload_regressor(model, sv, spec.params, ref) if sv.payload_gain > 0 else np.zeros(2)
-        mh = smp["z2"][i]
-        zz = np.empty(2)
-        for j in range(2):
-            meas = smp[f"enc{j}"][i] * lsb
-            v = (meas - smp[f"enc_prev{j}"][i] * lsb) * rate_hz
-            thm = meas + 0.5 * v / rate_hz
-            e, ev = thr[j] - thm, thdr[j] - v
-            zz[j] = min(max(smp[f"z{j}"][i] + sv.ki[j] / rate_hz * e, -sv.z_max[j]), sv.z_max[j])
-            out[i, j] = uff[j] + sv.kp[j] * e + sv.kd[j] * ev + zz[j] + mh * Y[j]
-        if sv.payload_gain > 0:
-            mn = min(max(mh + sv.payload_gain * float(Y @ zz), -sv.payload_limit_kg), sv.payload_limit_kg)
-        else:
-            mn = mh
-        out[i, 2:4] = zz - (mn - mh) * Y
-        out[i, 4] = mn
+    out[:, :2] = uff + kp * e + kd * ev + zz + mh[:, None] * Y
+    if sv.payload_gain > 0:
+        mn = np.minimum(np.maximum(mh + sv.payload_gain * np.sum(Y * zz, axis=1), -sv.payload_limit_kg),
+                        sv.payload_limit_kg)
+    else:
+        mn = mh
+    out[:, 2:4] = zz - (mn - mh)[:, None] * Y
+    out[:, 4] = mn
     return out
 
 

@@ -269,13 +269,16 @@ def computed_torque_peaks(c: Controller, plants: list[PlantSpec]) -> list[float 
     return out
 
 
-def mismatch_grid(c: Controller, lib_ffi, say=lambda s: None, full: bool = False) -> tuple[list[dict], dict]:
+def mismatch_grid(c: Controller, lib_ffi, say=lambda s: None, full: bool = False,
+                  runs: list[dict] | None = None) -> tuple[list[dict], dict]:
+    """The mismatch grid's rows and summary; ``runs``: the C closed loops of ``grid(full)`` when the
+    caller already has them (verify runs the nominal plant inside the grid's batch)."""
     plants = grid(full=full)
     say(f"mismatch grid: {len(plants)} plants (C closed loop each; computed-torque float loops in one batch)")
     t0 = time.perf_counter()
     ct = computed_torque_peaks(c, plants)
     rows = []
-    runs = closed_loop_many(c, lib_ffi, plants)
+    runs = runs if runs is not None else closed_loop_many(c, lib_ffi, plants)
     for ps, ctp, run in zip(plants, ct, runs):
         r = plant_result(c, lib_ffi, ps, run)
         rows.append({"stiffness_scale": ps.stiffness_scale, "payload_scale": ps.payload_scale,
@@ -349,9 +352,16 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
     z_err = np.abs(u_c[:, 2:4] * 2.0 ** -c.q_integrator - ref[:, 2:4])
     m_err = np.abs(u_c[:, 4] * 2.0 ** -c.q_payload - ref[:, 4])
     u_range = float(np.max(np.abs(ref[:, :2])))
-    say(f"closed loop: C controller on the ZOH plant at {c.opts.rate_hz:g} Hz (move + {spec.hold_s:g} s hold)")
+    say(f"closed loop: C controller on the ZOH plant at {c.opts.rate_hz:g} Hz (move + {spec.hold_s:g} s hold)"
+        + (", the nominal plant in the mismatch grid's batch" if mismatch else ""))
     nominal = PlantSpec()
-    run_c = closed_loop(c, lib_ffi, nominal)
+    if mismatch:
+        # the grid holds the nominal plant: one batch gives both (a plant's run is the same in a batch)
+        plants = grid()
+        grid_runs = closed_loop_many(c, lib_ffi, plants)
+        run_c = grid_runs[plants.index(nominal)]
+    else:
+        run_c = closed_loop(c, lib_ffi, nominal)
     u_loop, fl_loop = python_law(c, loop_inputs(c, run_c))
     run_ok = run_c["states"] != FAULT
     loop_out = np.concatenate([run_c["u"], run_c["z_after"]], axis=1)
@@ -396,7 +406,7 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
         checks["bit_exact"] = result["bit_exact_mismatches"] == 0
         checks["torque_error_below_1e-4_of_range"] = result["max_rel_error"] < 1e-4
     if mismatch:
-        rows, summary = mismatch_grid(c, lib_ffi, say)
+        rows, summary = mismatch_grid(c, lib_ffi, say, runs=grid_runs)
         result["mismatch"] = rows
         result["mismatch_summary"] = summary
         checks["mismatch_all_stable"] = summary["all_stable"]

@@ -295,7 +295,7 @@ static int simulate_one(const ivm_sim_t *s, int b)
     const double *pc = s->ctrl_params + (size_t)b * IVM_NP;
     const double *path = s->path + (size_t)b * 4;
     const double *gains = s->gains + (size_t)b * 2;
-    const double *ref = s->ref + (size_t)b * (size_t)s->n_steps * 9;
+    const double *ref = s->ref + (size_t)(s->ref_index ? s->ref_index[b] : b) * (size_t)s->n_steps * 9;
     const double *uf = s->u_fixed ? s->u_fixed + (size_t)b * 2 : 0;
     const double *jc = s->joint ? s->joint + (size_t)b * IVM_JC : 0;
     const int joint = (s->mode == IVM_MODE_JOINT);
@@ -366,7 +366,13 @@ static int simulate_one(const ivm_sim_t *s, int b)
 void ivm_simulate(const ivm_sim_t *s, int *status)
 {
     int b;
-#pragma omp parallel for schedule(dynamic) if (s->batch > 1)
+    if (s->batch == 1) {
+        /* no OpenMP region for one trajectory: even a one-thread region cost the HIL plant's
+         * single-tick step 60 us of its 70 inside User-Mode Linux (native: under 1 us) */
+        status[0] = simulate_one(s, 0);
+        return;
+    }
+#pragma omp parallel for schedule(dynamic)
     for (b = 0; b < s->batch; ++b) status[b] = simulate_one(s, b);
 }
 

@@ -36,6 +36,8 @@ typedef struct {
     const double *joint;         /* batch x IVM_JC, for IVM_MODE_JOINT (may be NULL otherwise) */
     double *out;                 /* batch x n_rec x (2N + 2): state and torque */
     double *x_final;             /* batch x 2N */
+    const int *ref_index;        /* batch: the row of `ref` each trajectory reads (NULL: row b), so plants
+                                    under one reference share it instead of a copy each */
 } ivm_sim_t;
 
 int ivm_law(const double *q, const double *qd, const double *pc, const double *path,
