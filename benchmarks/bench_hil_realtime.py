@@ -63,6 +63,7 @@ def main() -> None:
         for i in range(a.runs):
             r, wall = run(design, "realtime", extra)
             lat, jit = r.get("latency_us") or {}, r.get("send_jitter_us") or {}
+            late = r.get("send_lateness_us") or {}
             rate = r.get("achieved_rate_hz", math.nan)
             rate_err = abs(rate - r["rate_hz"]) / r["rate_hz"]
             missed = r["missed_deadlines"] / max(r["n_ticks"], 1)
@@ -71,8 +72,8 @@ def main() -> None:
             print(f"realtime run {i + 1}: exit {r['_rc']}, {wall:.1f} s wall, achieved {rate:.1f} Hz of "
                   f"{r['rate_hz']:g} ({100 * rate_err:.1f} % off), missed {r['missed_deadlines']}/{r['n_ticks']} "
                   f"({100 * missed:.2f} %), latency us p50 {lat.get('p50', math.nan):.0f} p99 {lat.get('p99', math.nan):.0f} "
-                  f"max {lat.get('max', math.nan):.0f}, send lateness us p50 {jit.get('p50', math.nan):.0f} "
-                  f"p99 {jit.get('p99', math.nan):.0f}, residual {peak:.4g} m ({db:+.1f} dB vs lock-step)"
+                  f"max {lat.get('max', math.nan):.0f}, send jitter us p50 {jit.get('p50', math.nan):.0f} "
+                  f"p99 {jit.get('p99', math.nan):.0f}, send lateness us p99 {late.get('p99', math.nan):.0f}, residual {peak:.4g} m ({db:+.1f} dB vs lock-step)"
                   + (f", error: {r['error']}" if r.get("error") else ""))
             worst = {"rate_err": max(worst["rate_err"], rate_err), "missed": max(worst["missed"], missed),
                      "p99": max(worst["p99"], lat.get("p99", math.inf)), "db": max(worst["db"], abs(db) if db == db else math.inf)}

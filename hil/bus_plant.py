@@ -27,6 +27,7 @@ import can
 from .busload import check_bus_load
 from .e2e import E2EReceiver, E2EStatus, next_seq, seq_of
 from .faults import FaultInjector, OutFrame
+from .socketcan_lean import LeanSocketcanBus
 from .protocol import (CONTROL_COMMANDS, FAULT_REASONS, STATES, BusProtocol, encoder_values, pack_group,
                        sensor_values, unpack_part)
 
@@ -79,7 +80,7 @@ class BusOpenError(RuntimeError):
 def open_bus(channel: str, fd: bool) -> can.BusABC:
     """python-can SocketCAN bus with a clear error when the interface is missing."""
     try:
-        return can.Bus(interface="socketcan", channel=channel, fd=fd, receive_own_messages=False)
+        return LeanSocketcanBus(channel=channel, fd=fd, receive_own_messages=False)
     except OSError as e:
         raise BusOpenError(f"cannot open CAN interface '{channel}': {e}. Create a virtual one with: "
                            f"ip link add dev {channel} type vcan && ip link set {channel} mtu 72 && "
@@ -102,6 +103,8 @@ class NodeLink:
     _parts: dict[str, dict[int, tuple[int, dict]]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        self._unstamped: list[can.Message] = []
+        self._wall_minus_mono = time.time() - time.monotonic()
         for g in self.proto.groups:
             self.tx_counter[g.name] = 0
             if g.direction == "from_node":
@@ -109,14 +112,27 @@ class NodeLink:
                     self.rx[p.can_id] = E2EReceiver(p.data_id, p.length, self.max_delta, p.profile)
         self.rx_class = {s.name: 0 for s in E2EStatus}
 
-    def send_raw(self, can_id: int, data: bytes) -> None:
+    def send_raw(self, can_id: int, data: bytes, sent_at: float | None = None) -> None:
+        """Send one frame; its log timestamp is ``time.time()`` after the send, or, when the caller
+        reads the clock right after sending anyway, ``sent_at`` (a ``time.monotonic()`` reading, see
+        :meth:`stamp_sent`)."""
         msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_fd=self.proto.fd,
                           bitrate_switch=self.proto.fd, is_rx=False)
         self.bus.send(msg)
         self.sent += 1
         if self.log:
-            msg.timestamp = time.time()
+            if sent_at is None:
+                msg.timestamp = time.time()
+            else:
+                self._unstamped.append(msg)
             self.log(msg)
+
+    def stamp_sent(self, mono: float) -> None:
+        """Give the frames sent with ``sent_at`` the wall time of the monotonic reading ``mono`` (one
+        clock read for the tick's frames: in User-Mode Linux each read is a system call)."""
+        for msg in self._unstamped:
+            msg.timestamp = mono + self._wall_minus_mono
+        self._unstamped.clear()
 
     def pack(self, group: str, values: Mapping[str, float]) -> list[tuple[int, bytes]]:
         g = self.proto.group(group)
@@ -182,12 +198,20 @@ class NodeLink:
                     return got[1]
         return None
 
-    def recv(self, timeout: float) -> tuple[str, dict] | None:
-        """One complete, E2E-valid group from the node: ("command"|"status", values), or None."""
-        deadline = time.monotonic() + timeout
+    def recv(self, timeout: float, deadline: float | None = None) -> tuple[str, dict] | None:
+        """One complete, E2E-valid group from the node: ("command"|"status", values), or None.
+
+        ``deadline``: the monotonic time ``timeout`` ends at, when the caller has just read the clock
+        (in User-Mode Linux a clock read is a system call: the tick path reads it once)."""
+        if deadline is None:
+            deadline = time.monotonic() + timeout
         overdue = 0
+        left = timeout
+        first = True
         while True:
-            left = deadline - time.monotonic()
+            if not first:
+                left = deadline - time.monotonic()
+            first = False
             # frames that complete no group (rejected, unknown, a group's first part) must not keep
             # the caller here past its deadline when the node sends as fast as this side reads
             if left <= 0.0:
@@ -221,7 +245,6 @@ class NodeLink:
                     values.update(acc.get(i, (None, {}))[1] or {})
                 self._parts[part.group] = {}
                 if len(ctrs) == 1 and None not in ctrs:
-                    values["rx_time"] = time.monotonic()
                     return part.group, values
 
 
@@ -269,6 +292,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     t_start = time.monotonic()
     t_last_sensor: float | None = None   # wall time of the last sensor group sent
     fault_wall: dict = {}
+    n_parts = len(proto.group("sensor").parts)
 
     def absorb(k: int, grp: str, vals: dict) -> dict | None:
         nonlocal last_state, u, stale_replies
@@ -278,10 +302,10 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
             if st == "FAULT" and "tick" not in fault_wall:
                 fault_wall.update(tick=k, reason=FAULT_REASONS.get(int(vals.get("fault_reason", -1)), "?"))
                 if t_last_sensor is not None:
-                    fault_wall["after_last_sensor_s"] = vals["rx_time"] - t_last_sensor
+                    fault_wall["after_last_sensor_s"] = time.monotonic() - t_last_sensor
             last_state = st
         if grp == "status":
-            statuses.append({"tick": k, **{kk: vv for kk, vv in vals.items() if kk != "rx_time"}})
+            statuses.append({"tick": k, **vals})
             return None
         u = [vals["u0"], vals["u1"]]  # zero-order hold of the latest command
         if int(vals["tick"]) != k and k < cfg.n_ticks:  # the final drain is not a tick
@@ -305,25 +329,34 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
             row["silent"] = True
         else:
             frames = link.pack("sensor", sensor_group_values(proto, plant, k))
-            out: list[OutFrame] = (faults.process(k, frames) if faults
-                                   else [OutFrame(i, d, k, True) for i, d in frames])
-            for f in out:
-                link.send_raw(f.can_id, f.data)
-            t_last_sensor = time.monotonic()
-            n_parts = len(proto.group("sensor").parts)
-            want = {tick for tick in {f.tick for f in out}
-                    if sum(1 for f in out if f.tick == tick and f.intact) == n_parts}
+            if faults:
+                out: list[OutFrame] = faults.process(k, frames)
+                for f in out:
+                    link.send_raw(f.can_id, f.data)
+                want = {tick for tick in {f.tick for f in out}
+                        if sum(1 for f in out if f.tick == tick and f.intact) == n_parts}
+            else:
+                # no fault injection: the group goes out whole (each statement counts inside UML)
+                for cid, data in frames:
+                    link.send_raw(cid, data, sent_at=0.0)
+                want = {k}
+            t_last_sensor = now = time.monotonic()   # the tick's one clock read while all goes well
+            link.stamp_sent(now)
             expect_reply = bool(want)
             # a faulted tick expects no reply: a short drain still catches the node's reaction
-            deadline = time.monotonic() + (cfg.reply_timeout if expect_reply else 0.002)
-            while (left := deadline - time.monotonic()) > 0 and (want or not expect_reply):
-                got = link.recv(left)
+            wait = cfg.reply_timeout if expect_reply else 0.002
+            deadline = now + wait
+            left = wait
+            while left > 0 and (want or not expect_reply):
+                got = link.recv(left, deadline)
                 if got is None:
                     break
                 v = absorb(k, *got)
                 if v is not None:
                     row["reply_tick"] = int(v["tick"])
                     want.discard(int(v["tick"]))
+                if want or not expect_reply:
+                    left = deadline - time.monotonic()
             if want:
                 missing_replies += 1
                 first_missing = k if first_missing is None else first_missing
@@ -405,9 +438,10 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
       of the command for tick k, also when it comes late.  A deadline is missed when that
       command is not back before tick k+1's sensor group goes out (for the last tick: before
       ``send + dt``).  ``stale_steps`` counts plant steps that had to use an older command.
-    * ``send_jitter_us`` is the lateness of each send against the absolute schedule; when the
-      loop cannot sustain the rate (plant step + reply wait > dt) it grows over the run, and
-      ``achieved_rate_hz`` / ``send_interval_us`` say so.
+    * ``send_jitter_us``: how far each interval between two sends is from ``dt`` (period jitter);
+      ``send_lateness_us``: each send's lateness against the absolute schedule, which grows over the
+      run when the loop cannot sustain the rate (plant step + reply wait > dt; the issue's "jitter p50
+      39 s" was this figure), as ``achieved_rate_hz`` / ``send_interval_us`` also say.
     """
     load = check_bus_load(proto, 1.0 / cfg.dt, cfg.nominal_bitrate, cfg.data_bitrate, cfg.status_every)
     rb = _StampedBus(bus)
@@ -434,7 +468,7 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
         states[st] = states.get(st, 0) + 1
         j = int(vals.get("tick", -1))
         if grp != "command":
-            statuses.append({kk: vv for kk, vv in vals.items() if kk != "rx_time"})
+            statuses.append(dict(vals))
             return
         if st != last_state:   # from commands: the state after the node processed tick j
             state_changes.append((j, st))
@@ -473,6 +507,7 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
             absorb(*got)
 
     t0 = 0.0
+    wall_minus_mono = time.time() - time.monotonic()
     for k in range(cfg.n_ticks):
         if k > 0:
             sched = t0 + k * dt
@@ -480,14 +515,18 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
         for c in cfg.controls.get(k, ()):
             link.send_control(c)
         frames = link.pack("sensor", sensor_group_values(proto, plant, k))
-        t_mono, t_wall = time.monotonic(), time.time()
+        # one clock read per send: the wall time (for the kernel's CLOCK_REALTIME receive stamps)
+        # follows from the monotonic one by the offset read once (each read is a system call in UML)
+        t_mono = time.monotonic()
+        t_wall = t_mono + wall_minus_mono
         if k == 0:
             t0 = sched = t_mono
         lateness.append(t_mono - sched)
         sent_mono.append(t_mono)
         sent_wall.append(t_wall)
         for cid, data in frames:
-            link.send_raw(cid, data)
+            link.send_raw(cid, data, sent_at=t_mono)
+        link.stamp_sent(t_mono)
         if k == 0:
             pump(t_mono + cfg.reply_timeout, want=0)   # handshake: the first command starts the clock
             t0 = time.monotonic()
@@ -525,7 +564,8 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     res.update(mode="realtime", rate_hz=1.0 / dt, missed_deadlines=missed, replies=len(lat),
                missing_replies=n - len(lat), extra_replies=other_replies, stale_steps=stale_steps,
                max_stale_run=max_stale_run, first_fault=first_fault,
-               latency_us=lat_stats, send_jitter_us=_stats_us(lateness), send_interval_us=_stats_us(intervals),
+               latency_us=lat_stats, send_jitter_us=_stats_us([abs(iv - dt) for iv in intervals]),
+               send_lateness_us=_stats_us(lateness), send_interval_us=_stats_us(intervals),
                achieved_rate_hz=(n - 1) / span if n > 1 and span > 0 else math.nan,
                max_send_gap_ms=max(intervals) * 1e3 if intervals else math.nan,
                max_send_gap_to_fault_ms=max(upto) * 1e3 if upto else math.nan,

@@ -12,6 +12,8 @@ has come through, the plant holds that first command, as verify's closed loop do
 """
 from __future__ import annotations
 
+import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -19,7 +21,7 @@ import numpy as np
 
 from codegen.ctrlgen.plant import ZohPlant
 from codegen.ctrlgen.plants import PlantSpec
-from codegen.ctrlgen.encoders import encoder_lsb, measured_joint_angles
+from codegen.ctrlgen.encoders import encoder_lsb, measured_joint_angles, measured_joint_angles_scalar, plant_encoder_lsb
 from codegen.model.arm import ArmModel
 
 
@@ -52,14 +54,18 @@ class EncoderModel:
         object.__setattr__(self, "_spec", PlantSpec(**self.plant))
         object.__setattr__(self, "_offset", np.asarray(self.offset, float))
         object.__setattr__(self, "_lsb", encoder_lsb(self.ctrl_counts_per_rev))
+        object.__setattr__(self, "_plant_lsb", plant_encoder_lsb(self._spec))
 
     def th(self, x: np.ndarray) -> np.ndarray:
         """Measured joint angles th = (phi1, phi2 - phi1) [rad] (float, the plant's encoder grid)."""
         return measured_joint_angles(x, self._spec, self._offset)   # the one definition verify uses
 
     def counts(self, x: np.ndarray) -> list[int]:
-        raw = np.floor(self.th(x) / self._lsb + 0.5)
-        return [int(v) for v in np.clip(raw, -2**31, 2**31 - 1)]
+        """The controller's encoder counts of ``th(x)``, as verify forms them (floor(th / lsb + 0.5),
+        clipped to int32), in Python floats: the same doubles as the numpy form (tests compare them)."""
+        th = measured_joint_angles_scalar(float(x[0]), float(x[1]), self._plant_lsb, *self.offset)
+        lo, hi = -2**31, 2**31 - 1
+        return [min(max(math.floor(v / self._lsb + 0.5), lo), hi) for v in th]
 
 
 class FlexArmPlant:
@@ -84,7 +90,7 @@ class FlexArmPlant:
         self.x = self._x0.copy()
         self.history: list[np.ndarray] = [self.x.copy()]
         self.torques: list[tuple[float, float]] = []   # the torques applied (after the delay)
-        self._fifo: list[np.ndarray] | None = None
+        self._fifo: deque[tuple[float, float]] | None = None
         self._rng = np.random.default_rng(self.sensor.seed)
 
     def _measure(self, v: np.ndarray, step: float, noise: float) -> np.ndarray:
@@ -113,14 +119,14 @@ class FlexArmPlant:
     def step(self, u: Sequence[float], dt: float) -> None:
         if abs(dt * self.rate_hz - 1.0) > 1e-9:
             raise ValueError(f"plant built for {self.rate_hz:g} Hz ticks, asked to step {dt:g} s")
-        u_new = np.array(u[:2], float)
+        u_new = (float(u[0]), float(u[1]))
         if self._fifo is None:
-            self._fifo = [u_new] * self.delay_ticks
+            self._fifo = deque([u_new] * self.delay_ticks)
         self._fifo.append(u_new)
-        u_apply = self._fifo.pop(0)
-        self.x = self._zoh.step(self.x, u_apply)
-        self.history.append(self.x.copy())
-        self.torques.append((float(u_apply[0]), float(u_apply[1])))
+        u_apply = self._fifo.popleft()
+        self.x = self._zoh.step(self.x, u_apply)   # a new array each tick: history keeps it as is
+        self.history.append(self.x)
+        self.torques.append(u_apply)
 
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """States ``(n_ticks + 1, 2n)`` and held torques ``(n_ticks, 2)``."""

@@ -279,8 +279,12 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             "first_fault": sess.get("first_fault"),
             "node_exit": sess["node"],
         }
+        if mode == "lockstep" and sess.get("wall_s"):
+            # the loop alone (no boot, imports or node start): simulated seconds per wall second
+            result["loop_wall_s"] = sess["wall_s"]
+            result["real_time_factor"] = n_ticks / rate / sess["wall_s"]
         if mode == "realtime":
-            for k in ("latency_us", "send_jitter_us", "missed_deadlines", "replies", "achieved_rate_hz",
+            for k in ("latency_us", "send_jitter_us", "send_lateness_us", "missed_deadlines", "replies", "achieved_rate_hz",
                       "send_interval_us", "stale_steps", "max_stale_run", "max_send_gap_ms",
                       "max_send_gap_to_fault_ms"):
                 result[k] = sess.get(k)

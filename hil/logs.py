@@ -8,21 +8,32 @@ import cantools
 
 
 class FrameLog:
-    """Writes every frame to <stem>.log (candump format) and <stem>.asc."""
+    """Every frame of a run, written to <stem>.log (candump format) and <stem>.asc when it closes.
+
+    The frames are kept in memory during the run and formatted by python-can's writers only at
+    :meth:`close`: formatting two log lines per frame on the tick path cost the lock-step HIL about a
+    tenth of its tick in User-Mode Linux.  A run that dies before ``close`` writes no log.
+    """
 
     def __init__(self, stem: str | Path) -> None:
         self.stem = Path(stem)
         self.stem.parent.mkdir(parents=True, exist_ok=True)
-        self.writers = [can.CanutilsLogWriter(str(self.stem.with_suffix(".log")), channel="vcan0"),
-                        can.ASCWriter(str(self.stem.with_suffix(".asc")), channel=1)]
+        self.frames: list[can.Message] = []
 
     def __call__(self, msg: can.Message) -> None:
-        for w in self.writers:
-            w.on_message_received(msg)
+        self.frames.append(msg)
 
     def close(self) -> None:
-        for w in self.writers:
-            w.stop()
+        writers = [can.CanutilsLogWriter(str(self.stem.with_suffix(".log")), channel="vcan0"),
+                   can.ASCWriter(str(self.stem.with_suffix(".asc")), channel=1)]
+        try:
+            for msg in self.frames:
+                for w in writers:
+                    w.on_message_received(msg)
+        finally:
+            for w in writers:
+                w.stop()
+        self.frames = []
 
     @property
     def paths(self) -> list[Path]:

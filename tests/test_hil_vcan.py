@@ -145,7 +145,7 @@ def test_realtime_measured(hil, name):
     # the test checks the measurement works and the loop stays closed, and prints the figures.
     r = hil[name]
     print(f"\n{name} via {hil['_run']['path']} at {r['rate_hz']:g} Hz: latency us {r['latency_us']}, "
-          f"missed {r['missed_deadlines']}/{r['n_ticks']}, send lateness us {r['send_jitter_us']}")
+          f"missed {r['missed_deadlines']}/{r['n_ticks']}, send jitter us {r['send_jitter_us']}, lateness us {r['send_lateness_us']}")
     assert r["replies"] > 0
     lat = r["latency_us"]
     assert 0 < lat["min"] and lat["max"] < 1e6 * (r["n_ticks"] / r["rate_hz"] + 5.0)   # causal, within the run

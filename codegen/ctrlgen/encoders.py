@@ -42,3 +42,14 @@ def measured_joint_angles_many(x: np.ndarray, lsb: np.ndarray, offsets: np.ndarr
     quantized = (lsb > 0)[:, None]
     step = np.where(lsb > 0, lsb, 1.0)[:, None]
     return np.where(quantized, step * np.floor((th - offsets) / step + 0.5) + offsets, th)
+
+
+def measured_joint_angles_scalar(phi1: float, phi2: float, lsb: float, off1: float, off2: float) -> tuple[float, float]:
+    """:func:`measured_joint_angles_many` of one plant in Python floats, the same operations in the same
+    order (so the same doubles; tests/test_hil_flexarm.py compares them): the HIL plant's tick, where
+    building numpy arrays for two numbers costs more than the arithmetic."""
+    th1, th2 = phi1, phi2 - phi1
+    if lsb > 0:
+        th1 = lsb * math.floor((th1 - off1) / lsb + 0.5) + off1
+        th2 = lsb * math.floor((th2 - off2) / lsb + 0.5) + off2
+    return th1, th2

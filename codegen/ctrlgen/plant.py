@@ -47,10 +47,15 @@ class ZohPlant:
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """State after one control tick from ``x`` under constant torque ``u`` (a batch of one)."""
-        xf, ok = self.step_many(np.asarray(x)[None, :], np.asarray(u)[None, :])
-        if not ok[0]:
+        if self.batch != 1:
+            raise ValueError(f"step() steps a batch of one; this plant holds {self.batch} (use step_many)")
+        # the HIL plant's tick: no batch arrays built (each numpy call counts inside User-Mode Linux)
+        self._x0[0] = x
+        self._u[0] = u
+        self.lib.ivm_simulate(self._s, self._status_ptr)
+        if self._status[0] < 0:
             raise RuntimeError("plant simulation failed (non-finite state or singular mass matrix)")
-        return xf[0]
+        return self._xf[0].copy()
 
     def step_many(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(B, 2n)`` states after one tick from ``x`` under ``u`` ``(B, 2)``, and per plant whether its

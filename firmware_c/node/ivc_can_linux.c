@@ -68,21 +68,28 @@ int ivc_can_recv(ivc_can_hal_t *h, ivc_can_frame_t *f, uint32_t timeout_us)
     ssize_t n;
     int r;
 
-    /* select rather than poll: microsecond timeouts keep the watchdog reaction tight */
-    FD_ZERO(&rd);
-    FD_SET(h->fd, &rd);
-    tv.tv_sec = (time_t)(timeout_us / 1000000u);
-    tv.tv_usec = (suseconds_t)(timeout_us % 1000000u);
-    r = select(h->fd + 1, &rd, NULL, NULL, &tv);
-    if (r < 0) {
-        return errno == EINTR ? 0 : -1;
+    if (timeout_us == 0u) {
+        /* a poll of the queue (the main loop's drain): one system call, not select + read (each
+         * one traps to the host inside User-Mode Linux) */
+        n = recv(h->fd, &cf, sizeof cf, MSG_DONTWAIT);
+    } else {
+        /* select rather than poll: microsecond timeouts keep the watchdog reaction tight
+         * (SO_RCVTIMEO would round them up to whole jiffies) */
+        FD_ZERO(&rd);
+        FD_SET(h->fd, &rd);
+        tv.tv_sec = (time_t)(timeout_us / 1000000u);
+        tv.tv_usec = (suseconds_t)(timeout_us % 1000000u);
+        r = select(h->fd + 1, &rd, NULL, NULL, &tv);
+        if (r < 0) {
+            return errno == EINTR ? 0 : -1;
+        }
+        if (r == 0) {
+            return 0;
+        }
+        n = read(h->fd, &cf, sizeof cf);
     }
-    if (r == 0) {
-        return 0;
-    }
-    n = read(h->fd, &cf, sizeof cf);
     if (n < 0) {
-        return errno == EINTR || errno == EAGAIN ? 0 : -1;
+        return errno == EINTR || errno == EAGAIN ? 0 : -1; /* EWOULDBLOCK is EAGAIN on Linux */
     }
     if (n != (ssize_t)CAN_MTU && n != (ssize_t)CANFD_MTU) {
         return 0; /* not a CAN frame: ignore */
