@@ -54,3 +54,23 @@ def test_quintic_rest_to_rest():
     q = Quintic(1.5, 2.0)
     p, pd, pdd = q.eval(np.array([0.0, 2.0]))
     assert np.allclose(p, [0, 1.5]) and np.allclose(pd, 0) and np.allclose(pdd, 0, atol=1e-12)
+
+
+@pytest.mark.parametrize("basis", [PAPER, SMOOTH])
+def test_a_batch_sharing_one_cache_evaluates_each_reference_as_alone(basis):
+    """reference_samples evaluates a whole batch with one cache (quintic, harmonic shapes): every
+    reference, of any amplitudes, harmonic set, f_N or shaper, must come out to the bit as alone."""
+    from codegen.motion.trajectory import Shaper
+    rng = np.random.default_rng(7)
+    t = np.linspace(-0.05, 9.0, 40001)
+    refs = []
+    for f_n in (1.1, 1.1, 1.3):
+        for ks in ((1.0, 0.5, 2.5), (1.0, 2.0)):
+            hs = tuple(Harmonic(k, f_n, tuple(rng.normal(size=int(8 * k)) * 1e-3), -math.pi / 2, basis) for k in ks)
+            refs.append(Reference(Quintic(1.2, 8.0 / f_n), hs))
+    refs.append(Reference(Quintic(1.2, 6.0), (), Shaper("zv", (0.5, 0.5), (0.0, 0.45))))
+    refs.append(Reference(Quintic(1.2, 6.0)))
+    cache: dict = {}
+    for r in refs + refs[::-1]:
+        for got, alone in zip(r.eval(t, cache), r.eval(t)):
+            assert np.array_equal(got, alone)

@@ -62,8 +62,9 @@ def reference_samples(refs: list[Reference], dt: float, n_steps: int) -> tuple[n
     index = np.array([rows.setdefault(id(r), len(rows)) for r in refs], dtype=np.int32)
     unique = list({id(r): r for r in refs}.values())
     out = np.zeros((len(unique), n_steps * 3, 3))
+    cache: dict = {}      # for this t: the quintic and each harmonic shape once per batch
     for i, r in enumerate(unique):
-        out[i, :, 0], out[i, :, 1], out[i, :, 2] = r.eval(t)
+        out[i, :, 0], out[i, :, 1], out[i, :, 2] = r.eval(t, cache)
     return out.reshape(len(unique), n_steps, 3, 3), index
 
 

@@ -52,28 +52,43 @@ class Harmonic:
     def period(self) -> float:
         return 1.0 / (self.k * self.f_n)
 
-    def eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(Δp, Δpdot, Δpddot)`` contributed by this harmonic."""
-        t = np.asarray(t, float)
+    def eval(self, t: np.ndarray, cache: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Δp, Δpdot, Δpddot)`` contributed by this harmonic.
+
+        ``cache``: a dict kept for one time grid ``t`` (see :meth:`Reference.eval`); the amplitude-free
+        part of the closed forms is then computed once per harmonic shape, however many amplitude
+        sets a batch evaluates (the optimizer's sensitivity batch: 65 references)."""
+        key = ("harmonic", self.k, self.f_n, len(self.amplitudes), self.phase, self.basis)
+        shape = cache.get(key) if cache is not None else None
+        if shape is None:
+            shape = self._shape(np.asarray(t, float))
+            if cache is not None:
+                cache[key] = shape
+        inside, jj, pos_u, vel_u, acc_u = shape
+        n = len(self.amplitudes)
+        A = np.where(inside, np.asarray(self.amplitudes, float)[jj] if n else 0.0, 0.0)
+        if self.basis == PAPER:
+            return A * pos_u, A * vel_u / self.omega, A * acc_u
+        return A * pos_u, A * vel_u, A * acc_u
+
+    def _shape(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Which period each time falls in and the closed forms with unit amplitude (for the paper
+        basis the rate's form before its division by w, so that ``A * v / w`` rounds as always)."""
         P, w = self.period, self.omega
         n = len(self.amplitudes)
         j = np.floor(t / P).astype(int)
         inside = (t >= 0) & (j < n)
         jj = np.clip(j, 0, max(n - 1, 0))
-        A = np.where(inside, np.asarray(self.amplitudes, float)[jj] if n else 0.0, 0.0)
         tau = t - jj * P
         if self.basis == PAPER:
             ph = self.phase
-            acc = A * np.sin(w * tau + ph)
-            vel = A * (math.cos(ph) - np.cos(w * tau + ph)) / w
-            pos = A * (tau * math.cos(ph) / w - (np.sin(w * tau + ph) - math.sin(ph)) / w**2)
-        elif self.basis == SMOOTH:
-            acc = A * (np.cos(w * tau) - np.cos(2 * w * tau))
-            vel = A * (np.sin(w * tau) / w - np.sin(2 * w * tau) / (2 * w))
-            pos = A * ((1 - np.cos(w * tau)) / w**2 - (1 - np.cos(2 * w * tau)) / (4 * w**2))
-        else:
-            raise ValueError(f"unknown harmonic basis {self.basis!r}; allowed: {', '.join(BASES)}")
-        return pos, vel, acc
+            sn = np.sin(w * tau + ph)
+            return (inside, jj, tau * math.cos(ph) / w - (sn - math.sin(ph)) / w**2,
+                    math.cos(ph) - np.cos(w * tau + ph), sn)
+        if self.basis == SMOOTH:
+            return (inside, jj, (1 - np.cos(w * tau)) / w**2 - (1 - np.cos(2 * w * tau)) / (4 * w**2),
+                    np.sin(w * tau) / w - np.sin(2 * w * tau) / (2 * w), np.cos(w * tau) - np.cos(2 * w * tau))
+        raise ValueError(f"unknown harmonic basis {self.basis!r}; allowed: {', '.join(BASES)}")
 
 
 @dataclass(frozen=True)
@@ -101,27 +116,37 @@ class Reference:
     def duration(self) -> float:
         return self.quintic.duration + (self.shaper.duration if self.shaper else 0.0)
 
-    def arbitrary(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def arbitrary(self, t: np.ndarray, cache: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        key = ("arbitrary", self.quintic, self.shaper)
+        if cache is not None and key in cache:
+            return cache[key]
         t = np.asarray(t, float)
         if self.shaper is None:
-            return self.quintic.eval(t)
-        out = [np.zeros_like(t) for _ in range(3)]
-        for a, ti in zip(self.shaper.amplitudes, self.shaper.times):
-            for o, v in zip(out, self.quintic.eval(t - ti)):
-                o += a * v
-        return tuple(out)
+            res = self.quintic.eval(t)
+        else:
+            out = [np.zeros_like(t) for _ in range(3)]
+            for a, ti in zip(self.shaper.amplitudes, self.shaper.times):
+                for o, v in zip(out, self.quintic.eval(t - ti)):
+                    o += a * v
+            res = tuple(out)
+        if cache is not None:
+            cache[key] = res
+        return res
 
-    def invariant(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def invariant(self, t: np.ndarray, cache: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t = np.asarray(t, float)
         out = [np.zeros_like(t) for _ in range(3)]
         for h in self.harmonics:
-            for o, v in zip(out, h.eval(t)):
+            for o, v in zip(out, h.eval(t, cache)):
                 o += v
         return tuple(out)
 
-    def eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        a = self.arbitrary(t)
-        d = self.invariant(t)
+    def eval(self, t: np.ndarray, cache: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(p, pdot, pddot)`` at ``t``.  ``cache``: a dict the caller keeps for this one ``t`` while it
+        evaluates many references there (the quintic part and each harmonic's shape are then computed
+        once); the result is the same to the bit (tests/test_trajectory.py)."""
+        a = self.arbitrary(t, cache)
+        d = self.invariant(t, cache)
         return a[0] + d[0], a[1] + d[1], a[2] + d[2]
 
     def with_amplitudes(self, flat: np.ndarray) -> "Reference":
