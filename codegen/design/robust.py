@@ -179,7 +179,8 @@ def torque_sensitivity(problem, base: Reference, dt: float, n_steps: int, step: 
 
 
 def solve_minimax(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray, D: np.ndarray, u_max: float,
-                  torque_limit: float, l1_penalty: float, hard: np.ndarray | None = None) -> np.ndarray:
+                  torque_limit: float, l1_penalty: float, hard: np.ndarray | None = None,
+                  time_limit: float | None = None) -> np.ndarray:
     """min_A max_{m,i} |w_m (r_m + G_m A)_i| + eps sum|A|  s.t.  |D A| <= limit * u_max (LP).
 
     ``hard[m]`` (> 0) replaces model m's share of the worst case by the fixed bound
@@ -208,10 +209,61 @@ def solve_minimax(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray, D: n
     b_ub = np.concatenate([-rs, rs, bh - rh, bh + rh, np.full(2 * k, torque_limit * u_max), np.zeros(2 * n)])
     c = np.concatenate([np.zeros(n), [1.0], np.full(n, l1_penalty)])
     bounds = [(None, None)] * n + [(0, None)] * (n + 1)
-    sol = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
-    if not sol.success:
+    return _linprog_cutting(c, A_ub, b_ub, bounds, n_lazy=2 * (m + h + k), time_limit=time_limit)[:n]
+
+
+#: first cut of the lazy rows: every LAZY_STRIDE-th; violated rows join until none is left
+LAZY_STRIDE = 16
+LAZY_ROUNDS = 50
+#: HiGHS time limit of the nominal polish's LP [s] (the polish is optional: past it, it is rejected).
+#: That LP (the nominal residual held at its bound) can be nearly infeasible: on the preset HiGHS ran
+#: for more than 20 min on it, and the interior-point method did not finish in 150 s either; the
+#: rounds' LPs took 2-3 s each with the cutting planes (8-15 s whole)
+POLISH_TIME_LIMIT_S = 30.0
+
+
+def _linprog_cutting(c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, bounds, n_lazy: int,
+                     time_limit: float | None = None) -> np.ndarray:
+    """``linprog`` (HiGHS) of ``min c x, A_ub x <= b_ub`` whose first ``n_lazy`` rows are added only as
+    they are violated (a cutting-plane loop).  The minimax LP has ~80,000 rows (each model's residual
+    samples and the torque bound at every 1 ms) of which a few hundred are active: solving on a
+    sixteenth of them, adding the violated rows and solving again, reaches the same optimum (every
+    row holds to 1e-9 of the right-hand side's scale, so the last relaxation's optimum is feasible for
+    the whole LP and hence optimal for it) in 3.7 s where the whole LP took 15.4 s (the preset's first
+    round).  After LAZY_ROUNDS relaxations, or one HiGHS cannot solve, the whole LP is solved instead.
+    ``time_limit`` [s] bounds the whole loop (None: no limit); past it a RuntimeError says so."""
+    lazy = np.arange(n_lazy)
+    rest = np.arange(n_lazy, A_ub.shape[0])
+    sel = lazy[::LAZY_STRIDE]
+    tol = 1e-9 * max(1e-12, float(np.max(np.abs(b_ub[:n_lazy]))) if n_lazy else 1.0)
+    deadline = None if time_limit is None else time.perf_counter() + time_limit   # the whole loop's
+
+    def solve(rows: np.ndarray | None):
+        opts = {}
+        if deadline is not None:
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                return None
+            opts["time_limit"] = left
+        A, b = (A_ub, b_ub) if rows is None else (A_ub[rows], b_ub[rows])
+        return linprog(c, A_ub=A, b_ub=b, bounds=bounds, method="highs", options=opts)
+
+    for _ in range(LAZY_ROUNDS):
+        sol = solve(np.concatenate([sel, rest]))
+        if sol is None or not sol.success:
+            break            # a relaxation HiGHS cannot settle: the whole LP decides
+        viol = A_ub[:n_lazy] @ sol.x - b_ub[:n_lazy]
+        new = np.setdiff1d(np.flatnonzero(viol > tol), sel)
+        if not len(new):
+            return sol.x
+        sel = np.union1d(sel, new)
+    sol = solve(None)
+    if sol is None or not sol.success:
+        if sol is None or (time_limit is not None and sol.status == 1):
+            raise RuntimeError(f"robust minimax LP not solved within {time_limit:g} s (HiGHS)"
+                               + (f": {sol.message}" if sol is not None else ""))
         raise RuntimeError(f"robust minimax LP failed: {sol.message}")
-    return sol.x[:n]
+    return sol.x
 
 
 def solve_weighted_sum(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray, regularization: float) -> np.ndarray:
@@ -224,7 +276,7 @@ def solve_weighted_sum(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray,
 def _nominal_bounded(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.ndarray:
     """The worst case over the other models with the nominal plant held at its bound (LP)."""
     hard = np.array([nominal_bound if k == (1.0, 1.0) else 0.0 for k in keys])
-    return solve_minimax(r0, G, w, D, u_max, 0.8 * rc.max_torque_change, rc.l1_penalty, hard)
+    return solve_minimax(r0, G, w, D, u_max, 0.8 * rc.max_torque_change, rc.l1_penalty, hard, POLISH_TIME_LIMIT_S)
 
 
 def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool | None = None) -> RobustResult:
@@ -300,10 +352,11 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
         if np.max(np.abs(w[i] * Rm[i])) > nominal_bound:
             try:
                 A2 = _nominal_bounded(M.keys, r_off, M.G, w, D, u_max, rc, nominal_bound)
-            except RuntimeError:         # infeasible within the torque bound: keep the minimax design
+            except RuntimeError as e:    # infeasible within the torque bound, or unsolved: keep the minimax design
                 A2 = None
-                hist.append({"round": "nominal polish", "models": len(M.keys), "infeasible": True, "accepted": False})
-                say("robust nominal polish: infeasible within the torque bound (rejected)")
+                hist.append({"round": "nominal polish", "models": len(M.keys), "infeasible": True, "accepted": False,
+                             "reason": str(e)})
+                say(f"robust nominal polish: no solution within the torque bound (rejected): {e}")
             if A2 is not None:
                 db2, scr2 = screen(A2)
                 ok = float(np.min(db2)) >= best_db - rc.robust_slack_db

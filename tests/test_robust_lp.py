@@ -1,0 +1,55 @@
+"""The robust design's minimax LP solved by cutting planes gives the whole LP's optimum."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from codegen.design import robust
+
+
+def _problem(seed: int, n: int = 12, models: int = 4, rows: int = 400, k: int = 300):
+    """A minimax problem of the robust design's shape: residual offsets r_m, sensitivities G_m,
+    weights, and a torque sensitivity D with its bound."""
+    rng = np.random.default_rng(seed)
+    r0 = [rng.normal(size=rows) for _ in range(models)]
+    G = [rng.normal(size=(rows, n)) * rng.uniform(0.1, 3.0, n) for _ in range(models)]
+    w = rng.uniform(0.5, 2.0, models)
+    D = rng.normal(size=(k, n))
+    return r0, G, w, D
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("torque_limit", [0.05, 0.5, 50.0])
+def test_cutting_planes_reach_the_whole_lps_optimum(seed, torque_limit, monkeypatch):
+    r0, G, w, D = _problem(seed)
+    got = robust.solve_minimax(r0, G, w, D, 1.0, torque_limit, 1e-4)
+    # the whole LP: no row is lazy
+    monkeypatch.setattr(robust, "LAZY_STRIDE", 1)
+    whole = robust.solve_minimax(r0, G, w, D, 1.0, torque_limit, 1e-4)
+    worst = lambda A: max(np.max(np.abs(wi * (r + g @ A))) for wi, r, g in zip(w, r0, G))  # noqa: E731
+    assert worst(got) == pytest.approx(worst(whole), rel=1e-9, abs=1e-12)
+    assert np.max(np.abs(D @ got)) <= torque_limit * (1 + 1e-9)
+    assert np.allclose(got, whole, rtol=1e-7, atol=1e-9)
+
+
+def test_an_lp_highs_cannot_settle_in_time_is_refused_by_name():
+    r0, G, w, D = _problem(0)
+    with pytest.raises(RuntimeError, match="not solved within 0 s"):
+        robust.solve_minimax(r0, G, w, D, 1.0, 0.5, 1e-4, time_limit=0.0)
+    # without a limit the same LP is solved
+    assert np.all(np.isfinite(robust.solve_minimax(r0, G, w, D, 1.0, 0.5, 1e-4)))
+
+
+def test_the_lazy_rows_left_out_are_satisfied():
+    """The cut returns only when every row holds, including those it never gave to HiGHS."""
+    rng = np.random.default_rng(3)
+    n = 5
+    A = rng.normal(size=(3000, n))
+    b = rng.uniform(0.5, 1.0, 3000)
+    c = rng.normal(size=n)
+    bounds = [(-10, 10)] * n
+    x = robust._linprog_cutting(c, A, b, bounds, n_lazy=3000)
+    ref = linprog(c, A_ub=A, b_ub=b, bounds=bounds, method="highs")
+    assert np.max(A @ x - b) <= 1e-8
+    assert c @ x == pytest.approx(ref.fun, rel=1e-9, abs=1e-12)
