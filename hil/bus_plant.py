@@ -112,23 +112,23 @@ class NodeLink:
                     self.rx[p.can_id] = E2EReceiver(p.data_id, p.length, self.max_delta, p.profile)
         self.rx_class = {s.name: 0 for s in E2EStatus}
 
-    def send_raw(self, can_id: int, data: bytes, sent_at: float | None = None) -> None:
-        """Send one frame; its log timestamp is ``time.time()`` after the send, or, when the caller
-        reads the clock right after sending anyway, ``sent_at`` (a ``time.monotonic()`` reading, see
-        :meth:`stamp_sent`)."""
+    def send_raw(self, can_id: int, data: bytes, stamp_later: bool = False) -> None:
+        """Send one frame; its log timestamp is ``time.time()`` after the send, or, with ``stamp_later``
+        (the caller reads the clock right after sending anyway), the reading it passes to
+        :meth:`stamp_sent`."""
         msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_fd=self.proto.fd,
                           bitrate_switch=self.proto.fd, is_rx=False)
         self.bus.send(msg)
         self.sent += 1
         if self.log:
-            if sent_at is None:
-                msg.timestamp = time.time()
-            else:
+            if stamp_later:
                 self._unstamped.append(msg)
+            else:
+                msg.timestamp = time.time()
             self.log(msg)
 
     def stamp_sent(self, mono: float) -> None:
-        """Give the frames sent with ``sent_at`` the wall time of the monotonic reading ``mono`` (one
+        """Give the frames sent with ``stamp_later`` the wall time of the monotonic reading ``mono`` (one
         clock read for the tick's frames: in User-Mode Linux each read is a system call)."""
         for msg in self._unstamped:
             msg.timestamp = mono + self._wall_minus_mono
@@ -338,7 +338,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
             else:
                 # no fault injection: the group goes out whole (each statement counts inside UML)
                 for cid, data in frames:
-                    link.send_raw(cid, data, sent_at=0.0)
+                    link.send_raw(cid, data, stamp_later=True)
                 want = {k}
             t_last_sensor = now = time.monotonic()   # the tick's one clock read while all goes well
             link.stamp_sent(now)
@@ -525,7 +525,7 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
         sent_mono.append(t_mono)
         sent_wall.append(t_wall)
         for cid, data in frames:
-            link.send_raw(cid, data, sent_at=t_mono)
+            link.send_raw(cid, data, stamp_later=True)
         link.stamp_sent(t_mono)
         if k == 0:
             pump(t_mono + cfg.reply_timeout, want=0)   # handshake: the first command starts the clock
