@@ -48,6 +48,8 @@ check status of AUTOSAR E2E Profiles 1/5:
 """
 from __future__ import annotations
 
+import binascii
+
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -92,18 +94,7 @@ def _crc8_table() -> list[int]:
     return table
 
 
-def _crc16_table() -> list[int]:
-    table = []
-    for b in range(256):
-        c = b << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1021) & 0xFFFF if c & 0x8000 else (c << 1) & 0xFFFF
-        table.append(c)
-    return table
-
-
 _TABLE = _crc8_table()
-_TABLE16 = _crc16_table()
 
 
 def crc8_j1850(data: bytes, init: int = 0x00) -> int:
@@ -115,11 +106,10 @@ def crc8_j1850(data: bytes, init: int = 0x00) -> int:
 
 
 def crc16_ccitt_false(data: bytes, init: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, not reflected, no final XOR."""
-    c = init
-    for b in data:
-        c = ((c << 8) & 0xFFFF) ^ _TABLE16[((c >> 8) ^ b) & 0xFF]
-    return c
+    """CRC-16/CCITT-FALSE: poly 0x1021, not reflected, no final XOR.  The standard library's
+    ``binascii.crc_hqx`` is exactly this CRC with ``init`` as its start value, in C (every frame of
+    the HIL's tick path is checked or sealed with it)."""
+    return binascii.crc_hqx(bytes(data), init)
 
 
 def crc8_p01(data_id: int, data_after_crc: bytes) -> int:

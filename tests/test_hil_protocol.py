@@ -51,6 +51,19 @@ def test_crc_profile1_and_profile5_conventions():
     assert e2e.crc8_p01(0x1234, b"") == e2e.crc8_j1850(bytes([0x34, 0x12]))
     assert e2e.crc16_ccitt_false(b"123456789") == 0x29B1  # CRC-16/CCITT-FALSE check value
 
+    def bitwise(data: bytes, c: int = 0xFFFF) -> int:       # the CRC's definition, bit by bit
+        for b in data:
+            c ^= b << 8
+            for _ in range(8):
+                c = ((c << 1) ^ 0x1021) & 0xFFFF if c & 0x8000 else (c << 1) & 0xFFFF
+        return c
+
+    rng = __import__("random").Random(5)
+    for n in (0, 1, 2, 7, 16, 62, 64):
+        data = bytes(rng.randrange(256) for _ in range(n))
+        assert e2e.crc16_ccitt_false(data) == bitwise(data)
+        assert e2e.crc16_ccitt_false(data, 0x1D0F) == bitwise(data, 0x1D0F)
+
 
 def test_profile_per_bus():
     # CAN FD frames (up to 64 bytes) carry Profile 5 CRC-16; classic 8-byte frames Profile 1
