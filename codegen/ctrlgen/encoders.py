@@ -46,7 +46,7 @@ def measured_joint_angles_many(x: np.ndarray, lsb: np.ndarray, offsets: np.ndarr
 
 def measured_joint_angles_scalar(phi1: float, phi2: float, lsb: float, off1: float, off2: float) -> tuple[float, float]:
     """:func:`measured_joint_angles_many` of one plant in Python floats, the same operations in the same
-    order (so the same doubles; tests/test_hil_flexarm.py compares them): the HIL plant's tick, where
+    order (so the same doubles; tests/test_hil_plant_tick.py compares them): the HIL plant's tick, where
     building numpy arrays for two numbers costs more than the arithmetic."""
     th1, th2 = phi1, phi2 - phi1
     if lsb > 0:

@@ -270,9 +270,10 @@ def computed_torque_peaks(c: Controller, plants: list[PlantSpec]) -> list[float 
 
 
 def mismatch_grid(c: Controller, lib_ffi, say=lambda s: None, full: bool = False,
-                  runs: list[dict] | None = None) -> tuple[list[dict], dict]:
+                  runs: list[dict] | None = None, runs_s: float = 0.0) -> tuple[list[dict], dict]:
     """The mismatch grid's rows and summary; ``runs``: the C closed loops of ``grid(full)`` when the
-    caller already has them (verify runs the nominal plant inside the grid's batch)."""
+    caller already has them (verify runs the nominal plant inside the grid's batch), which took
+    ``runs_s`` seconds: the summary's ``seconds`` counts them."""
     plants = grid(full=full)
     say(f"mismatch grid: {len(plants)} plants (C closed loop each; computed-torque float loops in one batch)")
     t0 = time.perf_counter()
@@ -290,7 +291,7 @@ def mismatch_grid(c: Controller, lib_ffi, say=lambda s: None, full: bool = False
     summary = {"plants": len(rows), "full_product": full, "all_stable": all(r["stable"] for r in rows),
                "none_faulted": not any(r["faulted"] for r in rows),
                "worst_final_position_error_m": worst, "end_error_bound_m": END_ERROR_BOUND_M,
-               "end_error_within_bound": worst <= END_ERROR_BOUND_M, "seconds": time.perf_counter() - t0}
+               "end_error_within_bound": worst <= END_ERROR_BOUND_M, "seconds": time.perf_counter() - t0 + runs_s}
     return rows, summary
 
 
@@ -358,7 +359,9 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
     if mismatch:
         # the grid holds the nominal plant: one batch gives both (a plant's run is the same in a batch)
         plants = grid()
+        t_grid = time.perf_counter()
         grid_runs = closed_loop_many(c, lib_ffi, plants)
+        grid_s = time.perf_counter() - t_grid
         run_c = grid_runs[plants.index(nominal)]
     else:
         run_c = closed_loop(c, lib_ffi, nominal)
@@ -406,7 +409,7 @@ def verify(c: Controller, files: dict[str, str], say=lambda s: None, sanitize: b
         checks["bit_exact"] = result["bit_exact_mismatches"] == 0
         checks["torque_error_below_1e-4_of_range"] = result["max_rel_error"] < 1e-4
     if mismatch:
-        rows, summary = mismatch_grid(c, lib_ffi, say, runs=grid_runs)
+        rows, summary = mismatch_grid(c, lib_ffi, say, runs=grid_runs, runs_s=grid_s)
         result["mismatch"] = rows
         result["mismatch_summary"] = summary
         checks["mismatch_all_stable"] = summary["all_stable"]
