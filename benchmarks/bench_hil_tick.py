@@ -6,7 +6,8 @@ Runs inside vcan (natively when the kernel has CAN, else inside User-Mode Linux,
 does) and prints the cost of each part of the plant's tick path: clock reads and ``select`` (in UML
 every system call traps to the host, clock reads included), python-can's ``SocketcanBus.send``
 against :class:`hil.socketcan_lean.LeanSocketcanBus`, a frame round trip between two processes with
-each bus, and the plant's one-tick step (the kernel batch of one). ``invctl hil`` itself reports the
+each bus, and the plant's one-tick step (a kernel batch of one, outside OpenMP, and a batch of two,
+inside its parallel region). ``invctl hil`` itself reports the
 whole loop (hil.json ``real_time_factor``).
 """
 from __future__ import annotations
@@ -84,6 +85,11 @@ def inside() -> None:
     zoh = ZohPlant(model, arm.vector(), 2000.0, 2)
     x, u = np.zeros(2 * model.n), np.zeros(2)
     print(f"{'plant step, one tick (kernel batch of one)':44s} {per_call_us(lambda: zoh.step(x, u)):8.1f} us")
+    # a batch of two runs inside the kernel's OpenMP region (a batch of one skips it): the difference
+    # to two single steps is what the region costs here
+    zoh2 = ZohPlant(model, np.stack([arm.vector()] * 2), 2000.0, 2)
+    x2, u2 = np.zeros((2, 2 * model.n)), np.zeros((2, 2))
+    print(f"{'plant step, batch of two (OpenMP region)':44s} {per_call_us(lambda: zoh2.step_many(x2, u2)):8.1f} us")
 
 
 def main() -> None:

@@ -1,10 +1,10 @@
 """python-can's SocketCAN bus with one system call per frame on the plant's tick path.
 
 Inside User-Mode Linux every system call traps to the host, clock reads included (no vDSO):
-measured in the guest (``python benchmarks/bench_hil_tick.py``; the spread is the host's load),
-``time.time()`` costs 12-22 us, ``select`` 22-86 us, python-can's ``SocketcanBus.send`` 70-228 us
-(a clock read, a ``select`` for writability, the write), and a frame round trip between two
-processes 329 us with python-can's bus against 84 us with this one.  :class:`LeanSocketcanBus` keeps python-can's bus,
+measured in the guest (``python benchmarks/bench_hil_tick.py``, three runs; the spread is the
+host's), ``time.time()`` costs 12-50 us, ``select`` 22-130 us, python-can's ``SocketcanBus.send``
+70-325 us (a clock read, a ``select`` for writability, the write), and a frame round trip between
+two processes 329-442 us with python-can's bus against 84-151 us with this one.  :class:`LeanSocketcanBus` keeps python-can's bus,
 socket set-up (CAN FD frames, kernel receive timestamps) and :class:`can.Message`, and replaces
 the two hot paths:
 

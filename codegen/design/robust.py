@@ -216,9 +216,9 @@ def solve_minimax(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray, D: n
 LAZY_STRIDE = 16
 LAZY_ROUNDS = 50
 #: HiGHS time limit of the nominal polish's LP [s] (the polish is optional: past it, it is rejected).
-#: That LP (the nominal residual held at its bound) can be nearly infeasible: on the preset HiGHS ran
-#: for more than 20 min on it, and the interior-point method did not finish in 150 s either; the
-#: rounds' LPs took 2-3 s each with the cutting planes (8-15 s whole)
+#: That LP (the nominal residual held at its bound) can be nearly infeasible: on the preset
+#: `invctl design --robust` sat in HiGHS on it for more than 20 min; the rounds' LPs take a few
+#: seconds each with the cutting planes (benchmarks/bench_robust_lp.py)
 POLISH_TIME_LIMIT_S = 30.0
 
 
@@ -229,8 +229,9 @@ def _linprog_cutting(c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, bounds, 
     samples and the torque bound at every 1 ms) of which a few hundred are active: solving on a
     sixteenth of them, adding the violated rows and solving again, reaches the same optimum (every
     row holds to 1e-9 of the right-hand side's scale, so the last relaxation's optimum is feasible for
-    the whole LP and hence optimal for it) in 3.7 s where the whole LP took 15.4 s (the preset's first
-    round).  After LAZY_ROUNDS relaxations, or one HiGHS cannot solve, the whole LP is solved instead.
+    the whole LP and hence optimal for it) in a fraction of the whole LP's time
+    (benchmarks/bench_robust_lp.py times both).  After LAZY_ROUNDS relaxations, or one HiGHS cannot
+    solve, the whole LP is solved instead.
     ``time_limit`` [s] bounds the whole loop (None: no limit); past it a RuntimeError says so."""
     lazy = np.arange(n_lazy)
     rest = np.arange(n_lazy, A_ub.shape[0])

@@ -367,8 +367,9 @@ void ivm_simulate(const ivm_sim_t *s, int *status)
 {
     int b;
     if (s->batch == 1) {
-        /* no OpenMP region for one trajectory: even a one-thread region cost the HIL plant's
-         * single-tick step 60 us of its 70 inside User-Mode Linux (native: under 1 us) */
+        /* no OpenMP region for one trajectory: inside User-Mode Linux the region costs the HIL
+         * plant's one-tick step about 80 us, the step itself under 20 us
+         * (benchmarks/bench_hil_tick.py: a batch of one against a batch of two) */
         status[0] = simulate_one(s, 0);
         return;
     }

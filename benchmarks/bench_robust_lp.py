@@ -1,0 +1,73 @@
+"""The robust design's minimax LPs: cutting planes against the whole LP.
+
+    python benchmarks/bench_robust_lp.py [--config FILE.toml] [--preset NAME] [--whole-limit S]
+
+Runs ``robust_design`` on the config (robust structure) and, for every LP it solves, times the
+cutting-plane solve (:func:`codegen.design.robust._linprog_cutting`, what the design uses) and
+the whole LP (every row given to HiGHS at once, at most ``--whole-limit`` seconds, default 120),
+and prints the rows, both times and the largest difference of the solutions.  The design itself
+goes on with the cutting-plane solution, as it always does.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="neusser2022")
+    ap.add_argument("--config")
+    ap.add_argument("--whole-limit", type=float, default=120.0)
+    a = ap.parse_args()
+    from scipy.optimize import linprog
+
+    from codegen.design import robust
+    from codegen.design.config import ConfigError, load_config, load_preset
+    from codegen.design.problem import prepare
+
+    try:
+        cfg = load_config(a.config) if a.config else load_preset(a.preset)
+    except ConfigError as e:
+        sys.exit(f"bench_robust_lp: {e}")
+    if a.whole_limit <= 0:
+        sys.exit(f"bench_robust_lp: --whole-limit must be > 0 seconds (got {a.whole_limit:g})")
+    cutting = robust._linprog_cutting
+    rows = []
+
+    def timed(c, A_ub, b_ub, bounds, n_lazy, time_limit=None):
+        t = time.perf_counter()
+        try:
+            x = cutting(c, A_ub, b_ub, bounds, n_lazy, time_limit)
+        except RuntimeError as e:
+            rows.append((A_ub.shape, time.perf_counter() - t, None, None, str(e)))
+            raise
+        t_cut = time.perf_counter() - t
+        t = time.perf_counter()
+        whole = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs",
+                        options={"time_limit": a.whole_limit})
+        t_whole = time.perf_counter() - t
+        dx = float(np.max(np.abs(whole.x - x))) if whole.success else None
+        rows.append((A_ub.shape, t_cut, t_whole, dx, "" if whole.success else whole.message[:60]))
+        return x
+
+    robust._linprog_cutting = timed
+    problem = prepare(cfg)[0]
+    t0 = time.perf_counter()
+    robust.robust_design(problem, cfg.robust)
+    print(f"robust design ({cfg.name}) {time.perf_counter() - t0:.0f} s with the whole-LP comparisons")
+    print(f"{'LP':>3} {'rows x cols':>14} {'cutting [s]':>12} {'whole [s]':>10} {'max |dx|':>10}  note")
+    for i, (shape, tc, tw, dx, note) in enumerate(rows, 1):
+        tw_s = f"{tw:10.1f}" if tw is not None else f"{'-':>10}"
+        dx_s = f"{dx:10.1e}" if dx is not None else f"{'-':>10}"
+        print(f"{i:>3} {f'{shape[0]} x {shape[1]}':>14} {tc:12.1f} {tw_s} {dx_s}  {note}")
+
+
+if __name__ == "__main__":
+    main()
