@@ -101,6 +101,23 @@ def compiler_version(cc: str = "gcc") -> str:
         return "unknown"
 
 
+@functools.lru_cache(maxsize=None)
+def host_arch_flags(cc: str = "gcc") -> tuple[str, ...]:
+    """``-march=<this CPU>`` as the compiler resolves ``-march=native`` (rocketlake, znver3, ...), or ()
+    if it cannot tell.  Spelled out rather than ``native`` so that the flag, and with it a cached
+    module's name, differs between CPUs: a cache shared by machines (a cluster's workers on one file
+    system) never hands an AVX-512 build to a CPU without it.  Only code whose numbers do not
+    depend on the instruction set may use it (IEEE arithmetic with -ffp-contract=off: no fused
+    multiply-add, so vector and scalar instructions round alike)."""
+    try:
+        out = subprocess.run([cc, "-march=native", "-Q", "--help=target"], capture_output=True, text=True,
+                             check=True, env=_without_preload()).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return ()
+    m = re.search(r"^\s*-march=\s+(\S+)\s*$", out, re.MULTILINE)
+    return (f"-march={m.group(1)}",) if m and m.group(1) != "native" else ()
+
+
 def _without_preload() -> dict[str, str]:
     env = dict(os.environ)
     env.pop("LD_PRELOAD", None)  # compilers must not run under a preloaded ASan

@@ -69,12 +69,30 @@ def reference_samples(refs: list[Reference], dt: float, n_steps: int) -> tuple[n
 
 
 def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate: int = 1,
-             ctrl_substeps: int = 0) -> SimResult:
+             ctrl_substeps: int = 0, lanes: bool = True) -> SimResult:
     """Integrate all ``runs`` over ``n_steps`` steps of ``dt``; record every ``decimate`` steps.
 
     ``ctrl_substeps > 0`` samples the law like a digital controller: evaluated once every
     ``ctrl_substeps`` steps (at the state predicted to the middle of that tick) and held.
+    ``lanes=False`` integrates every run on its own instead of in groups on the CPU's vector
+    lanes; the numbers are the same to the bit (the switch is for tests and benchmarks).
+    A run that fails raises :class:`SimulationError` naming it and the step.
     """
+    res, status = simulate_status(model, runs, dt, n_steps, decimate, ctrl_substeps, lanes)
+    bad = np.nonzero(status < 0)[0]
+    if len(bad):
+        k = -int(status[bad[0]]) - 1
+        raise SimulationError(
+            f"simulation of run {int(bad[0])} failed at step {k} (t = {k * dt:.4f} s): "
+            "mass matrix not positive definite, singular output Jacobian or non-finite state"
+        )
+    return res
+
+
+def simulate_status(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate: int = 1,
+                    ctrl_substeps: int = 0, lanes: bool = True) -> tuple[SimResult, np.ndarray]:
+    """:func:`simulate` without the check: the result and the kernel's status of each run (the number
+    of records, or ``-(k + 1)`` for a run that failed at step k, whose records stop there)."""
     if ctrl_substeps < 0 or ctrl_substeps % 2:
         raise ValueError(f"ctrl_substeps must be 0 or a positive even number, got {ctrl_substeps}")
     if not runs:
@@ -100,6 +118,7 @@ def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate
     s = ffi.new("ivm_sim_t *")
     s.batch, s.n_steps, s.dt, s.mode, s.decimate, s.n_rec = b, n_steps, dt, runs[0].mode, decimate, n_rec
     s.ctrl_substeps = ctrl_substeps
+    s.no_lanes = 0 if lanes else 1
     s.x0, s.plant_params, s.ctrl_params = (ffi.cast("double *", ffi.from_buffer(a)) for a in (x0, pp, pc))
     s.path, s.gains, s.ref = (ffi.cast("double *", ffi.from_buffer(a)) for a in (path, gains, ref))
     s.ref_index = ffi.cast("int *", ffi.from_buffer(ref_index))
@@ -118,11 +137,4 @@ def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate
     s.x_final = ffi.cast("double *", ffi.from_buffer(xf))
     lib.ivm_simulate(s, ffi.cast("int *", ffi.from_buffer(status)))
     del keep
-    bad = np.nonzero(status < 0)[0]
-    if len(bad):
-        k = -int(status[bad[0]]) - 1
-        raise SimulationError(
-            f"simulation of run {int(bad[0])} failed at step {k} (t = {k * dt:.4f} s): "
-            "mass matrix not positive definite, singular output Jacobian or non-finite state"
-        )
-    return SimResult(np.arange(n_rec) * dt * decimate, out[..., :ns], out[..., ns:], xf, dt)
+    return SimResult(np.arange(n_rec) * dt * decimate, out[..., :ns], out[..., ns:], xf, dt), status

@@ -18,7 +18,7 @@ class ZohPlant:
     elements are independent), so a plant's trajectory is the same in a batch as alone.
     """
 
-    def __init__(self, model: ArmModel, params: np.ndarray, rate_hz: float, substeps: int = 4):
+    def __init__(self, model: ArmModel, params: np.ndarray, rate_hz: float, substeps: int = 4, lanes: bool = True):
         self.model, self.ffi, self.lib = model, model.ffi, model.lib
         n = model.n
         pp = np.atleast_2d(np.asarray(params, float))
@@ -39,6 +39,7 @@ class ZohPlant:
         s = ffi.new("ivm_sim_t *")
         s.batch, s.n_steps, s.dt, s.mode = b, substeps, self.dt, MODE_FIXED_U
         s.decimate, s.n_rec = substeps, 1
+        s.no_lanes = 0 if lanes else 1     # the batch on the CPU's vector lanes (same bits; False: one by one)
         s.x0, s.plant_params, s.ctrl_params = ptr(self._x0), ptr(self._pp), ptr(self._pp)
         s.path, s.gains, s.ref = ptr(self._zero_path), ptr(self._gains), ptr(self._ref)
         s.u_fixed, s.out, s.x_final = ptr(self._u), ptr(self._out), ptr(self._xf)

@@ -14,7 +14,7 @@ import numpy as np
 
 from codegen.model import names as _names
 from codegen.common.cache import cache_dir, cached_pickle, file_lock
-from codegen.common.cbuild import compile_module, load_module
+from codegen.common.cbuild import compile_module, host_arch_flags, load_module
 from codegen.common.resources import package_file
 
 if TYPE_CHECKING:
@@ -32,9 +32,18 @@ def symbolic_arm(n1: int, n2: int) -> SymbolicArm:
     return cached_pickle(_symbolic_path(n1, n2).name, lambda: derive.derive(n1, n2))
 
 
+#: The kernel's lane vectors use the host's vector instructions (host_arch_flags); the numbers stay
+#: those of plain x86-64 code: -ffp-contract=off (compile_module's base flags) forbids fused
+#: multiply-add, and -fno-tree-vectorize keeps gcc 12's vectorizer from forming one anyway (its SLP
+#: pass turns path_eval's rotation into vfmaddsub despite -ffp-contract=off, which moved
+#: ivm_law's last bits; the lanes are explicit vector types and need no vectorizer).
+#: -Wno-psabi: lane vectors wider than a host's registers are passed in memory, which is fine here.
+LANE_CFLAGS = ("-fno-tree-vectorize", "-Wno-psabi", *host_arch_flags())
+
+
 @lru_cache(maxsize=None)
 def _kernel_source(n1: int, n2: int) -> tuple[str, str]:
-    path = cache_dir() / f"arm-kernel-n{n1}-{n2}-v{_names.DERIVATION_VERSION}.c"
+    path = cache_dir() / f"arm-kernel-n{n1}-{n2}-v{_names.DERIVATION_VERSION}-k{_names.KERNEL_SOURCE_VERSION}.c"
     cdef_path = path.with_suffix(".cdef")
     with file_lock(path.name):
         if path.exists() and cdef_path.exists():
@@ -59,6 +68,12 @@ class ArmModel:
     @staticmethod
     @lru_cache(maxsize=None)
     def get(n1: int = 3, n2: int = 3) -> "ArmModel":
+        return ArmModel.build(n1, n2)
+
+    @staticmethod
+    def build(n1: int, n2: int, extra_cflags: tuple[str, ...] = ()) -> "ArmModel":
+        """The kernel built (or found in the cache) with ``extra_cflags`` after the usual ones; tests use
+        it for instrumented variants (``get`` is the one everything else shares)."""
         model_src, model_cdef = _kernel_source(n1, n2)
         header = package_file("model", "csim", "closed_loop.h").read_text()
         kernel = package_file("model", "csim", "closed_loop.c").read_text()
@@ -74,7 +89,8 @@ class ArmModel:
                    "closed_loop.h": header, "main.c": main}
         built = compile_module(sources, model_cdef + "\n" + _strip_preprocessor(header),
                                preamble=main, stem="_ivm_kernel", strict=False, units=(),
-                               extra_cflags=["-fopenmp", "-Wall", "-Wextra", "-Wno-unused-parameter"],
+                               extra_cflags=["-fopenmp", "-Wall", "-Wextra", "-Wno-unused-parameter", *LANE_CFLAGS,
+                                             *extra_cflags],
                                extra_ldflags=["-fopenmp"])
         ffi, lib = load_module(built)
         return ArmModel(n1, n2, lib, ffi)

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 #: Bump when the derivation changes: it is part of the cache key.
 DERIVATION_VERSION = 5   # 5: SymbolicArm.F_kernel (Christoffel-form F for the simulator)
+#: Bump when the printed simulator kernel changes (its cache file's name): 2 adds the lane-vector mass_forces.
+KERNEL_SOURCE_VERSION = 2
 
 #: Physical parameters entering the symbolic model, in the order of the parameter vector.
 SCALAR_PARAMS = (

@@ -9,6 +9,9 @@
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
 
 #include "ivm_model.h"
 #include "closed_loop.h"
@@ -194,10 +197,30 @@ static void strain_measure(const double *jc, const double *x, uint64_t *rng, dou
     }
 }
 
-static int joint_law(const double *jc, const double *pc, const double *x, const double *rm, double rate,
-                     joint_state_t *js, double *u)
+/* The joint feedforward of a tick (u_ff, the joint reference th, thd) and, with the payload
+ * transfer on (jc[28] > 0), its payload regressor Y = du_ff/dm_p: u_ff is affine in the payload
+ * mass, so one more evaluation at m_p + 1 gives Y exactly. */
+static int joint_ff_tick(const double *jc, const double *pc, const double *rm, double *uff, double *thr,
+                         double *thdr, double *Y)
 {
-    double thm[2], v[2], uff[2], thr[2], thdr[2], sd[2] = {0.0, 0.0};
+    if (!ivm_joint_ff(jc, pc, rm, uff, thr, thdr)) return 0;
+    Y[0] = Y[1] = 0.0;
+    if (jc[28] > 0.0) {
+        double pc1[IVM_NP], u1[2], th1[2], thd1[2];
+        memcpy(pc1, pc, sizeof pc1);
+        pc1[(int)jc[30]] += 1.0;
+        if (!ivm_joint_ff(jc, pc1, rm, u1, th1, thd1)) return 0;
+        Y[0] = u1[0] - uff[0];
+        Y[1] = u1[1] - uff[1];
+    }
+    return 1;
+}
+
+/* The rest of the tick, given its feedforward: sensing, PID, payload transfer. */
+static int joint_pid(const double *jc, const double *x, double rate, joint_state_t *js, const double *uff,
+                     const double *thr, const double *thdr, const double *Y, double *u)
+{
+    double thm[2], v[2], sd[2] = {0.0, 0.0};
     const double lsb = jc[10];
     const double th[2] = {x[0], x[1] - x[0]};
     const int strain = (jc[31] != 0.0 || jc[32] != 0.0);
@@ -218,7 +241,6 @@ static int joint_law(const double *jc, const double *pc, const double *x, const 
         }
     }
     js->started = 1;
-    if (!ivm_joint_ff(jc, pc, rm, uff, thr, thdr)) return 0;
     for (int j = 0; j < 2; ++j) {
         const double e = thr[j] - thm[j], ev = thdr[j] - v[j];
         double z = js->z[j] + jc[4 + j] / rate * e;
@@ -229,12 +251,6 @@ static int joint_law(const double *jc, const double *pc, const double *x, const 
         u[j] = uff[j] + jc[j] * e + jc[2 + j] * ev + z + jc[31 + j] * sd[j];
     }
     if (jc[28] > 0.0) {
-        double pc1[IVM_NP], u1[2], th1[2], thd1[2], Y[2];
-        memcpy(pc1, pc, sizeof pc1);
-        pc1[(int)jc[30]] += 1.0;                 /* u_ff is affine in the payload mass: Y exactly */
-        if (!ivm_joint_ff(jc, pc1, rm, u1, th1, thd1)) return 0;
-        Y[0] = u1[0] - uff[0];
-        Y[1] = u1[1] - uff[1];
         for (int j = 0; j < 2; ++j) u[j] += js->m * Y[j];
         double m = js->m + jc[28] * (Y[0] * js->z[0] + Y[1] * js->z[1]);
         if (m > jc[29]) m = jc[29];
@@ -243,6 +259,15 @@ static int joint_law(const double *jc, const double *pc, const double *x, const 
         js->m = m;
     }
     return isfinite(u[0]) && isfinite(u[1]);
+}
+
+static int joint_law(const double *jc, const double *pc, const double *x, const double *rm, double rate,
+                     joint_state_t *js, double *u)
+{
+    double uff[2], thr[2], thdr[2], Y[2];
+    /* the feedforward reads no measurement, so computing it first changes no number */
+    if (!joint_ff_tick(jc, pc, rm, uff, thr, thdr, Y)) return 0;
+    return joint_pid(jc, x, rate, js, uff, thr, thdr, Y, u);
 }
 
 /* derivative of the closed-loop state; u_out receives the torque used */
@@ -363,6 +388,249 @@ static int simulate_one(const ivm_sim_t *s, int b)
     return rec;
 }
 
+/* ---- lane integrator: up to IVM_LANES trajectories of a batch in lock-step, one per vector lane ----
+ * The plant's dynamics (mass matrix, forces, Cholesky solve, RK4) run on lane vectors; each
+ * controller tick runs per lane with the scalar code above.  Lane arithmetic is IEEE per lane and
+ * the expressions are the scalar ones, so every lane's numbers are the scalar integrator's to the
+ * bit (tests/test_kernel_lanes.py compares them).  Used where the torque is held over a step:
+ * sampled controllers, and fixed or zero torque. */
+#define LN IVM_LANES
+
+static void chol_solve_v(ivm_vd *A, ivm_vd *R, int n, int m, int *ok)
+{
+    for (int j = 0; j < n; ++j) {
+        ivm_vd d = A[j * n + j];
+        for (int k = 0; k < j; ++k) d -= A[j * n + k] * A[j * n + k];
+        for (int l = 0; l < LN; ++l) {
+            if (!(d[l] > 0.0)) ok[l] = 0;      /* that lane fails, as the scalar solve would */
+            d[l] = sqrt(d[l]);
+        }
+        A[j * n + j] = d;
+        for (int i = j + 1; i < n; ++i) {
+            ivm_vd s = A[i * n + j];
+            for (int k = 0; k < j; ++k) s -= A[i * n + k] * A[j * n + k];
+            A[i * n + j] = s / d;
+        }
+    }
+    for (int c = 0; c < m; ++c) {
+        for (int i = 0; i < n; ++i) {
+            ivm_vd s = R[i * m + c];
+            for (int k = 0; k < i; ++k) s -= A[i * n + k] * R[k * m + c];
+            R[i * m + c] = s / A[i * n + i];
+        }
+        for (int i = n - 1; i >= 0; --i) {
+            ivm_vd s = R[i * m + c];
+            for (int k = i + 1; k < n; ++k) s -= A[k * n + i] * R[k * m + c];
+            R[i * m + c] = s / A[i * n + i];
+        }
+    }
+}
+
+/* dx = (qd, M^-1 (F + B u)) of every lane: rhs() in IVM_MODE_FIXED_U */
+static void rhs_v(const ivm_vd *x, const ivm_vd *pp, const ivm_vd *u, ivm_vd *dx, int *ok)
+{
+    ivm_vd M[N * N], F[N];
+    ivm_mass_forces_v(x, x + N, pp, M, F);
+    F[0] += u[0] - u[1];
+    F[1] += u[1];
+    chol_solve_v(M, F, N, 1, ok);
+    for (int i = 0; i < N; ++i) { dx[i] = x[N + i]; dx[N + i] = F[i]; }
+}
+
+typedef struct {
+    int b;                        /* trajectory index in the batch */
+    int alive;                    /* 0: failed (status set) or a padding lane */
+    const double *pc, *path, *gains, *ref, *jc;
+    joint_state_t js;
+    double fifo[IVM_MAX_DELAY + 1][2];
+    int delay;
+    double u_hold[2], qd_prev[N];
+    double *out;
+} lane_t;
+
+/* joint_ff_tick of every lane, the locked-mode model's mass matrix and forces on the lanes:
+ * ivm_joint_ff's arithmetic, expression by expression, so each lane's numbers are its own */
+static void joint_ff_lanes(const lane_t *ln, const double *const *rm, double (*uff)[2], double (*thr)[2],
+                           double (*thdr)[2], double (*Y)[2], int *ok)
+{
+    ivm_vd q[N], qd[N], pcv[IVM_NP], M[N * N], F[N];
+    double a0[LN], a1[LN];
+    int transfer = 0;
+    memset(q, 0, sizeof q);     /* the modal coordinates and rates stay zero (locked modes) */
+    memset(qd, 0, sizeof qd);
+    for (int l = 0; l < LN; ++l) {
+        const double *jc = ln[l].jc;
+        ok[l] = 1;
+        for (int i = 0; i < IVM_NP; ++i) pcv[i][l] = ln[l].pc[i];
+        if (!jc) { a0[l] = a1[l] = 0.0; continue; }    /* a lane failed at set-up: any numbers do */
+        const double p = rm[l][0], pd = rm[l][1], pdd = rm[l][2];
+        double thdd[2];
+        for (int j = 0; j < 2; ++j) {
+            const double *c = jc + 12 + j * (IVM_JC_DEG + 1);
+            double f = 0.0, d1 = 0.0, d2 = 0.0;
+            for (int k = IVM_JC_DEG; k >= 0; --k) {
+                d2 = d2 * p + 2.0 * d1;
+                d1 = d1 * p + f;
+                f = f * p + c[k];
+            }
+            thr[l][j] = f;
+            thdr[l][j] = d1 * pd;
+            thdd[j] = d2 * pd * pd + d1 * pdd;
+        }
+        q[0][l] = thr[l][0]; q[1][l] = thr[l][0] + thr[l][1];
+        qd[0][l] = thdr[l][0]; qd[1][l] = thdr[l][0] + thdr[l][1];
+        a0[l] = thdd[0]; a1[l] = thdd[0] + thdd[1];
+        transfer |= (jc[28] > 0.0);
+    }
+    for (int pass = 0; pass < 1 + transfer; ++pass) {
+        if (pass == 1)       /* the payload regressor: every transferring lane's model at m_p + 1 */
+            for (int l = 0; l < LN; ++l)
+                if (ln[l].jc && ln[l].jc[28] > 0.0) pcv[(int)ln[l].jc[30]][l] += 1.0;
+        ivm_mass_forces_v(q, qd, pcv, M, F);
+        for (int l = 0; l < LN; ++l) {
+            const double r0 = M[0][l] * a0[l] + M[1][l] * a1[l] - F[0][l];
+            const double r1 = M[N][l] * a0[l] + M[N + 1][l] * a1[l] - F[1][l];
+            const double u0 = r0 + r1, u1 = r1;
+            ok[l] &= isfinite(u0) && isfinite(u1);
+            if (pass == 0) {
+                uff[l][0] = u0; uff[l][1] = u1;
+                Y[l][0] = Y[l][1] = 0.0;
+            } else if (ln[l].jc && ln[l].jc[28] > 0.0) {
+                Y[l][0] = u0 - uff[l][0];
+                Y[l][1] = u1 - uff[l][1];
+            }
+        }
+    }
+}
+
+static void lane_fail(lane_t *ln, int *status, int code)
+{
+    if (ln->alive) { status[ln->b] = code; ln->alive = 0; }
+}
+
+static void simulate_lanes(const ivm_sim_t *s, int b0, int nl, int *status)
+{
+    ivm_vd x[NS], k1[NS], k2[NS], k3[NS], k4[NS], xt[NS], pp[IVM_NP], u[2];
+    lane_t ln[LN];
+    int ok[LN];
+    const double h = s->dt;
+    const int joint = (s->mode == IVM_MODE_JOINT);
+    const int sampled = ((s->mode == IVM_MODE_LAW || joint) && s->ctrl_substeps > 0);
+    for (int l = 0; l < LN; ++l) {
+        const int b = b0 + (l < nl ? l : 0);       /* padding lanes integrate a copy of the first */
+        lane_t *L = &ln[l];
+        memset(L, 0, sizeof *L);
+        L->b = b;
+        L->alive = (l < nl);
+        L->pc = s->ctrl_params + (size_t)b * IVM_NP;
+        L->path = s->path + (size_t)b * 4;
+        L->gains = s->gains + (size_t)b * 2;
+        L->ref = s->ref + (size_t)(s->ref_index ? s->ref_index[b] : b) * (size_t)s->n_steps * 9;
+        L->jc = s->joint ? s->joint + (size_t)b * IVM_JC : 0;
+        L->out = s->out + (size_t)b * (size_t)s->n_rec * (NS + 2);
+        if (s->mode == IVM_MODE_FIXED_U) { L->u_hold[0] = s->u_fixed[(size_t)b * 2]; L->u_hold[1] = s->u_fixed[(size_t)b * 2 + 1]; }
+        if (joint) {
+            if (!L->jc) { lane_fail(L, status, -1); continue; }
+            L->js.z[0] = L->jc[8]; L->js.z[1] = L->jc[9];
+            L->js.rng = (uint64_t)L->jc[35];
+            L->delay = (int)L->jc[11];
+            if (L->delay < 0 || L->delay > IVM_MAX_DELAY) { lane_fail(L, status, -1); continue; }
+        }
+        const double *pb = s->plant_params + (size_t)b * IVM_NP, *xb = s->x0 + (size_t)b * NS;
+        for (int i = 0; i < IVM_NP; ++i) pp[i][l] = pb[i];
+        for (int i = 0; i < NS; ++i) x[i][l] = xb[i];
+        for (int i = 0; i < N; ++i) L->qd_prev[i] = xb[N + i];
+    }
+    int rec = 0;
+    for (int k = 0; k <= s->n_steps; ++k) {
+        int any = 0;
+        if (sampled && k % s->ctrl_substeps == 0) {
+            double uff[LN][2], thr[LN][2], thdr[LN][2], Y[LN][2];
+            int ffok[LN];
+            const double rate = 1.0 / (s->ctrl_substeps * s->dt);
+            if (joint) {     /* the feedforward of every lane at once, at the reference of mid-tick */
+                const double *rmid[LN];
+                const int km = k + s->ctrl_substeps / 2;
+                for (int l = 0; l < LN; ++l)
+                    rmid[l] = (km < s->n_steps) ? ln[l].ref + (size_t)km * 9 : ln[l].ref + (size_t)(s->n_steps - 1) * 9 + 6;
+                joint_ff_lanes(ln, rmid, uff, thr, thdr, Y, ffok);
+            }
+            for (int l = 0; l < LN; ++l) {
+                lane_t *L = &ln[l];
+                if (!L->alive) continue;
+                double xl[NS];
+                for (int i = 0; i < NS; ++i) xl[i] = x[i][l];
+                if (joint) {     /* as in simulate_one */
+                    double un[2];
+                    const int tick = k / s->ctrl_substeps, d1 = L->delay + 1;
+                    if (!ffok[l] || !joint_pid(L->jc, xl, rate, &L->js, uff[l], thr[l], thdr[l], Y[l], un)) {
+                        lane_fail(L, status, -(k + 1));
+                        continue;
+                    }
+                    if (tick == 0)
+                        for (int d = 0; d < d1; ++d) { L->fifo[d][0] = un[0]; L->fifo[d][1] = un[1]; }
+                    L->fifo[(tick + L->delay) % d1][0] = un[0];
+                    L->fifo[(tick + L->delay) % d1][1] = un[1];
+                    L->u_hold[0] = L->fifo[tick % d1][0];
+                    L->u_hold[1] = L->fifo[tick % d1][1];
+                } else {
+                    if (!sampled_law(s, xl, L->qd_prev, L->pc, L->path, L->ref, k, L->gains, L->u_hold)) {
+                        lane_fail(L, status, -(k + 1));
+                        continue;
+                    }
+                    memcpy(L->qd_prev, xl + N, sizeof L->qd_prev);
+                }
+            }
+        }
+        for (int l = 0; l < LN; ++l) { u[0][l] = ln[l].u_hold[0]; u[1][l] = ln[l].u_hold[1]; ok[l] = 1; }
+        int have_k1 = 0;
+        if (k % s->decimate == 0 && rec < s->n_rec) {
+            rhs_v(x, pp, u, k1, ok);     /* the scalar code evaluates rhs here too: same failure step */
+            have_k1 = 1;
+            for (int l = 0; l < LN; ++l) {
+                lane_t *L = &ln[l];
+                if (!ok[l]) lane_fail(L, status, -(k + 1));
+                if (!L->alive) continue;
+                double *o = L->out + (size_t)rec * (NS + 2);
+                for (int i = 0; i < NS; ++i) o[i] = x[i][l];
+                o[NS] = L->u_hold[0]; o[NS + 1] = L->u_hold[1];
+            }
+            ++rec;
+        }
+        if (k == s->n_steps) break;
+        if (!have_k1) rhs_v(x, pp, u, k1, ok);
+        for (int i = 0; i < NS; ++i) xt[i] = x[i] + 0.5 * h * k1[i];
+        rhs_v(xt, pp, u, k2, ok);
+        for (int i = 0; i < NS; ++i) xt[i] = x[i] + 0.5 * h * k2[i];
+        rhs_v(xt, pp, u, k3, ok);
+        for (int i = 0; i < NS; ++i) xt[i] = x[i] + h * k3[i];
+        rhs_v(xt, pp, u, k4, ok);
+        for (int i = 0; i < NS; ++i) x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        for (int l = 0; l < LN; ++l) {
+            if (!ln[l].alive) continue;
+            int fin = ok[l];
+            for (int i = 0; i < NS && fin; ++i) fin = isfinite(x[i][l]);
+            if (!fin) lane_fail(&ln[l], status, -(k + 1));
+            any |= ln[l].alive;
+        }
+        if (!any) return;
+    }
+    for (int l = 0; l < LN; ++l) {
+        if (!ln[l].alive) continue;
+        double *xf = s->x_final + (size_t)ln[l].b * NS;
+        for (int i = 0; i < NS; ++i) xf[i] = x[i][l];
+        status[ln[l].b] = rec;
+    }
+}
+
+/* modes whose plant runs under a torque held over each step (the lane integrator's domain) */
+static int lanes_apply(const ivm_sim_t *s)
+{
+    if (s->no_lanes || s->batch < 2) return 0;
+    if (s->mode == IVM_MODE_ZERO_U || s->mode == IVM_MODE_FIXED_U) return 1;
+    return (s->mode == IVM_MODE_LAW || s->mode == IVM_MODE_JOINT) && s->ctrl_substeps > 0;
+}
+
 void ivm_simulate(const ivm_sim_t *s, int *status)
 {
     int b;
@@ -371,6 +639,24 @@ void ivm_simulate(const ivm_sim_t *s, int *status)
          * plant's one-tick step about 80 us, the step itself under 20 us
          * (benchmarks/bench_hil_tick.py: a batch of one against a batch of two) */
         status[0] = simulate_one(s, 0);
+        return;
+    }
+    if (lanes_apply(s)) {
+        /* groups of at most IVM_LANES, as many as the threads at least (a batch of two on two cores
+         * runs as two single trajectories, faster than one half-empty group) */
+        int threads = 1;
+#ifdef _OPENMP
+        threads = omp_get_max_threads();
+#endif
+        int groups = (s->batch + LN - 1) / LN;
+        if (groups < threads) groups = (threads < s->batch) ? threads : s->batch;
+        int g;
+#pragma omp parallel for schedule(dynamic)
+        for (g = 0; g < groups; ++g) {
+            const int lo = (int)((long)s->batch * g / groups), hi = (int)((long)s->batch * (g + 1) / groups);
+            if (hi - lo == 1) status[lo] = simulate_one(s, lo);
+            else if (hi > lo) simulate_lanes(s, lo, hi - lo, status);
+        }
         return;
     }
 #pragma omp parallel for schedule(dynamic)

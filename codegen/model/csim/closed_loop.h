@@ -38,6 +38,8 @@ typedef struct {
     double *x_final;             /* batch x 2N */
     const int *ref_index;        /* batch: the row of `ref` each trajectory reads (NULL: row b), so plants
                                     under one reference share it instead of a copy each */
+    int no_lanes;                /* 1: every trajectory on its own (the scalar integrator); 0: groups of up to
+                                    IVM_LANES in lock-step on vector lanes where the mode allows (same bits) */
 } ivm_sim_t;
 
 int ivm_law(const double *q, const double *qd, const double *pc, const double *path,

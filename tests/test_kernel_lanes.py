@@ -1,0 +1,161 @@
+"""The simulator kernel's lane integrator (groups of IVM_LANES trajectories in lock-step on vector
+lanes) gives the scalar integrator's numbers to the bit: records, end states and status, failing
+runs included, for every mode it takes over, on the 3+3 preset and on a 2+2 arm.
+
+Cases are generated: batch sizes that fill lanes partly, randomized servo blocks (gains, encoder
+LSB, delay, payload transfer, strain gauges and noise), perturbed plants and two references.
+"""
+from __future__ import annotations
+
+import dataclasses
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from codegen.control.sim import MODE_LAW, MODE_ZERO_U, Run, simulate_status
+from codegen.ctrlgen.plant import ZohPlant
+from codegen.design import problem as D
+from codegen.design.config import config_from_dict, load_preset
+from codegen.model.arm import ArmModel
+from codegen.motion.trajectory import Harmonic
+
+
+def _config(modes: int):
+    if modes == 3:
+        cfg = load_preset("neusser2022")
+        return dataclasses.replace(cfg, move=dataclasses.replace(cfg.move, periods=4, hold_s=0.5))
+    return config_from_dict({"model": {"link1": {"damping_ratio": [0.01, 0.01]}, "link2": {"damping_ratio": [0.01, 0.01]}},
+                             "move": {"periods": 2, "hold_s": 0.5}})
+
+
+@pytest.fixture(scope="module", params=[3, 2], ids=["3+3 modes", "2+2 modes"])
+def prob(request) -> D.Problem:
+    return D.prepare(_config(request.param))[0]
+
+
+def _references(pr: D.Problem):
+    quintic = D.Reference(pr.quintic())
+    h = Harmonic(1.0, pr.f_n, tuple(0.02 * (-1) ** i for i in range(2)), 0.0, pr.config.harmonics.basis)
+    return [quintic, D.Reference(pr.quintic(), (h,))]
+
+
+def _plants(pr: D.Problem):
+    return [pr.nominal, pr.plant(0.9, 1.2, 0.5, 1), pr.plant(1.1, 0.8, 2.0, 2)]
+
+
+@lru_cache(maxsize=None)
+def _patterned(n1: int, n2: int) -> ArmModel:
+    """The kernel with every automatic variable pre-filled with a byte pattern (doubles near -4e304):
+    a lane that reads memory it never wrote then leaves the scalar integrator's bits at once."""
+    return ArmModel.build(n1, n2, ("-ftrivial-auto-var-init=pattern",))
+
+
+def _same(pr, runs, n_steps, decimate):
+    a, sa = simulate_status(pr.model, runs, pr.dt, n_steps, decimate, pr.ctrl_substeps, lanes=False)
+    b, sb = simulate_status(_patterned(pr.model.n1, pr.model.n2), runs, pr.dt, n_steps, decimate, pr.ctrl_substeps,
+                            lanes=True)
+    np.testing.assert_array_equal(sa, sb)
+    # bitwise: array_equal on the raw bits (NaN records of a failed run compare too)
+    assert a.x.tobytes() == b.x.tobytes() and a.u.tobytes() == b.u.tobytes()
+    ok = sa >= 0
+    assert a.x_final[ok].tobytes() == b.x_final[ok].tobytes()
+    return sa
+
+
+def _random_block(pr: D.Problem, rng: np.random.Generator, plant) -> np.ndarray:
+    blk = pr.servo_block(plant).copy()
+    blk[0:6] *= rng.uniform(0.5, 1.5, 6)                  # kp, kd, ki
+    blk[10] = rng.choice([0.0, blk[10], 4 * blk[10]])      # encoder LSB
+    blk[11] = float(rng.integers(0, 4))                    # delay ticks
+    blk[28] *= rng.choice([0.0, 1.0, 2.0])                 # payload transfer
+    if rng.random() < 0.5:                                 # root strain gauges with noise
+        blk[31:33] = rng.uniform(-2.0, 2.0, 2)
+        blk[33] = rng.choice([0.0, 1e-7])
+        blk[34] = rng.choice([0.0, 1e-6])
+        blk[35] = float(rng.integers(0, 1000))
+        blk[36:] = rng.normal(0.0, 1e-3, blk[36:].shape)
+    return blk
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_joint_servo_batches_are_the_scalar_integrators_bits(prob, seed):
+    rng = np.random.default_rng(seed)
+    refs, plants = _references(prob), _plants(prob)
+    runs = []
+    for _ in range(int(rng.integers(2, 12))):            # partly filled groups and single trajectories
+        pl = plants[int(rng.integers(len(plants)))]
+        r = prob.run(refs[int(rng.integers(2))], pl)
+        runs.append(dataclasses.replace(r, joint=_random_block(prob, rng, pl)))
+    n_steps = prob.ctrl_substeps * int(rng.integers(100, 400))
+    status = _same(prob, runs, n_steps, int(rng.choice([1, 3, 7])))
+    assert (status > 0).all()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_sampled_exact_law_and_free_motion_batches_are_the_scalar_integrators_bits(prob, seed):
+    rng = np.random.default_rng(100 + seed)
+    refs, plants = _references(prob), _plants(prob)
+    n_steps = prob.ctrl_substeps * int(rng.integers(50, 200))
+    law, free = [], []
+    for _ in range(int(rng.integers(2, 10))):
+        pl = plants[int(rng.integers(len(plants)))]
+        x0 = np.concatenate([pl.q_start, np.zeros(prob.model.n)])
+        gains = tuple(rng.uniform([50.0, 5.0], [400.0, 40.0]))
+        law.append(Run(pl.params, prob.params, prob.path, refs[int(rng.integers(2))], x0, gains, MODE_LAW))
+        x0 = x0 + np.concatenate([np.zeros(2), rng.normal(0.0, 1e-3, prob.model.n - 2), np.zeros(prob.model.n)])
+        free.append(Run(pl.params, pl.params, prob.path, refs[0], x0, mode=MODE_ZERO_U))
+    assert (_same(prob, law, n_steps, 2) > 0).all()
+    assert (_same(prob, free, n_steps, 5) > 0).all()
+
+
+def test_a_failing_run_fails_at_the_same_step_and_leaves_its_group_alone(prob):
+    refs, plants = _references(prob), _plants(prob)
+    runs = [prob.run(refs[i % 2], plants[i % 3]) for i in range(7)]
+    bad = runs[2].joint.copy()
+    bad[0:2] *= 1e9                # a servo gain no sampled loop survives: the state blows up
+    runs[2] = dataclasses.replace(runs[2], joint=bad)
+    status = _same(prob, runs, prob.ctrl_substeps * 300, 1)
+    assert status[2] < 0 and (np.delete(status, 2) > 0).all()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_zoh_plant_batches_step_like_single_plants(prob, seed):
+    """verify's closed loop steps a batch of plants one tick at a time under fixed torques."""
+    rng = np.random.default_rng(200 + seed)
+    plants = _plants(prob)
+    b = int(rng.integers(2, 11))
+    pp = np.stack([plants[int(rng.integers(3))].params for _ in range(b)])
+    rate = prob.config.move.control_rate_hz
+    scalar = ZohPlant(prob.model, pp, rate, prob.ctrl_substeps, lanes=False)
+    lanes = ZohPlant(_patterned(prob.model.n1, prob.model.n2), pp, rate, prob.ctrl_substeps, lanes=True)
+    x = np.tile(np.concatenate([prob.nominal.q_start, np.zeros(prob.model.n)]), (b, 1))
+    x[:, 2:prob.model.n] += rng.normal(0.0, 1e-3, (b, prob.model.n - 2))
+    xs, xl = x.copy(), x.copy()
+    for _ in range(20):
+        u = prob.nominal.u_end + rng.normal(0.0, 5.0, (b, 2))
+        u[0] = 1e12                # run 0 fails: the others must not notice
+        xs, oks = scalar.step_many(xs, u)
+        xl, okl = lanes.step_many(xl, u)
+        np.testing.assert_array_equal(oks, okl)
+        assert xs[oks].tobytes() == xl[okl].tobytes()
+    assert not oks[0] and oks[1:].all()
+
+
+def test_the_kernel_holds_no_fused_multiply_add(model):
+    """The kernel is built for the host's vector instructions; its numbers stay plain IEEE double only
+    while gcc fuses no multiply-add (-ffp-contract=off, and -fno-tree-vectorize against gcc 12's SLP
+    pass, which formed vfmaddsub in ivm_law anyway).  The machine code is the evidence."""
+    import re
+    import shutil
+    import subprocess
+    import sys
+    assert shutil.which("objdump"), "objdump (binutils, installed with gcc) is needed"
+    mods = [m for name, m in sys.modules.items() if name.startswith("_ivm_kernel_") and getattr(m, "__file__", None)]
+    assert mods, "the simulator kernel module is not loaded"
+    for m in mods:
+        asm = subprocess.run(["objdump", "-d", "--no-show-raw-insn", m.__file__], capture_output=True, text=True,
+                             check=True).stdout
+        assert "ivm_simulate" in asm
+        fused = re.findall(r"\s(v?f(?:n)?m(?:add|sub)\w*)\s", asm)   # x86 vfmadd*/vfmaddsub*, AArch64 fmadd
+        assert not fused, f"{m.__file__} fuses multiply-adds: {sorted(set(fused))[:5]}"
