@@ -45,6 +45,13 @@ class SimulationError(RuntimeError):
     pass
 
 
+def _step_times(dt: float, n_steps: int) -> np.ndarray:
+    """Each step's start (just after its left end), middle and end (just before its right end)."""
+    k = np.arange(n_steps)
+    eps = 1e-9 * dt
+    return np.stack([k * dt + eps, (k + 0.5) * dt, (k + 1) * dt - eps], axis=1).ravel()
+
+
 def reference_samples(refs: list[Reference], dt: float, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
     """``(n_unique, n_steps, 3, 3)``: p, pdot, pddot at each step's start, middle and end, of each
     distinct reference (by identity) in ``refs``, and ``(len(refs),)`` the row of each: a batch of
@@ -55,9 +62,7 @@ def reference_samples(refs: list[Reference], dt: float, n_steps: int) -> tuple[n
     boundaries, and RK4 must see the one-sided values there (p and pdot are continuous,
     so the offset of 1e-9 dt changes them by nothing measurable).
     """
-    k = np.arange(n_steps)
-    eps = 1e-9 * dt
-    t = np.stack([k * dt + eps, (k + 0.5) * dt, (k + 1) * dt - eps], axis=1).ravel()
+    t = _step_times(dt, n_steps)
     rows: dict[int, int] = {}
     index = np.array([rows.setdefault(id(r), len(rows)) for r in refs], dtype=np.int32)
     unique = list({id(r): r for r in refs}.values())
@@ -68,17 +73,75 @@ def reference_samples(refs: list[Reference], dt: float, n_steps: int) -> tuple[n
     return out.reshape(len(unique), n_steps, 3, 3), index
 
 
+@dataclass
+class ReferenceTerms:
+    """A batch's references as the kernel sums them (``ivm_sim_t.harm_*``): a sample row per distinct
+    quintic/shaped part (``rows``, ``index``) plus, per run, its harmonics as (shape, amplitude offset)
+    pairs over unit-amplitude shapes that the batch shares: megabytes where full rows of samples
+    (:func:`reference_samples`) take hundreds for a sensitivity batch."""
+
+    rows: np.ndarray        # (n_parts, n_steps, 3, 3)
+    index: np.ndarray       # (batch,) int32: each run's row
+    terms: np.ndarray       # (batch, IVM_HT) int32
+    amps: np.ndarray        # every run's amplitudes
+    shape: np.ndarray       # (n_shapes, n_steps, 3, 3)
+    period: np.ndarray      # (n_shapes, n_steps, 3) int32, -1 outside the harmonic
+    divisor: np.ndarray     # (n_shapes,)
+
+
+def reference_terms(refs: list[Reference], dt: float, n_steps: int, max_harmonics: int) -> ReferenceTerms:
+    """:class:`ReferenceTerms` of ``refs``.  The kernel adds each harmonic with the operations of
+    :meth:`Harmonic.eval` and :meth:`Reference.eval`, so a run sees the numbers of its full row; a
+    reference with more than ``max_harmonics`` harmonics gets a full row of its own (no terms)."""
+    from codegen.motion.trajectory import PAPER
+    t = _step_times(dt, n_steps)
+    cache: dict = {}
+    parts: dict = {}       # (quintic, shaper): a summed reference's part; id: a full row
+
+    def part(r: Reference):
+        return (r.quintic, r.shaper) if len(r.harmonics) <= max_harmonics else id(r)
+    index = np.array([parts.setdefault(part(r), len(parts)) for r in refs], dtype=np.int32)
+    firsts = {parts[part(r)]: r for r in reversed(refs)}
+    rows = np.zeros((len(parts), n_steps * 3, 3))
+    for key, i in parts.items():
+        r = firsts[i]
+        rows[i, :, 0], rows[i, :, 1], rows[i, :, 2] = r.arbitrary(t, cache) if isinstance(key, tuple) else r.eval(t, cache)
+    shapes: dict = {}
+    shape_list, period_list, divisor = [], [], []
+    terms = np.zeros((len(refs), 1 + 2 * max_harmonics), dtype=np.int32)
+    amps: list[float] = []
+    for b, r in enumerate(refs):
+        if len(r.harmonics) > max_harmonics:
+            continue
+        terms[b, 0] = len(r.harmonics)
+        for i, h in enumerate(r.harmonics):
+            key = (h.k, h.f_n, len(h.amplitudes), h.phase, h.basis)
+            if key not in shapes:
+                inside, jj, pos_u, vel_u, acc_u = h._shape(t)
+                shapes[key] = len(shapes)
+                shape_list.append(np.stack([pos_u, vel_u, acc_u], axis=-1))
+                period_list.append(np.where(inside, jj, -1).astype(np.int32))
+                divisor.append(h.omega if h.basis == PAPER else 0.0)
+            terms[b, 1 + 2 * i], terms[b, 2 + 2 * i] = shapes[key], len(amps)
+            amps.extend(float(a) for a in h.amplitudes)
+    shape = np.ascontiguousarray(shape_list or np.zeros((1, n_steps * 3, 3))).reshape(-1, n_steps, 3, 3)
+    period = np.ascontiguousarray(period_list or np.full((1, n_steps * 3), -1, np.int32)).reshape(-1, n_steps, 3)
+    return ReferenceTerms(rows.reshape(len(parts), n_steps, 3, 3), index, terms, np.array(amps or [0.0]),
+                          shape, period, np.array(divisor or [0.0]))
+
+
 def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate: int = 1,
-             ctrl_substeps: int = 0, lanes: bool = True) -> SimResult:
+             ctrl_substeps: int = 0, lanes: bool = True, ref_terms: bool = True) -> SimResult:
     """Integrate all ``runs`` over ``n_steps`` steps of ``dt``; record every ``decimate`` steps.
 
     ``ctrl_substeps > 0`` samples the law like a digital controller: evaluated once every
     ``ctrl_substeps`` steps (at the state predicted to the middle of that tick) and held.
     ``lanes=False`` integrates every run on its own instead of in groups on the CPU's vector
-    lanes; the numbers are the same to the bit (the switch is for tests and benchmarks).
-    A run that fails raises :class:`SimulationError` naming it and the step.
+    lanes; ``ref_terms=False`` passes every distinct reference as full rows of samples instead of
+    letting the kernel sum the harmonics; either way the numbers are the same to the bit (the
+    switches are for tests and benchmarks).  A run that fails raises :class:`SimulationError` naming it and the step.
     """
-    res, status = simulate_status(model, runs, dt, n_steps, decimate, ctrl_substeps, lanes)
+    res, status = simulate_status(model, runs, dt, n_steps, decimate, ctrl_substeps, lanes, ref_terms)
     bad = np.nonzero(status < 0)[0]
     if len(bad):
         k = -int(status[bad[0]]) - 1
@@ -90,7 +153,7 @@ def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate
 
 
 def simulate_status(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate: int = 1,
-                    ctrl_substeps: int = 0, lanes: bool = True) -> tuple[SimResult, np.ndarray]:
+                    ctrl_substeps: int = 0, lanes: bool = True, ref_terms: bool = True) -> tuple[SimResult, np.ndarray]:
     """:func:`simulate` without the check: the result and the kernel's status of each run (the number
     of records, or ``-(k + 1)`` for a run that failed at step k, whose records stop there)."""
     if ctrl_substeps < 0 or ctrl_substeps % 2:
@@ -103,7 +166,10 @@ def simulate_status(model: ArmModel, runs: list[Run], dt: float, n_steps: int, d
     b = len(runs)
     n = model.n
     ns = 2 * n
-    ref, ref_index = reference_samples([r.reference for r in runs], dt, n_steps)
+    ffi, lib = model.ffi, model.lib
+    refs = [r.reference for r in runs]
+    rt = reference_terms(refs, dt, n_steps, lib.IVM_MAX_HARM) if ref_terms else None
+    ref, ref_index = (rt.rows, rt.index) if rt is not None else reference_samples(refs, dt, n_steps)
     x0 = np.ascontiguousarray([r.x0 for r in runs], float)
     pp = np.ascontiguousarray([r.plant_params for r in runs], float)
     pc = np.ascontiguousarray([r.ctrl_params for r in runs], float)
@@ -113,12 +179,17 @@ def simulate_status(model: ArmModel, runs: list[Run], dt: float, n_steps: int, d
     out = np.zeros((b, n_rec, ns + 2))
     xf = np.zeros((b, ns))
     status = np.zeros(b, dtype=np.int32)
-    ffi, lib = model.ffi, model.lib
     keep = [ref, ref_index, x0, pp, pc, path, gains, out, xf]
     s = ffi.new("ivm_sim_t *")
     s.batch, s.n_steps, s.dt, s.mode, s.decimate, s.n_rec = b, n_steps, dt, runs[0].mode, decimate, n_rec
     s.ctrl_substeps = ctrl_substeps
     s.no_lanes = 0 if lanes else 1
+    if rt is not None:
+        assert rt.terms.shape[1] == lib.IVM_HT
+        keep += [rt.terms, rt.amps, rt.shape, rt.period, rt.divisor]
+        s.harm_terms, s.harm_period = (ffi.cast("int *", ffi.from_buffer(a)) for a in (rt.terms, rt.period))
+        s.harm_amp, s.harm_shape, s.harm_divisor = (ffi.cast("double *", ffi.from_buffer(a))
+                                                    for a in (rt.amps, rt.shape, rt.divisor))
     s.x0, s.plant_params, s.ctrl_params = (ffi.cast("double *", ffi.from_buffer(a)) for a in (x0, pp, pc))
     s.path, s.gains, s.ref = (ffi.cast("double *", ffi.from_buffer(a)) for a in (path, gains, ref))
     s.ref_index = ffi.cast("int *", ffi.from_buffer(ref_index))

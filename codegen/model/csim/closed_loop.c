@@ -293,13 +293,45 @@ static int rhs(const double *x, const double *pp, const double *pc, const double
     return 1;
 }
 
+/* The reference (p, pdot, pddot) of trajectory b at point pt (0: step k's start, right limit;
+ * 1: middle; 2: end, left limit).  Without harmonic terms, `row` (its row of s->ref) holds it.
+ * With them, `row` holds the quintic (or shaped) part and the harmonics are summed here from
+ * their unit-amplitude shapes, in the order and with the operations of Reference.eval
+ * (codegen/motion/trajectory.py), so the numbers are the ones a full row would hold. */
+static void ref_at(const ivm_sim_t *s, int b, const double *row, int k, int pt, double *r)
+{
+    const double *a = row + (size_t)k * 9 + (size_t)pt * 3;
+    if (!s->harm_terms) { r[0] = a[0]; r[1] = a[1]; r[2] = a[2]; return; }
+    const int *tm = s->harm_terms + (size_t)b * IVM_HT;
+    double d0 = 0.0, d1 = 0.0, d2 = 0.0;
+    for (int h = 0; h < tm[0]; ++h) {
+        const int sh = tm[1 + 2 * h], off = tm[2 + 2 * h];
+        const size_t i = ((size_t)sh * (size_t)s->n_steps + (size_t)k) * 3 + (size_t)pt;
+        const int j = s->harm_period[i];
+        const double A = (j >= 0) ? s->harm_amp[off + j] : 0.0;
+        const double *us = s->harm_shape + i * 3;
+        const double div = s->harm_divisor[sh];
+        d0 += A * us[0];
+        d1 += (div != 0.0) ? A * us[1] / div : A * us[1];
+        d2 += A * us[2];
+    }
+    r[0] = a[0] + d0; r[1] = a[1] + d1; r[2] = a[2] + d2;
+}
+
+/* the reference at step kk's start; past the last step, the last step's end */
+static void ref_step(const ivm_sim_t *s, int b, const double *row, int kk, double *r)
+{
+    if (kk < s->n_steps) ref_at(s, b, row, kk, 0, r);
+    else ref_at(s, b, row, s->n_steps - 1, 2, r);
+}
+
 /* Sampled controller: the law evaluated once per control tick of `cs` steps and held (ZOH).
  * The torque held over [t_k, t_k + T) is the law at the state predicted to the middle of the
  * tick, q + T/2 qd and qd + T/2 qdd with qdd the backward difference of the measured
  * velocities, and the reference there: to first order the tick's average, so the half-tick
  * lag of a plain sample-and-hold does not become a tracking error. */
 static int sampled_law(const ivm_sim_t *s, const double *x, const double *qd_prev, const double *pc,
-                       const double *path, const double *ref, int k, const double *gains, double *u)
+                       const double *path, const double *rm, const double *gains, double *u)
 {
     const int cs = s->ctrl_substeps;
     const double T = cs * s->dt, half = 0.5 * T;
@@ -308,8 +340,6 @@ static int sampled_law(const ivm_sim_t *s, const double *x, const double *qd_pre
         qm[i] = x[i] + half * x[N + i];
         qm[N + i] = x[N + i] + 0.5 * (x[N + i] - qd_prev[i]);   /* + T/2 * (qd - qd_prev) / T */
     }
-    const int km = k + cs / 2;
-    const double *rm = (km < s->n_steps) ? ref + (size_t)km * 9 : ref + (size_t)(s->n_steps - 1) * 9 + 6;
     return ivm_law(qm, qm + N, pc, path, rm, gains, u);
 }
 
@@ -343,15 +373,20 @@ static int simulate_one(const ivm_sim_t *s, int b)
     memcpy(x, s->x0 + (size_t)b * NS, sizeof x);
     memcpy(qd_prev, x + N, sizeof qd_prev);
     int rec = 0;
+    /* the continuous law reads the reference at every RK4 stage; the other modes only per tick */
+    const int stages_ref = (s->mode == IVM_MODE_LAW && !sampled);
+    double r0[3] = {0.0, 0.0, 0.0}, rm[3] = {0.0, 0.0, 0.0}, r1[3] = {0.0, 0.0, 0.0};
     for (int k = 0; k <= s->n_steps; ++k) {
         /* per step: reference at its start (right limit), middle and end (left limit) */
-        const double *r0 = (k < s->n_steps) ? ref + (size_t)k * 9 : ref + (size_t)(k - 1) * 9 + 6;
+        if (stages_ref) {
+            if (k < s->n_steps) ref_at(s, b, ref, k, 0, r0);
+            else ref_at(s, b, ref, k - 1, 2, r0);
+        }
         if (joint && k % s->ctrl_substeps == 0) {
             /* the command computed now reaches the plant `delay` ticks later (FIFO); before the
              * first command the plant holds the first one (the controller was holding at rest) */
-            const int km = k + s->ctrl_substeps / 2;
-            const double *rmid = (km < s->n_steps) ? ref + (size_t)km * 9 : ref + (size_t)(s->n_steps - 1) * 9 + 6;
-            double un[2];
+            double rmid[3], un[2];
+            ref_step(s, b, ref, k + s->ctrl_substeps / 2, rmid);
             const int tick = k / s->ctrl_substeps;
             if (!joint_law(jc, pc, x, rmid, 1.0 / (s->ctrl_substeps * s->dt), &js, un)) return -(k + 1);
             if (tick == 0)
@@ -361,7 +396,9 @@ static int simulate_one(const ivm_sim_t *s, int b)
             u_hold[0] = fifo[tick % (delay + 1)][0];
             u_hold[1] = fifo[tick % (delay + 1)][1];
         } else if (sampled && k % s->ctrl_substeps == 0) {
-            if (!sampled_law(s, x, qd_prev, pc, path, ref, k, gains, u_hold)) return -(k + 1);
+            double rmid[3];
+            ref_step(s, b, ref, k + s->ctrl_substeps / 2, rmid);
+            if (!sampled_law(s, x, qd_prev, pc, path, rmid, gains, u_hold)) return -(k + 1);
             memcpy(qd_prev, x + N, sizeof qd_prev);
         }
         if (k % s->decimate == 0 && rec < s->n_rec) {
@@ -373,7 +410,10 @@ static int simulate_one(const ivm_sim_t *s, int b)
             ++rec;
         }
         if (k == s->n_steps) break;
-        const double *rm = r0 + 3, *r1 = r0 + 6;  /* k < n_steps here */
+        if (stages_ref) {      /* k < n_steps here */
+            ref_at(s, b, ref, k, 1, rm);
+            ref_at(s, b, ref, k, 2, r1);
+        }
         if (!rhs(x, pp, pc, path, r0, gains, mode, uf, k1, 0)) return -(k + 1);
         for (int i = 0; i < NS; ++i) xt[i] = x[i] + 0.5 * h * k1[i];
         if (!rhs(xt, pp, pc, path, rm, gains, mode, uf, k2, 0)) return -(k + 1);
@@ -392,7 +432,7 @@ static int simulate_one(const ivm_sim_t *s, int b)
  * The plant's dynamics (mass matrix, forces, Cholesky solve, RK4) run on lane vectors; each
  * controller tick runs per lane with the scalar code above.  Lane arithmetic is IEEE per lane and
  * the expressions are the scalar ones, so every lane's numbers are the scalar integrator's to the
- * bit (tests/test_kernel_lanes.py compares them).  Used where the torque is held over a step:
+ * bit (tests/test_kernel_batch.py compares them).  Used where the torque is held over a step:
  * sampled controllers, and fixed or zero torque. */
 #define LN IVM_LANES
 
@@ -549,10 +589,12 @@ static void simulate_lanes(const ivm_sim_t *s, int b0, int nl, int *status)
             int ffok[LN];
             const double rate = 1.0 / (s->ctrl_substeps * s->dt);
             if (joint) {     /* the feedforward of every lane at once, at the reference of mid-tick */
+                double rbuf[LN][3];
                 const double *rmid[LN];
-                const int km = k + s->ctrl_substeps / 2;
-                for (int l = 0; l < LN; ++l)
-                    rmid[l] = (km < s->n_steps) ? ln[l].ref + (size_t)km * 9 : ln[l].ref + (size_t)(s->n_steps - 1) * 9 + 6;
+                for (int l = 0; l < LN; ++l) {
+                    ref_step(s, ln[l].b, ln[l].ref, k + s->ctrl_substeps / 2, rbuf[l]);
+                    rmid[l] = rbuf[l];
+                }
                 joint_ff_lanes(ln, rmid, uff, thr, thdr, Y, ffok);
             }
             for (int l = 0; l < LN; ++l) {
@@ -574,7 +616,9 @@ static void simulate_lanes(const ivm_sim_t *s, int b0, int nl, int *status)
                     L->u_hold[0] = L->fifo[tick % d1][0];
                     L->u_hold[1] = L->fifo[tick % d1][1];
                 } else {
-                    if (!sampled_law(s, xl, L->qd_prev, L->pc, L->path, L->ref, k, L->gains, L->u_hold)) {
+                    double rmid[3];
+                    ref_step(s, L->b, L->ref, k + s->ctrl_substeps / 2, rmid);
+                    if (!sampled_law(s, xl, L->qd_prev, L->pc, L->path, rmid, L->gains, L->u_hold)) {
                         lane_fail(L, status, -(k + 1));
                         continue;
                     }

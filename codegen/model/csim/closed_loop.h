@@ -17,6 +17,8 @@
 #define IVM_STRAIN_MAXN 32
 #define IVM_JC 100              /* 12 + 2 * (IVM_JC_DEG + 1) + 3 + 5 + 2 * IVM_STRAIN_MAXN */
 #define IVM_MAX_DELAY 16
+#define IVM_MAX_HARM 8          /* harmonics per reference the kernel sums itself (harm_terms) */
+#define IVM_HT 17               /* 1 + 2 * IVM_MAX_HARM ints per trajectory in harm_terms */
 
 typedef struct {
     int batch;                   /* number of independent trajectories */
@@ -38,6 +40,16 @@ typedef struct {
     double *x_final;             /* batch x 2N */
     const int *ref_index;        /* batch: the row of `ref` each trajectory reads (NULL: row b), so plants
                                     under one reference share it instead of a copy each */
+    /* Harmonic references (harm_terms != NULL): `ref` holds only each reference's quintic (or shaped)
+     * part and the kernel adds the harmonics from unit-amplitude shapes shared by the batch, instead
+     * of a full row of samples per distinct reference (the sensitivity batch's 65 rows took 320 MB). */
+    const int *harm_terms;       /* batch x IVM_HT: count, then (shape, offset into harm_amp) per harmonic,
+                                    in summation order */
+    const double *harm_amp;      /* every trajectory's amplitudes, one per period */
+    const double *harm_shape;    /* n_shapes x n_steps x 3 points x 3: position, rate and acceleration forms of
+                                    a unit amplitude (rate before its division by harm_divisor) */
+    const int *harm_period;      /* n_shapes x n_steps x 3: the period each point falls in, -1 outside */
+    const double *harm_divisor;  /* n_shapes: the rate form's divisor (paper basis: omega), 0: none */
     int no_lanes;                /* 1: every trajectory on its own (the scalar integrator); 0: groups of up to
                                     IVM_LANES in lock-step on vector lanes where the mode allows (same bits) */
 } ivm_sim_t;

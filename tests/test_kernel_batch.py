@@ -1,6 +1,10 @@
-"""The simulator kernel's lane integrator (groups of IVM_LANES trajectories in lock-step on vector
-lanes) gives the scalar integrator's numbers to the bit: records, end states and status, failing
-runs included, for every mode it takes over, on the 3+3 preset and on a 2+2 arm.
+"""The simulator kernel's batch shortcuts give the plain path's numbers to the bit: records, end states
+and status, failing runs included, on the 3+3 preset and on a 2+2 arm.
+
+* lanes: groups of IVM_LANES trajectories in lock-step on vector lanes, against the scalar integrator,
+  for every mode the lanes take over;
+* harmonic terms: the kernel sums each reference's harmonics from shared unit shapes, against full
+  rows of reference samples (quintic, shaped and harmonic references of both bases, every mode).
 
 Cases are generated: batch sizes that fill lanes partly, randomized servo blocks (gains, encoder
 LSB, delay, payload transfer, strain gauges and noise), perturbed plants and two references.
@@ -18,7 +22,7 @@ from codegen.ctrlgen.plant import ZohPlant
 from codegen.design import problem as D
 from codegen.design.config import config_from_dict, load_preset
 from codegen.model.arm import ArmModel
-from codegen.motion.trajectory import Harmonic
+from codegen.motion.trajectory import PAPER, SMOOTH, Harmonic, shaper_zvd
 
 
 def _config(modes: int):
@@ -159,3 +163,72 @@ def test_the_kernel_holds_no_fused_multiply_add(model):
         assert "ivm_simulate" in asm
         fused = re.findall(r"\s(v?f(?:n)?m(?:add|sub)\w*)\s", asm)   # x86 vfmadd*/vfmaddsub*, AArch64 fmadd
         assert not fused, f"{m.__file__} fuses multiply-adds: {sorted(set(fused))[:5]}"
+
+
+def _mixed_references(pr: D.Problem, rng: np.random.Generator) -> list[D.Reference]:
+    """Quintic, ZVD-shaped, and harmonic references of both bases (random amplitudes, one with every
+    amplitude zero), some with more harmonics than the kernel sums itself (those go as full rows)."""
+    q = pr.quintic()
+    out = [D.Reference(q), D.Reference(q, (), shaper_zvd(pr.f_n, 0.01))]
+    for n_h in (1, 3, 9):
+        hs = []
+        for i in range(n_h):
+            k = [0.5, 1.0, 2.0][i % 3]
+            n = max(1, int(round(pr.duration * k * pr.f_n)))
+            basis = PAPER if (i + n_h) % 2 else SMOOTH
+            amps = tuple(rng.normal(0.0, 0.05, n)) if i != 1 else (0.0,) * n
+            hs.append(Harmonic(k, pr.f_n, amps, -np.pi / 2, basis))
+        out.append(D.Reference(q, tuple(hs)))
+    return out
+
+
+def _same_refs(pr, runs, n_steps, decimate, ctrl_substeps):
+    """Harmonic terms against full rows (lanes on, as every caller runs)."""
+    a, sa = simulate_status(pr.model, runs, pr.dt, n_steps, decimate, ctrl_substeps, ref_terms=False)
+    b, sb = simulate_status(pr.model, runs, pr.dt, n_steps, decimate, ctrl_substeps, ref_terms=True)
+    np.testing.assert_array_equal(sa, sb)
+    assert a.x.tobytes() == b.x.tobytes() and a.u.tobytes() == b.u.tobytes()
+    assert a.x_final.tobytes() == b.x_final.tobytes()
+    return sa
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_harmonic_terms_give_the_full_rows_numbers(prob, seed):
+    rng = np.random.default_rng(300 + seed)
+    refs, plants = _mixed_references(prob, rng), _plants(prob)
+    pick = refs + [refs[int(i)] for i in rng.integers(0, len(refs), int(rng.integers(0, 5)))]
+    # the robust structure (joint servo), sampled like the C
+    joint = [prob.run(r, plants[i % 3]) for i, r in enumerate(pick)]
+    n_steps = prob.ctrl_substeps * int(rng.integers(200, 500))
+    assert (_same_refs(prob, joint, n_steps, 3, prob.ctrl_substeps) > 0).all()
+    # the exact law on its own model, sampled and continuous (the stages read the reference at start,
+    # middle and end); on a perturbed plant it diverges (test_joint_servo), which says nothing here
+    x0 = np.concatenate([prob.nominal.q_start, np.zeros(prob.model.n)])
+    law = [Run(prob.params, prob.params, prob.path, r, x0, (200.0, 20.0), MODE_LAW) for r in pick]
+    assert (_same_refs(prob, law, n_steps, 2, prob.ctrl_substeps) > 0).all()
+    assert (_same_refs(prob, law, n_steps // 4, 1, 0) > 0).all()
+
+
+def test_reference_terms_share_shapes_and_refuse_what_the_kernel_cannot_sum(prob):
+    from codegen.control.sim import reference_terms
+    rng = np.random.default_rng(7)
+    refs = _mixed_references(prob, rng)
+    rt = reference_terms(refs, prob.dt, 100, 8)
+    # rows: the quintic part, the ZVD-shaped one, and the 9-harmonic reference's full row
+    assert rt.rows.shape[0] == 3 and list(rt.index) == [0, 1, 0, 0, 2]
+    assert rt.shape.shape[0] == 3 and list(rt.terms[:, 0]) == [0, 0, 1, 3, 0]
+    # the kernel's sum is Reference.eval's, point by point
+    t = np.concatenate([[k * prob.dt + 1e-9 * prob.dt, (k + 0.5) * prob.dt, (k + 1) * prob.dt - 1e-9 * prob.dt]
+                        for k in range(100)])
+    for b, r in enumerate(refs):
+        want = np.stack(r.eval(t), axis=-1)
+        got = rt.rows[rt.index[b]].reshape(-1, 3).copy()
+        d = np.zeros_like(got)
+        for i in range(rt.terms[b, 0]):
+            sh, off = rt.terms[b, 1 + 2 * i], rt.terms[b, 2 + 2 * i]
+            j = rt.period[sh].ravel()
+            A = np.where(j >= 0, rt.amps[off + np.maximum(j, 0)], 0.0)
+            u = rt.shape[sh].reshape(-1, 3)
+            div = rt.divisor[sh]
+            d += np.stack([A * u[:, 0], A * u[:, 1] / div if div else A * u[:, 1], A * u[:, 2]], axis=-1)
+        assert (got + d).tobytes() == want.tobytes()
