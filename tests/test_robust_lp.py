@@ -53,3 +53,25 @@ def test_the_lazy_rows_left_out_are_satisfied():
     ref = linprog(c, A_ub=A, b_ub=b, bounds=bounds, method="highs")
     assert np.max(A @ x - b) <= 1e-8
     assert c @ x == pytest.approx(ref.fun, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("torque_limit", [0.05, 5.0])
+def test_the_polish_is_refused_at_once_when_the_nominal_plant_cannot_reach_its_bound(seed, torque_limit):
+    """The polish holds the nominal model at a bound; below the nominal rows' own minimax optimum no
+    amplitudes exist, and that is said (naming the shortfall) without the whole LP; above it the
+    whole LP is solved and the nominal model keeps the bound."""
+    from types import SimpleNamespace
+    r0, G, w, D = _problem(seed, rows=200, k=100)
+    keys = [(1.0, 1.0), (0.9, 1.0), (1.1, 1.0), (1.0, 1.2)]
+    rc = SimpleNamespace(max_torque_change=torque_limit / 0.8, l1_penalty=1e-4, nominal_attenuation_db=40.0)
+    best = robust.nominal_best(r0[0], G[0], w[0], D, 1.0, torque_limit)
+    # nominal_best is the nominal rows' minimax optimum: the same LP over the whole set of rows
+    A = robust.solve_minimax([r0[0]], [G[0]], w[:1], D, 1.0, torque_limit, 0.0)
+    assert best == pytest.approx(float(np.max(np.abs(w[0] * (r0[0] + G[0] @ A)))), rel=1e-9)
+    assert best < float(np.max(np.abs(w[0] * r0[0])))          # the amplitudes do help
+    with pytest.raises(RuntimeError, match=r"infeasible: .* dB above its bound"):
+        robust._nominal_bounded(keys, r0, G, w, D, 1.0, rc, 0.9 * best)
+    A2 = robust._nominal_bounded(keys, r0, G, w, D, 1.0, rc, 1.2 * best)
+    assert np.max(np.abs(w[0] * (r0[0] + G[0] @ A2))) <= 1.2 * best * (1 + 1e-7)
+    assert np.max(np.abs(D @ A2)) <= torque_limit * (1 + 1e-9)

@@ -274,10 +274,28 @@ def solve_weighted_sum(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray,
     return -np.linalg.solve(Gs.T @ Gs + regularization * s1 * s1 * np.eye(Gs.shape[1]), Gs.T @ rs)
 
 
+def nominal_best(r0: np.ndarray, G: np.ndarray, w: float, D: np.ndarray, u_max: float, torque_limit: float) -> float:
+    """``min_A max_i |w (r0 + G A)_i|`` within the torque bound: the smallest bound the nominal plant
+    can be held at (an LP on the nominal model's rows alone, a second or so)."""
+    A = solve_minimax([r0], [G], np.array([w]), D, u_max, torque_limit, 0.0)
+    return float(np.max(np.abs(w * (r0 + G @ A))))
+
+
 def _nominal_bounded(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.ndarray:
-    """The worst case over the other models with the nominal plant held at its bound (LP)."""
+    """The worst case over the other models with the nominal plant held at its bound (LP).
+
+    Infeasible when the nominal plant alone cannot reach the bound within the torque limit: that is
+    asked first, of the nominal rows alone, because HiGHS on the whole LP can take minutes to say so
+    (on the preset it had not after 20 min; POLISH_TIME_LIMIT_S then cut it off)."""
+    lim = 0.8 * rc.max_torque_change
+    i = keys.index((1.0, 1.0))
+    best = nominal_best(r0[i], G[i], w[i], D, u_max, lim)
+    if best > nominal_bound * (1 + 1e-6):
+        raise RuntimeError(f"infeasible: within the torque bound the nominal plant's residual stays "
+                           f"{20 * math.log10(best / nominal_bound):.1f} dB above its bound "
+                           f"({rc.nominal_attenuation_db:g} dB below computed torque) at best")
     hard = np.array([nominal_bound if k == (1.0, 1.0) else 0.0 for k in keys])
-    return solve_minimax(r0, G, w, D, u_max, 0.8 * rc.max_torque_change, rc.l1_penalty, hard, POLISH_TIME_LIMIT_S)
+    return solve_minimax(r0, G, w, D, u_max, lim, rc.l1_penalty, hard, POLISH_TIME_LIMIT_S)
 
 
 def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool | None = None) -> RobustResult:
