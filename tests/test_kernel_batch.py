@@ -232,3 +232,81 @@ def test_reference_terms_share_shapes_and_refuse_what_the_kernel_cannot_sum(prob
             div = rt.divisor[sh]
             d += np.stack([A * u[:, 0], A * u[:, 1] / div if div else A * u[:, 1], A * u[:, 2]], axis=-1)
         assert (got + d).tobytes() == want.tobytes()
+
+
+def _sensitivity_runs(pr: D.Problem, rng: np.random.Generator, bad_gain: bool = False) -> list[Run]:
+    """Batches of the optimizer's shape (zero amplitudes, then one period perturbed at a time) on two
+    plants, plus runs that differ in several periods, a duplicate, and one on its own."""
+    from codegen.design.robust import robust_base
+    base = robust_base(pr, list(pr.config.harmonics.k))
+    n = len(base.amplitude_vector())
+    amps = [np.zeros(n)] + [1e-3 * np.eye(n)[j] for j in rng.choice(n, min(n, 9), replace=False)]
+    two = np.zeros(n)
+    two[rng.choice(n, 2, replace=False)] = rng.normal(0.0, 1e-3, 2)
+    amps += [two, amps[1].copy()]
+    runs = []
+    for pl in (pr.nominal, pr.plant(1.1, 0.8, 1.0, 1)):
+        for a in amps:
+            r = pr.run(base.with_amplitudes(a), pl)
+            if bad_gain and pl is pr.nominal:
+                blk = r.joint.copy()
+                blk[0:2] *= 1e9               # the nominal family fails within its first ticks
+                r = dataclasses.replace(r, joint=blk)
+            runs.append(r)
+    runs.append(pr.run(D.Reference(pr.quintic()), pr.nominal))
+    return runs
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_forked_runs_are_the_runs_integrated_from_rest(prob, seed):
+    """Runs equal to a base run until a period begins start from the base's snapshot there; records,
+    end states and status are those of integrating every run from rest."""
+    from codegen.control.sim import fork_plan, reference_terms
+    rng = np.random.default_rng(400 + seed)
+    runs = _sensitivity_runs(prob, rng)
+    n_steps = prob.n_move + int(rng.integers(0, 400)) * prob.ctrl_substeps
+    dec = int(rng.choice([1, 7, 20]))
+    plan = fork_plan(runs, reference_terms([r.reference for r in runs], prob.dt, n_steps, 8), n_steps,
+                     prob.ctrl_substeps)
+    assert plan is not None and plan.n_forked >= len(runs) // 2   # (a perturbed first period starts at rest)
+    assert (plan.fork_step[plan.fork_from >= 0] % prob.ctrl_substeps == 0).all()
+    a, sa = simulate_status(prob.model, runs, prob.dt, n_steps, dec, prob.ctrl_substeps, forks=False)
+    b, sb = simulate_status(_patterned(prob.model.n1, prob.model.n2), runs, prob.dt, n_steps, dec,
+                            prob.ctrl_substeps, forks=True)
+    np.testing.assert_array_equal(sa, sb)
+    assert (sa > 0).all()
+    assert a.x.tobytes() == b.x.tobytes() and a.u.tobytes() == b.u.tobytes()
+    assert a.x_final.tobytes() == b.x_final.tobytes()
+
+
+def test_a_failed_base_hands_its_failure_to_the_runs_forked_after_it(prob):
+    runs = _sensitivity_runs(prob, np.random.default_rng(9), bad_gain=True)
+    n_steps = prob.n_move
+    a, sa = simulate_status(prob.model, runs, prob.dt, n_steps, 5, prob.ctrl_substeps, forks=False)
+    b, sb = simulate_status(prob.model, runs, prob.dt, n_steps, 5, prob.ctrl_substeps, forks=True)
+    np.testing.assert_array_equal(sa, sb)
+    fam = len(runs) // 2
+    assert (sa[:fam] < 0).all() and (sa[fam:] > 0).all()
+    assert a.x.tobytes() == b.x.tobytes() and a.u.tobytes() == b.u.tobytes()
+    ok = sa >= 0
+    assert a.x_final[ok].tobytes() == b.x_final[ok].tobytes()
+
+
+def test_fork_steps_precede_the_first_reference_sample_that_differs(prob):
+    """The plan's fork step of each run is a tick boundary before any reference value the controller
+    reads differs from its base's (tick k reads step k + ctrl_substeps / 2)."""
+    from codegen.control.sim import fork_plan, reference_samples, reference_terms
+    runs = _sensitivity_runs(prob, np.random.default_rng(11))
+    n_steps = prob.n_move
+    refs = [r.reference for r in runs]
+    plan = fork_plan(runs, reference_terms(refs, prob.dt, n_steps, 8), n_steps, prob.ctrl_substeps)
+    rows, index = reference_samples(refs, prob.dt, n_steps)
+    cs = prob.ctrl_substeps
+    for b in np.flatnonzero(plan.fork_from >= 0):
+        base, k = int(plan.fork_from[b]), int(plan.fork_step[b])
+        mine, theirs = rows[index[b]], rows[index[base]]
+        # every tick before the fork reads the same reference as the base's
+        assert (mine[: k - cs // 2 + 1] == theirs[: k - cs // 2 + 1]).all()
+        # and the perturbed period begins within one tick after it
+        diff = np.flatnonzero((mine != theirs).any(axis=(1, 2)))
+        assert len(diff) and k <= diff[0] < k + cs

@@ -130,18 +130,91 @@ def reference_terms(refs: list[Reference], dt: float, n_steps: int, max_harmonic
                           shape, period, np.array(divisor or [0.0]))
 
 
+@dataclass
+class ForkPlan:
+    """Runs that equal another run of the batch until a step: the kernel integrates each base once and
+    starts the runs forked from it at their fork steps (``ivm_sim_t.fork_*``)."""
+
+    fork_from: np.ndarray    # (batch,) int32, -1: a base or a run on its own
+    fork_step: np.ndarray    # (batch,) int32
+    first: np.ndarray        # (batch,) int32: a base's forked runs in ``deps``
+    count: np.ndarray        # (batch,) int32
+    deps: np.ndarray         # (n_forked,) int32: by base, then by fork step
+    order: np.ndarray        # (n_forked,) int32: by fork step
+
+    @property
+    def n_forked(self) -> int:
+        return len(self.deps)
+
+
+def fork_plan(runs: list[Run], rt: ReferenceTerms, n_steps: int, ctrl_substeps: int) -> ForkPlan | None:
+    """Which runs can start from another's state instead of from rest: the same plant, model, path,
+    gains, servo block, start and reference but for harmonic amplitudes, so the two are the same to
+    the bit until the first period whose amplitude differs begins.  A sampled controller at tick k
+    reads the reference of step k + ctrl_substeps / 2 (ticks every ctrl_substeps steps), so the fork
+    step is the last tick boundary at or before that period's first step.  The first run of each
+    such family is its base.  None if no run forks (the optimizer's sensitivity batches fork all but
+    one run per plant: each perturbs one period)."""
+    if ctrl_substeps <= 0 or len(runs) < 2:
+        return None
+    first_step: dict[tuple[int, int], int] = {}
+
+    def period_start(shape: int, period: int) -> int:
+        key = (shape, period)
+        if key not in first_step:
+            hit = np.flatnonzero((rt.period[shape] == period).any(axis=1))
+            first_step[key] = int(hit[0]) if len(hit) else n_steps
+        return first_step[key]
+
+    families: dict[tuple, int] = {}
+    fork_from = np.full(len(runs), -1, np.int32)
+    fork_step = np.zeros(len(runs), np.int32)
+    for b, r in enumerate(runs):
+        hs = r.reference.harmonics
+        if rt.terms[b, 0] != len(hs):        # a full row of its own
+            continue
+        shapes = tuple(int(rt.terms[b, 1 + 2 * i]) for i in range(len(hs)))
+        key = (r.plant_params.tobytes(), r.ctrl_params.tobytes(), r.path.coefficients().tobytes(),
+               tuple(r.gains), r.x0.tobytes(), r.mode, b"" if r.joint is None else r.joint.tobytes(),
+               int(rt.index[b]), shapes, tuple(len(h.amplitudes) for h in hs))
+        base = families.setdefault(key, b)
+        if base == b:
+            continue
+        k_diff = n_steps
+        for i, (h, hb) in enumerate(zip(hs, runs[base].reference.harmonics)):
+            for j in np.flatnonzero(np.asarray(h.amplitudes) != np.asarray(hb.amplitudes)):
+                k_diff = min(k_diff, period_start(shapes[i], int(j)))
+        step = (k_diff // ctrl_substeps) * ctrl_substeps
+        if step > 0:
+            fork_from[b], fork_step[b] = base, step
+    forked = np.flatnonzero(fork_from >= 0).astype(np.int32)
+    if not len(forked):
+        return None
+    deps = forked[np.lexsort((fork_step[forked], fork_from[forked]))]
+    first = np.zeros(len(runs), np.int32)
+    count = np.zeros(len(runs), np.int32)
+    for pos, d in enumerate(deps):
+        base = fork_from[d]
+        if count[base] == 0:
+            first[base] = pos
+        count[base] += 1
+    order = forked[np.argsort(fork_step[forked], kind="stable")]
+    return ForkPlan(fork_from, fork_step, first, count, deps.astype(np.int32), order.astype(np.int32))
+
+
 def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate: int = 1,
-             ctrl_substeps: int = 0, lanes: bool = True, ref_terms: bool = True) -> SimResult:
+             ctrl_substeps: int = 0, lanes: bool = True, ref_terms: bool = True, forks: bool = True) -> SimResult:
     """Integrate all ``runs`` over ``n_steps`` steps of ``dt``; record every ``decimate`` steps.
 
     ``ctrl_substeps > 0`` samples the law like a digital controller: evaluated once every
     ``ctrl_substeps`` steps (at the state predicted to the middle of that tick) and held.
     ``lanes=False`` integrates every run on its own instead of in groups on the CPU's vector
     lanes; ``ref_terms=False`` passes every distinct reference as full rows of samples instead of
-    letting the kernel sum the harmonics; either way the numbers are the same to the bit (the
-    switches are for tests and benchmarks).  A run that fails raises :class:`SimulationError` naming it and the step.
+    letting the kernel sum the harmonics; ``forks=False`` integrates every run from its start even
+    where it equals another run up to a step (:func:`fork_plan`); the numbers are the same to the
+    bit either way (the switches are for tests and benchmarks).  A run that fails raises :class:`SimulationError` naming it and the step.
     """
-    res, status = simulate_status(model, runs, dt, n_steps, decimate, ctrl_substeps, lanes, ref_terms)
+    res, status = simulate_status(model, runs, dt, n_steps, decimate, ctrl_substeps, lanes, ref_terms, forks)
     bad = np.nonzero(status < 0)[0]
     if len(bad):
         k = -int(status[bad[0]]) - 1
@@ -153,7 +226,8 @@ def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate
 
 
 def simulate_status(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate: int = 1,
-                    ctrl_substeps: int = 0, lanes: bool = True, ref_terms: bool = True) -> tuple[SimResult, np.ndarray]:
+                    ctrl_substeps: int = 0, lanes: bool = True, ref_terms: bool = True,
+                    forks: bool = True) -> tuple[SimResult, np.ndarray]:
     """:func:`simulate` without the check: the result and the kernel's status of each run (the number
     of records, or ``-(k + 1)`` for a run that failed at step k, whose records stop there)."""
     if ctrl_substeps < 0 or ctrl_substeps % 2:
@@ -190,6 +264,15 @@ def simulate_status(model: ArmModel, runs: list[Run], dt: float, n_steps: int, d
         s.harm_terms, s.harm_period = (ffi.cast("int *", ffi.from_buffer(a)) for a in (rt.terms, rt.period))
         s.harm_amp, s.harm_shape, s.harm_divisor = (ffi.cast("double *", ffi.from_buffer(a))
                                                     for a in (rt.amps, rt.shape, rt.divisor))
+        plan = fork_plan(runs, rt, n_steps, ctrl_substeps) if forks and lanes else None
+        if plan is not None:
+            snap = np.zeros(b * lib.ivm_snap_bytes(), np.uint8)
+            keep += [plan.fork_from, plan.fork_step, plan.first, plan.count, plan.deps, plan.order, snap]
+            s.fork_from, s.fork_step, s.fork_first, s.fork_count, s.fork_deps, s.fork_order = (
+                ffi.cast("int *", ffi.from_buffer(a))
+                for a in (plan.fork_from, plan.fork_step, plan.first, plan.count, plan.deps, plan.order))
+            s.n_forked = plan.n_forked
+            s.snap = ffi.cast("void *", ffi.from_buffer(snap))
     s.x0, s.plant_params, s.ctrl_params = (ffi.cast("double *", ffi.from_buffer(a)) for a in (x0, pp, pc))
     s.path, s.gains, s.ref = (ffi.cast("double *", ffi.from_buffer(a)) for a in (path, gains, ref))
     s.ref_index = ffi.cast("int *", ffi.from_buffer(ref_index))

@@ -486,7 +486,30 @@ typedef struct {
     int delay;
     double u_hold[2], qd_prev[N];
     double *out;
+    int pending;                  /* a forked run not started yet: it joins at step `start` */
+    int start;
+    int cur, end;                 /* a base run: its forked runs fork_deps[cur..end) still to snapshot */
 } lane_t;
+
+/* A forked run's start: everything of its base's lane at the top of step fork_step (before that
+ * step's controller tick), where the two runs are still the same to the bit. */
+typedef struct {
+    double x[NS];
+    joint_state_t js;
+    double fifo[IVM_MAX_DELAY + 1][2];
+    double u_hold[2], qd_prev[N];
+} snap_t;
+
+int ivm_snap_bytes(void)
+{
+    return (int)sizeof(snap_t);
+}
+
+static int records_before(const ivm_sim_t *s, int k)
+{
+    const int r = (k + s->decimate - 1) / s->decimate;
+    return r < s->n_rec ? r : s->n_rec;
+}
 
 /* joint_ff_tick of every lane, the locked-mode model's mass matrix and forces on the lanes:
  * ivm_joint_ff's arithmetic, expression by expression, so each lane's numbers are its own */
@@ -548,7 +571,9 @@ static void lane_fail(lane_t *ln, int *status, int code)
     if (ln->alive) { status[ln->b] = code; ln->alive = 0; }
 }
 
-static void simulate_lanes(const ivm_sim_t *s, int b0, int nl, int *status)
+/* The lanes run idx[0..nl); with `forked` they are forked runs (fork_from >= 0), each joining the
+ * lock-step at its fork_step from its base's snapshot (the group starts at the earliest). */
+static void simulate_lanes(const ivm_sim_t *s, const int *idx, int nl, int forked, int *status)
 {
     ivm_vd x[NS], k1[NS], k2[NS], k3[NS], k4[NS], xt[NS], pp[IVM_NP], u[2];
     lane_t ln[LN];
@@ -557,11 +582,15 @@ static void simulate_lanes(const ivm_sim_t *s, int b0, int nl, int *status)
     const int joint = (s->mode == IVM_MODE_JOINT);
     const int sampled = ((s->mode == IVM_MODE_LAW || joint) && s->ctrl_substeps > 0);
     for (int l = 0; l < LN; ++l) {
-        const int b = b0 + (l < nl ? l : 0);       /* padding lanes integrate a copy of the first */
+        const int b = idx[l < nl ? l : 0];        /* padding lanes integrate a copy of the first */
         lane_t *L = &ln[l];
         memset(L, 0, sizeof *L);
         L->b = b;
-        L->alive = (l < nl);
+        L->alive = (l < nl) && !forked;
+        L->pending = (l < nl) && forked;
+        L->start = forked ? s->fork_step[b] : 0;
+        L->cur = (s->fork_first && !forked) ? s->fork_first[b] : 0;
+        L->end = (s->fork_first && !forked && l < nl) ? s->fork_first[b] + s->fork_count[b] : 0;
         L->pc = s->ctrl_params + (size_t)b * IVM_NP;
         L->path = s->path + (size_t)b * 4;
         L->gains = s->gains + (size_t)b * 2;
@@ -570,20 +599,58 @@ static void simulate_lanes(const ivm_sim_t *s, int b0, int nl, int *status)
         L->out = s->out + (size_t)b * (size_t)s->n_rec * (NS + 2);
         if (s->mode == IVM_MODE_FIXED_U) { L->u_hold[0] = s->u_fixed[(size_t)b * 2]; L->u_hold[1] = s->u_fixed[(size_t)b * 2 + 1]; }
         if (joint) {
-            if (!L->jc) { lane_fail(L, status, -1); continue; }
+            if (!L->jc) { L->pending = 0; L->alive = 1; lane_fail(L, status, -1); continue; }
             L->js.z[0] = L->jc[8]; L->js.z[1] = L->jc[9];
             L->js.rng = (uint64_t)L->jc[35];
             L->delay = (int)L->jc[11];
-            if (L->delay < 0 || L->delay > IVM_MAX_DELAY) { lane_fail(L, status, -1); continue; }
+            if (L->delay < 0 || L->delay > IVM_MAX_DELAY) { L->pending = 0; L->alive = 1; lane_fail(L, status, -1); continue; }
         }
         const double *pb = s->plant_params + (size_t)b * IVM_NP, *xb = s->x0 + (size_t)b * NS;
         for (int i = 0; i < IVM_NP; ++i) pp[i][l] = pb[i];
         for (int i = 0; i < NS; ++i) x[i][l] = xb[i];
         for (int i = 0; i < N; ++i) L->qd_prev[i] = xb[N + i];
     }
-    int rec = 0;
-    for (int k = 0; k <= s->n_steps; ++k) {
+    int k0 = s->n_steps;
+    for (int l = 0; l < LN; ++l) if (ln[l].pending && ln[l].start < k0) k0 = ln[l].start;
+    if (!forked) k0 = 0;
+    int rec = records_before(s, k0);
+    snap_t *snaps = (snap_t *)s->snap;
+    for (int k = k0; k <= s->n_steps; ++k) {
         int any = 0;
+        for (int l = 0; l < LN; ++l) {
+            lane_t *L = &ln[l];
+            /* a base: snapshots for the runs that fork here */
+            while (L->alive && L->cur < L->end && s->fork_step[s->fork_deps[L->cur]] == k) {
+                snap_t *sn = &snaps[s->fork_deps[L->cur]];
+                for (int i = 0; i < NS; ++i) sn->x[i] = x[i][l];
+                sn->js = L->js;
+                memcpy(sn->fifo, L->fifo, sizeof sn->fifo);
+                memcpy(sn->u_hold, L->u_hold, sizeof sn->u_hold);
+                memcpy(sn->qd_prev, L->qd_prev, sizeof sn->qd_prev);
+                ++L->cur;
+            }
+            /* a forked run joins: its base's state and records so far, or, if the base failed before
+             * this step, the base's outcome (the two runs were the same until here) */
+            if (L->pending && L->start == k) {
+                const int base = s->fork_from[L->b];
+                const double *bo = s->out + (size_t)base * (size_t)s->n_rec * (NS + 2);
+                const int sb = status[base];
+                L->pending = 0;
+                if (sb < 0 && -sb - 1 < k) {
+                    memcpy(L->out, bo, (size_t)s->n_rec * (NS + 2) * sizeof(double));
+                    status[L->b] = sb;
+                    continue;
+                }
+                memcpy(L->out, bo, (size_t)records_before(s, k) * (NS + 2) * sizeof(double));
+                const snap_t *sn = &snaps[L->b];
+                for (int i = 0; i < NS; ++i) x[i][l] = sn->x[i];
+                L->js = sn->js;
+                memcpy(L->fifo, sn->fifo, sizeof L->fifo);
+                memcpy(L->u_hold, sn->u_hold, sizeof L->u_hold);
+                memcpy(L->qd_prev, sn->qd_prev, sizeof L->qd_prev);
+                L->alive = 1;
+            }
+        }
         if (sampled && k % s->ctrl_substeps == 0) {
             double uff[LN][2], thr[LN][2], thdr[LN][2], Y[LN][2];
             int ffok[LN];
@@ -655,8 +722,8 @@ static void simulate_lanes(const ivm_sim_t *s, int b0, int nl, int *status)
             int fin = ok[l];
             for (int i = 0; i < NS && fin; ++i) fin = isfinite(x[i][l]);
             if (!fin) lane_fail(&ln[l], status, -(k + 1));
-            any |= ln[l].alive;
         }
+        for (int l = 0; l < LN; ++l) any |= ln[l].alive | ln[l].pending;
         if (!any) return;
     }
     for (int l = 0; l < LN; ++l) {
@@ -685,6 +752,29 @@ void ivm_simulate(const ivm_sim_t *s, int *status)
         status[0] = simulate_one(s, 0);
         return;
     }
+    if (lanes_apply(s) && s->fork_from) {
+        /* forked runs (the optimizer's sensitivity batches: runs equal to a base run until their
+         * perturbed period begins): the bases first, saving a snapshot where each forked run
+         * leaves them, then the forked runs from there, in groups of neighbouring start steps
+         * (fork_order); a lane of a group waits until its own start */
+        int nb = 0;
+        for (b = 0; b < s->batch; ++b) nb += (s->fork_from[b] < 0);
+        const int gb = (nb + LN - 1) / LN, gf = (s->n_forked + LN - 1) / LN;
+        int g;
+#pragma omp parallel for schedule(dynamic)
+        for (g = 0; g < gb; ++g) {
+            int idx[LN], n = 0;
+            for (int i = 0, seen = 0; i < s->batch && n < LN; ++i)
+                if (s->fork_from[i] < 0 && seen++ >= g * LN) idx[n++] = i;
+            simulate_lanes(s, idx, n, 0, status);
+        }
+#pragma omp parallel for schedule(dynamic)
+        for (g = 0; g < gf; ++g) {
+            const int lo = g * LN, n = (s->n_forked - lo < LN) ? s->n_forked - lo : LN;
+            simulate_lanes(s, s->fork_order + lo, n, 1, status);
+        }
+        return;
+    }
     if (lanes_apply(s)) {
         /* groups of at most IVM_LANES, as many as the threads at least (a batch of two on two cores
          * runs as two single trajectories, faster than one half-empty group) */
@@ -698,8 +788,10 @@ void ivm_simulate(const ivm_sim_t *s, int *status)
 #pragma omp parallel for schedule(dynamic)
         for (g = 0; g < groups; ++g) {
             const int lo = (int)((long)s->batch * g / groups), hi = (int)((long)s->batch * (g + 1) / groups);
+            int idx[LN];
+            for (int i = lo; i < hi; ++i) idx[i - lo] = i;
             if (hi - lo == 1) status[lo] = simulate_one(s, lo);
-            else if (hi > lo) simulate_lanes(s, lo, hi - lo, status);
+            else if (hi > lo) simulate_lanes(s, idx, hi - lo, 0, status);
         }
         return;
     }

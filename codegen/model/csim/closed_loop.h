@@ -50,6 +50,16 @@ typedef struct {
                                     a unit amplitude (rate before its division by harm_divisor) */
     const int *harm_period;      /* n_shapes x n_steps x 3: the period each point falls in, -1 outside */
     const double *harm_divisor;  /* n_shapes: the rate form's divisor (paper basis: omega), 0: none */
+    /* Forked runs (fork_from != NULL; the lane integrator only): run b equals run fork_from[b] (a base,
+     * fork_from -1) to the bit until step fork_step[b] and starts there from the base's snapshot. */
+    const int *fork_from;        /* batch */
+    const int *fork_step;        /* batch: a control tick boundary */
+    const int *fork_first;       /* batch: a base's forked runs are fork_deps[fork_first .. + fork_count) */
+    const int *fork_count;       /* batch */
+    const int *fork_deps;        /* n_forked: by base, then by fork_step */
+    const int *fork_order;       /* n_forked: by fork_step (the order the forked runs are grouped in) */
+    int n_forked;
+    void *snap;                  /* batch x ivm_snap_bytes() */
     int no_lanes;                /* 1: every trajectory on its own (the scalar integrator); 0: groups of up to
                                     IVM_LANES in lock-step on vector lanes where the mode allows (same bits) */
 } ivm_sim_t;
@@ -59,6 +69,7 @@ int ivm_law(const double *q, const double *qd, const double *pc, const double *p
 int ivm_accel(const double *q, const double *qd, const double *pp, const double *u, double *qdd);
 int ivm_joint_ff(const double *jc, const double *pc, const double *ref, double *u, double *phi, double *phid);
 void ivm_simulate(const ivm_sim_t *s, int *status);
+int ivm_snap_bytes(void);
 /* ivm_output (y only) and ivm_points at each of n configurations q (n x IVM_N, row-major):
  * y: n x 2; points: n x 6 (elbow, tip, rigid tip).  The pointwise functions in a loop, so the
  * metrics over a whole trajectory need one call instead of one per sample. */
