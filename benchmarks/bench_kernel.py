@@ -6,8 +6,9 @@
   joint-servo runs (the robust structure's loop) and of free motion (the plant alone), with the
   scalar integrator and with the lane integrator;
 * the optimizer's sensitivity batch (zero amplitudes and one step per amplitude) with its
-  references as full rows of samples and as harmonic terms: the reference arrays' size and the
-  whole simulate() call.  Both paths give the same numbers (tests/test_kernel_batch.py).
+  references as full rows of samples and as harmonic terms (the reference arrays' size and the
+  whole simulate() call), and with its perturbed runs forked from the base run.  Every path gives
+  the same numbers (tests/test_kernel_batch.py).
 """
 from __future__ import annotations
 
@@ -54,7 +55,9 @@ def main() -> None:
     for name, runs in batches.items():
         t = {}
         for lanes in (False, True):
-            t[lanes] = _best(lambda: simulate(pr.model, runs, pr.dt, a.steps, 20, pr.ctrl_substeps, lanes=lanes))
+            # forks=False: these runs are copies of one another, which the fork plan would integrate once
+            t[lanes] = _best(lambda: simulate(pr.model, runs, pr.dt, a.steps, 20, pr.ctrl_substeps, lanes=lanes,
+                                              forks=False))
             print(f"  {name:12s} {'lanes ' if lanes else 'scalar'}: {t[lanes] * cores / len(runs) / a.steps * 1e6:6.3f} us "
                   f"per step and trajectory")
         print(f"  {name:12s} lanes / scalar: {t[True] / t[False]:.2f}")
@@ -71,9 +74,10 @@ def main() -> None:
           f"harmonic terms {size / 1e6:.1f} MB")
     del rows
     runs = [pr.run(r) for r in refs]
-    for terms in (False, True):
-        w = _best(lambda: simulate(pr.model, runs, pr.dt, n, n, pr.ctrl_substeps, ref_terms=terms), 2)
-        print(f"  simulate() of the batch, {'harmonic terms' if terms else 'full rows     '}: {w:6.2f} s")
+    for terms, forks in ((False, False), (True, False), (True, True)):
+        w = _best(lambda: simulate(pr.model, runs, pr.dt, n, n, pr.ctrl_substeps, ref_terms=terms, forks=forks), 2)
+        print(f"  simulate() of the batch, {'harmonic terms' if terms else 'full rows     '}"
+              f"{', forked runs' if forks else '              '}: {w:6.2f} s")
 
 
 if __name__ == "__main__":
