@@ -129,11 +129,11 @@ int ivm_accel(const double *q, const double *qd, const double *pp, const double 
  * and rates held at zero) at the joint reference.  The reference polynomials give the *joint*
  * angles th = (phi1, phi2 - phi1), the coordinates each motor and its encoder see (collocated);
  * phi = (th1, th1 + th2).  B_a u = M_aa phidd - F_a.  Returns th and thd of the reference. */
-int ivm_joint_ff(const double *jc, const double *pc, const double *ref, double *u, double *th, double *thd)
+/* The joint reference th(p) of the servo block's polynomials and its first two time derivatives
+ * at the parameter reference (p, pdot, pddot) */
+static void joint_reference(const double *jc, const double *ref, double *th, double *thd, double *thdd)
 {
-    double q[N], qd[N], M[N * N], F[N], thdd[2];
     const double p = ref[0], pd = ref[1], pdd = ref[2];
-    for (int i = 0; i < N; ++i) { q[i] = 0.0; qd[i] = 0.0; }
     for (int j = 0; j < 2; ++j) {
         const double *c = jc + 12 + j * (IVM_JC_DEG + 1);
         double f = 0.0, d1 = 0.0, d2 = 0.0;
@@ -146,6 +146,13 @@ int ivm_joint_ff(const double *jc, const double *pc, const double *ref, double *
         thd[j] = d1 * pd;
         thdd[j] = d2 * pd * pd + d1 * pdd;
     }
+}
+
+int ivm_joint_ff(const double *jc, const double *pc, const double *ref, double *u, double *th, double *thd)
+{
+    double q[N], qd[N], M[N * N], F[N], thdd[2];
+    for (int i = 0; i < N; ++i) { q[i] = 0.0; qd[i] = 0.0; }
+    joint_reference(jc, ref, th, thd, thdd);
     q[0] = th[0]; q[1] = th[0] + th[1];
     qd[0] = thd[0]; qd[1] = thd[0] + thd[1];
     const double a0 = thdd[0], a1 = thdd[0] + thdd[1];
@@ -526,20 +533,8 @@ static void joint_ff_lanes(const lane_t *ln, const double *const *rm, double (*u
         ok[l] = 1;
         for (int i = 0; i < IVM_NP; ++i) pcv[i][l] = ln[l].pc[i];
         if (!jc) { a0[l] = a1[l] = 0.0; continue; }    /* a lane failed at set-up: any numbers do */
-        const double p = rm[l][0], pd = rm[l][1], pdd = rm[l][2];
         double thdd[2];
-        for (int j = 0; j < 2; ++j) {
-            const double *c = jc + 12 + j * (IVM_JC_DEG + 1);
-            double f = 0.0, d1 = 0.0, d2 = 0.0;
-            for (int k = IVM_JC_DEG; k >= 0; --k) {
-                d2 = d2 * p + 2.0 * d1;
-                d1 = d1 * p + f;
-                f = f * p + c[k];
-            }
-            thr[l][j] = f;
-            thdr[l][j] = d1 * pd;
-            thdd[j] = d2 * pd * pd + d1 * pdd;
-        }
+        joint_reference(jc, rm[l], thr[l], thdr[l], thdd);
         q[0][l] = thr[l][0]; q[1][l] = thr[l][0] + thr[l][1];
         qd[0][l] = thdr[l][0]; qd[1][l] = thdr[l][0] + thdr[l][1];
         a0[l] = thdd[0]; a1[l] = thdd[0] + thdd[1];
