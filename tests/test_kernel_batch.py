@@ -310,3 +310,16 @@ def test_fork_steps_precede_the_first_reference_sample_that_differs(prob):
         # and the perturbed period begins within one tick after it
         diff = np.flatnonzero((mine != theirs).any(axis=(1, 2)))
         assert len(diff) and k <= diff[0] < k + cs
+
+
+def test_the_kernel_is_built_for_this_cpu_by_name():
+    """-march=native would hide the instruction set from the cache key: a cache shared by machines
+    (a cluster's workers on one file system) could hand an AVX-512 build to a CPU without it."""
+    import subprocess
+    from codegen.common.cbuild import host_arch_flags
+    from codegen.model.arm import LANE_CFLAGS
+    flags = host_arch_flags()
+    assert flags and flags[0].startswith("-march=") and flags[0] != "-march=native"
+    assert flags[0] in LANE_CFLAGS and "-fno-tree-vectorize" in LANE_CFLAGS
+    # gcc takes the resolved name as it is
+    subprocess.run(["gcc", flags[0], "-x", "c", "-fsyntax-only", "-"], input="int x;\n", text=True, check=True)
