@@ -51,11 +51,16 @@ def main() -> None:
     print(f"  optimizer: {res.summary['optimizer']['simulations']} simulations; attenuation "
           f"{res.summary['attenuation_db']:.1f} dB")
     # the kernel-bound estimate (issue 12): simulations x time per simulation, the latter measured
-    # as the throughput of one batch of 8 runs of the move and hold on the nominal plant (every core)
+    # as the throughput of one batch of 8 runs of the move and hold on the nominal plant (every core).
+    # forks=False: the 8 are copies, which the fork plan would integrate once; and since the
+    # optimizer's perturbed runs start from their base's state, the estimate is an upper bound
+    import math
+    from codegen.control.sim import simulate
     from codegen.design.problem import Reference
     pr = res.problem
+    n_steps = int(math.ceil((pr.duration + cfg.move.hold_s) / pr.dt / pr.ctrl_substeps)) * pr.ctrl_substeps
     t = time.perf_counter()
-    pr.residuals([(Reference(pr.quintic()), pr.nominal)] * 8)
+    simulate(pr.model, [pr.run(Reference(pr.quintic()))] * 8, pr.dt, n_steps, 20, pr.ctrl_substeps, forks=False)
     per_sim = (time.perf_counter() - t) / 8
     n_opt, n_eval = res.summary["optimizer"]["simulations"], len(res.runs)
     for stage, n, key in (("optimizer", n_opt, "optimizer_s"), ("evaluation", n_eval, "evaluation_s")):
