@@ -323,3 +323,40 @@ def test_the_kernel_is_built_for_this_cpu_by_name():
     assert flags[0] in LANE_CFLAGS and "-fno-tree-vectorize" in LANE_CFLAGS
     # gcc takes the resolved name as it is
     subprocess.run(["gcc", flags[0], "-x", "c", "-fsyntax-only", "-"], input="int x;\n", text=True, check=True)
+
+
+SANITIZED_SCRIPT = r"""
+import dataclasses
+import numpy as np
+from codegen.control.sim import simulate_status
+from codegen.ctrlgen.plant import ZohPlant
+from codegen.design import problem as D
+from codegen.model.arm import ArmModel
+from tests.test_kernel_batch import _config, _mixed_references, _plants, _sensitivity_runs
+
+pr = D.prepare(_config(3))[0]
+san = ArmModel.build(3, 3, sanitize=True)
+rng = np.random.default_rng(5)
+n = pr.n_move
+# lanes, forks and harmonic terms in one batch; then a failing family; then mixed references
+for runs in (_sensitivity_runs(pr, rng), _sensitivity_runs(pr, rng, bad_gain=True),
+             [pr.run(r, pl) for r in _mixed_references(pr, rng) for pl in _plants(pr)]):
+    a, sa = simulate_status(pr.model, runs, pr.dt, n, 7, pr.ctrl_substeps, forks=False)
+    b, sb = simulate_status(san, runs, pr.dt, n, 7, pr.ctrl_substeps)
+    assert np.array_equal(sa, sb) and a.x.tobytes() == b.x.tobytes(), "sanitized kernel differs"
+zoh = ZohPlant(san, np.stack([pl.params for pl in _plants(pr)] * 3), pr.config.move.control_rate_hz, pr.ctrl_substeps)
+x = np.tile(np.concatenate([pr.nominal.q_start, np.zeros(pr.model.n)]), (9, 1))
+for _ in range(5):
+    x, ok = zoh.step_many(x, np.tile(pr.nominal.u_end, (9, 1)))
+assert ok.all()
+print("sanitized kernel: clean")
+"""
+
+
+def test_the_batch_paths_run_clean_under_asan_and_ubsan():
+    """Lanes, forks (snapshots, record copies, a failing base), harmonic terms and ZOH plant batches in
+    a kernel built with AddressSanitizer and UBSan: no report, and the numbers of the plain build."""
+    from codegen.common.cbuild import run_sanitized
+    from codegen.common.resources import repo_root
+    res = run_sanitized(SANITIZED_SCRIPT, cwd=repo_root(), timeout=900)
+    assert "sanitized kernel: clean" in res.stdout

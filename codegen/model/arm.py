@@ -71,9 +71,10 @@ class ArmModel:
         return ArmModel.build(n1, n2)
 
     @staticmethod
-    def build(n1: int, n2: int, extra_cflags: tuple[str, ...] = ()) -> "ArmModel":
-        """The kernel built (or found in the cache) with ``extra_cflags`` after the usual ones; tests use
-        it for instrumented variants (``get`` is the one everything else shares)."""
+    def build(n1: int, n2: int, extra_cflags: tuple[str, ...] = (), sanitize: bool = False) -> "ArmModel":
+        """The kernel built (or found in the cache) with ``extra_cflags`` after the usual ones, or with
+        ASan and UBSan (``sanitize``: load it only in a process run by ``cbuild.run_sanitized``); tests
+        use it for instrumented variants (``get`` is the one everything else shares)."""
         model_src, model_cdef = _kernel_source(n1, n2)
         header = package_file("model", "csim", "closed_loop.h").read_text()
         kernel = package_file("model", "csim", "closed_loop.c").read_text()
@@ -88,7 +89,7 @@ class ArmModel:
         sources = {"ivm_model.c": model_src, "ivm_model.h": model_h, "closed_loop.c": kernel,
                    "closed_loop.h": header, "main.c": main}
         built = compile_module(sources, model_cdef + "\n" + _strip_preprocessor(header),
-                               preamble=main, stem="_ivm_kernel", strict=False, units=(),
+                               preamble=main, stem="_ivm_kernel", strict=False, units=(), sanitize=sanitize,
                                extra_cflags=["-fopenmp", "-Wall", "-Wextra", "-Wno-unused-parameter", *LANE_CFLAGS,
                                              *extra_cflags],
                                extra_ldflags=["-fopenmp"])
