@@ -1,10 +1,15 @@
 /*
  * Closed-loop simulation kernel: fixed-step RK4 of the flexible arm under the
- * input-output linearizing law of eq. (28) with an output-space PD term.
+ * input-output linearizing law of eq. (28) with an output-space PD term, or under the robust
+ * structure's joint servo (feedforward + joint PID, sampled).
  *
  * Hand-written; it calls the model functions generated from sympy (ivm_*).
  * Double precision: this is the plant and float reference, not the embedded controller.
- * Trajectories of a batch are independent, so they run in parallel (OpenMP).
+ * Trajectories of a batch are independent, so they run in parallel (OpenMP), and, where the
+ * torque is held over each step, in groups of IVM_LANES on vector lanes (simulate_lanes).  Two
+ * shortcuts for the design's batches: references summed here from shared harmonic shapes
+ * (ref_at), and runs forked from a base run where they start to differ (ivm_sim_t.fork_*).
+ * Each gives the plain path's numbers to the bit (tests/test_kernel_batch.py).
  */
 #include <math.h>
 #include <stdint.h>
