@@ -7,6 +7,7 @@ directory, and compiles the kernel; later runs load both in well under a second.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from functools import lru_cache
 from typing import TYPE_CHECKING
 
@@ -41,8 +42,40 @@ def symbolic_arm(n1: int, n2: int) -> SymbolicArm:
 LANE_CFLAGS = ("-fno-tree-vectorize", "-Wno-psabi", *host_arch_flags())
 
 
+#: Mode counts whose printed kernel ships with the package (codegen/model/csim/), so a fresh install
+#: designs them without the sympy derivation and CSE (13 s of a 23 s cold `invctl design`).
+#: tests/test_kernel_source.py checks each file against a fresh derivation (--update-golden rewrites it).
+SHIPPED_KERNELS = ((3, 3), (2, 2))
+
+
+def shipped_kernel_paths(n1: int, n2: int) -> tuple[Path, Path]:
+    stem = f"ivm_model_n{n1}_{n2}"
+    return package_file("model", "csim", stem + ".c"), package_file("model", "csim", stem + ".cdef")
+
+
+def shipped_kernel_header(n1: int, n2: int) -> str:
+    """The first line of a shipped kernel file: the versions it was printed at (a file of other
+    versions is ignored, and the kernel is derived)."""
+    return (f"/* invctl shipped kernel: {n1}+{n2} modes, derivation v{_names.DERIVATION_VERSION}, kernel source "
+            f"v{_names.KERNEL_SOURCE_VERSION}; tests/test_kernel_source.py --update-golden rewrites it */\n")
+
+
+def shipped_kernel_source(n1: int, n2: int) -> tuple[str, str] | None:
+    """``(c_source, cdef)`` shipped for these mode counts at the current versions, else None."""
+    c_path, cdef_path = shipped_kernel_paths(n1, n2)
+    if (n1, n2) not in SHIPPED_KERNELS or not c_path.is_file() or not cdef_path.is_file():
+        return None
+    text, head = c_path.read_text(), shipped_kernel_header(n1, n2)
+    if not text.startswith(head):
+        return None
+    return text[len(head):], cdef_path.read_text()
+
+
 @lru_cache(maxsize=None)
 def _kernel_source(n1: int, n2: int) -> tuple[str, str]:
+    shipped = shipped_kernel_source(n1, n2)
+    if shipped is not None:
+        return shipped
     path = cache_dir() / f"arm-kernel-n{n1}-{n2}-v{_names.DERIVATION_VERSION}-k{_names.KERNEL_SOURCE_VERSION}.c"
     cdef_path = path.with_suffix(".cdef")
     with file_lock(path.name):
