@@ -93,7 +93,6 @@ def reference_terms(refs: list[Reference], dt: float, n_steps: int, max_harmonic
     """:class:`ReferenceTerms` of ``refs``.  The kernel adds each harmonic with the operations of
     :meth:`Harmonic.eval` and :meth:`Reference.eval`, so a run sees the numbers of its full row; a
     reference with more than ``max_harmonics`` harmonics gets a full row of its own (no terms)."""
-    from codegen.motion.trajectory import PAPER
     t = _step_times(dt, n_steps)
     cache: dict = {}
     parts: dict = {}       # (quintic, shaper): a summed reference's part; id: a full row
@@ -121,7 +120,7 @@ def reference_terms(refs: list[Reference], dt: float, n_steps: int, max_harmonic
                 shapes[key] = len(shapes)
                 shape_list.append(np.stack([pos_u, vel_u, acc_u], axis=-1))
                 period_list.append(np.where(inside, jj, -1).astype(np.int32))
-                divisor.append(h.omega if h.basis == PAPER else 0.0)
+                divisor.append(h.rate_divisor)
             terms[b, 1 + 2 * i], terms[b, 2 + 2 * i] = shapes[key], len(amps)
             amps.extend(float(a) for a in h.amplitudes)
     shape = np.ascontiguousarray(shape_list or np.zeros((1, n_steps * 3, 3))).reshape(-1, n_steps, 3, 3)
@@ -199,7 +198,7 @@ def fork_plan(runs: list[Run], rt: ReferenceTerms, n_steps: int, ctrl_substeps: 
             first[base] = pos
         count[base] += 1
     order = forked[np.argsort(fork_step[forked], kind="stable")]
-    return ForkPlan(fork_from, fork_step, first, count, deps.astype(np.int32), order.astype(np.int32))
+    return ForkPlan(fork_from, fork_step, first, count, deps, order)
 
 
 def simulate(model: ArmModel, runs: list[Run], dt: float, n_steps: int, decimate: int = 1,

@@ -52,6 +52,12 @@ class Harmonic:
     def period(self) -> float:
         return 1.0 / (self.k * self.f_n)
 
+    @property
+    def rate_divisor(self) -> float:
+        """What the unit rate form of :meth:`_shape` is divided by after the amplitude multiplies it
+        (the paper basis: omega), 0.0 for none; the simulator kernel sums harmonics the same way."""
+        return self.omega if self.basis == PAPER else 0.0
+
     def eval(self, t: np.ndarray, cache: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(Δp, Δpdot, Δpddot)`` contributed by this harmonic.
 
@@ -67,9 +73,8 @@ class Harmonic:
         inside, jj, pos_u, vel_u, acc_u = shape
         n = len(self.amplitudes)
         A = np.where(inside, np.asarray(self.amplitudes, float)[jj] if n else 0.0, 0.0)
-        if self.basis == PAPER:
-            return A * pos_u, A * vel_u / self.omega, A * acc_u
-        return A * pos_u, A * vel_u, A * acc_u
+        div = self.rate_divisor
+        return A * pos_u, (A * vel_u / div if div else A * vel_u), A * acc_u
 
     def _shape(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """Which period each time falls in and the closed forms with unit amplitude (for the paper

@@ -305,6 +305,30 @@ static int rhs(const double *x, const double *pp, const double *pc, const double
     return 1;
 }
 
+/* The servo's state at rest from its block: integrator start values, noise seed, and the command
+ * delay in ticks (0: the block's delay is out of range). */
+static int servo_start(const double *jc, joint_state_t *js, int *delay)
+{
+    js->z[0] = jc[8]; js->z[1] = jc[9];
+    js->started = 0;
+    js->rng = (uint64_t)jc[35];
+    *delay = (int)jc[11];
+    return *delay >= 0 && *delay <= IVM_MAX_DELAY;
+}
+
+/* The command computed at `tick` reaches the plant `delay` ticks later (FIFO); before the first
+ * command arrives the plant holds the first one (the controller was holding at rest). */
+static void delay_command(double (*fifo)[2], int delay, int tick, const double *un, double *u_hold)
+{
+    const int d1 = delay + 1;
+    if (tick == 0)
+        for (int d = 0; d < d1; ++d) { fifo[d][0] = un[0]; fifo[d][1] = un[1]; }
+    fifo[(tick + delay) % d1][0] = un[0];
+    fifo[(tick + delay) % d1][1] = un[1];
+    u_hold[0] = fifo[tick % d1][0];
+    u_hold[1] = fifo[tick % d1][1];
+}
+
 /* The reference (p, pdot, pddot) of trajectory b at point pt (0: step k's start, right limit;
  * 1: middle; 2: end, left limit).  Without harmonic terms, `row` (its row of s->ref) holds it.
  * With them, `row` holds the quintic (or shaped) part and the harmonics are summed here from
@@ -375,13 +399,7 @@ static int simulate_one(const ivm_sim_t *s, int b)
     const int mode = sampled ? IVM_MODE_FIXED_U : s->mode;
     if (joint && (!jc || !sampled)) return -1;
     if (sampled) uf = u_hold;
-    if (joint) {
-        js.z[0] = jc[8]; js.z[1] = jc[9];
-        js.started = 0;
-        js.rng = (uint64_t)jc[35];
-        delay = (int)jc[11];
-        if (delay < 0 || delay > IVM_MAX_DELAY) return -1;
-    }
+    if (joint && !servo_start(jc, &js, &delay)) return -1;
     memcpy(x, s->x0 + (size_t)b * NS, sizeof x);
     memcpy(qd_prev, x + N, sizeof qd_prev);
     int rec = 0;
@@ -395,18 +413,10 @@ static int simulate_one(const ivm_sim_t *s, int b)
             else ref_at(s, b, ref, k - 1, 2, r0);
         }
         if (joint && k % s->ctrl_substeps == 0) {
-            /* the command computed now reaches the plant `delay` ticks later (FIFO); before the
-             * first command the plant holds the first one (the controller was holding at rest) */
             double rmid[3], un[2];
             ref_step(s, b, ref, k + s->ctrl_substeps / 2, rmid);
-            const int tick = k / s->ctrl_substeps;
             if (!joint_law(jc, pc, x, rmid, 1.0 / (s->ctrl_substeps * s->dt), &js, un)) return -(k + 1);
-            if (tick == 0)
-                for (int d = 0; d <= delay; ++d) { fifo[d][0] = un[0]; fifo[d][1] = un[1]; }
-            fifo[(tick + delay) % (delay + 1)][0] = un[0];
-            fifo[(tick + delay) % (delay + 1)][1] = un[1];
-            u_hold[0] = fifo[tick % (delay + 1)][0];
-            u_hold[1] = fifo[tick % (delay + 1)][1];
+            delay_command(fifo, delay, k / s->ctrl_substeps, un, u_hold);
         } else if (sampled && k % s->ctrl_substeps == 0) {
             double rmid[3];
             ref_step(s, b, ref, k + s->ctrl_substeps / 2, rmid);
@@ -489,14 +499,19 @@ static void rhs_v(const ivm_vd *x, const ivm_vd *pp, const ivm_vd *u, ivm_vd *dx
     for (int i = 0; i < N; ++i) { dx[i] = x[N + i]; dx[N + i] = F[i]; }
 }
 
+/* What a lane's controller carries from tick to tick (all a forked run takes over besides the plant state) */
+typedef struct {
+    joint_state_t js;
+    double fifo[IVM_MAX_DELAY + 1][2];
+    double u_hold[2], qd_prev[N];
+} ctl_state_t;
+
 typedef struct {
     int b;                        /* trajectory index in the batch */
     int alive;                    /* 0: failed (status set) or a padding lane */
     const double *pc, *path, *gains, *ref, *jc;
-    joint_state_t js;
-    double fifo[IVM_MAX_DELAY + 1][2];
+    ctl_state_t c;
     int delay;
-    double u_hold[2], qd_prev[N];
     double *out;
     int pending;                  /* a forked run not started yet: it joins at step `start` */
     int start;
@@ -507,9 +522,7 @@ typedef struct {
  * step's controller tick), where the two runs are still the same to the bit. */
 typedef struct {
     double x[NS];
-    joint_state_t js;
-    double fifo[IVM_MAX_DELAY + 1][2];
-    double u_hold[2], qd_prev[N];
+    ctl_state_t c;
 } snap_t;
 
 int ivm_snap_bytes(void)
@@ -597,18 +610,15 @@ static void simulate_lanes(const ivm_sim_t *s, const int *idx, int nl, int forke
         L->ref = s->ref + (size_t)(s->ref_index ? s->ref_index[b] : b) * (size_t)s->n_steps * 9;
         L->jc = s->joint ? s->joint + (size_t)b * IVM_JC : 0;
         L->out = s->out + (size_t)b * (size_t)s->n_rec * (NS + 2);
-        if (s->mode == IVM_MODE_FIXED_U) { L->u_hold[0] = s->u_fixed[(size_t)b * 2]; L->u_hold[1] = s->u_fixed[(size_t)b * 2 + 1]; }
+        if (s->mode == IVM_MODE_FIXED_U) { L->c.u_hold[0] = s->u_fixed[(size_t)b * 2]; L->c.u_hold[1] = s->u_fixed[(size_t)b * 2 + 1]; }
         if (joint) {
             if (!L->jc) { L->pending = 0; L->alive = 1; lane_fail(L, status, -1); continue; }
-            L->js.z[0] = L->jc[8]; L->js.z[1] = L->jc[9];
-            L->js.rng = (uint64_t)L->jc[35];
-            L->delay = (int)L->jc[11];
-            if (L->delay < 0 || L->delay > IVM_MAX_DELAY) { L->pending = 0; L->alive = 1; lane_fail(L, status, -1); continue; }
+            if (!servo_start(L->jc, &L->c.js, &L->delay)) { L->pending = 0; L->alive = 1; lane_fail(L, status, -1); continue; }
         }
         const double *pb = s->plant_params + (size_t)b * IVM_NP, *xb = s->x0 + (size_t)b * NS;
         for (int i = 0; i < IVM_NP; ++i) pp[i][l] = pb[i];
         for (int i = 0; i < NS; ++i) x[i][l] = xb[i];
-        for (int i = 0; i < N; ++i) L->qd_prev[i] = xb[N + i];
+        for (int i = 0; i < N; ++i) L->c.qd_prev[i] = xb[N + i];
     }
     int k0 = s->n_steps;
     for (int l = 0; l < LN; ++l) if (ln[l].pending && ln[l].start < k0) k0 = ln[l].start;
@@ -623,10 +633,7 @@ static void simulate_lanes(const ivm_sim_t *s, const int *idx, int nl, int forke
             while (L->alive && L->cur < L->end && s->fork_step[s->fork_deps[L->cur]] == k) {
                 snap_t *sn = &snaps[s->fork_deps[L->cur]];
                 for (int i = 0; i < NS; ++i) sn->x[i] = x[i][l];
-                sn->js = L->js;
-                memcpy(sn->fifo, L->fifo, sizeof sn->fifo);
-                memcpy(sn->u_hold, L->u_hold, sizeof sn->u_hold);
-                memcpy(sn->qd_prev, L->qd_prev, sizeof sn->qd_prev);
+                sn->c = L->c;
                 ++L->cur;
             }
             /* a forked run joins: its base's state and records so far, or, if the base failed before
@@ -644,10 +651,7 @@ static void simulate_lanes(const ivm_sim_t *s, const int *idx, int nl, int forke
                 memcpy(L->out, bo, (size_t)records_before(s, k) * (NS + 2) * sizeof(double));
                 const snap_t *sn = &snaps[L->b];
                 for (int i = 0; i < NS; ++i) x[i][l] = sn->x[i];
-                L->js = sn->js;
-                memcpy(L->fifo, sn->fifo, sizeof L->fifo);
-                memcpy(L->u_hold, sn->u_hold, sizeof L->u_hold);
-                memcpy(L->qd_prev, sn->qd_prev, sizeof L->qd_prev);
+                L->c = sn->c;
                 L->alive = 1;
             }
         }
@@ -671,29 +675,23 @@ static void simulate_lanes(const ivm_sim_t *s, const int *idx, int nl, int forke
                 for (int i = 0; i < NS; ++i) xl[i] = x[i][l];
                 if (joint) {     /* as in simulate_one */
                     double un[2];
-                    const int tick = k / s->ctrl_substeps, d1 = L->delay + 1;
-                    if (!ffok[l] || !joint_pid(L->jc, xl, rate, &L->js, uff[l], thr[l], thdr[l], Y[l], un)) {
+                    if (!ffok[l] || !joint_pid(L->jc, xl, rate, &L->c.js, uff[l], thr[l], thdr[l], Y[l], un)) {
                         lane_fail(L, status, -(k + 1));
                         continue;
                     }
-                    if (tick == 0)
-                        for (int d = 0; d < d1; ++d) { L->fifo[d][0] = un[0]; L->fifo[d][1] = un[1]; }
-                    L->fifo[(tick + L->delay) % d1][0] = un[0];
-                    L->fifo[(tick + L->delay) % d1][1] = un[1];
-                    L->u_hold[0] = L->fifo[tick % d1][0];
-                    L->u_hold[1] = L->fifo[tick % d1][1];
+                    delay_command(L->c.fifo, L->delay, k / s->ctrl_substeps, un, L->c.u_hold);
                 } else {
                     double rmid[3];
                     ref_step(s, L->b, L->ref, k + s->ctrl_substeps / 2, rmid);
-                    if (!sampled_law(s, xl, L->qd_prev, L->pc, L->path, rmid, L->gains, L->u_hold)) {
+                    if (!sampled_law(s, xl, L->c.qd_prev, L->pc, L->path, rmid, L->gains, L->c.u_hold)) {
                         lane_fail(L, status, -(k + 1));
                         continue;
                     }
-                    memcpy(L->qd_prev, xl + N, sizeof L->qd_prev);
+                    memcpy(L->c.qd_prev, xl + N, sizeof L->c.qd_prev);
                 }
             }
         }
-        for (int l = 0; l < LN; ++l) { u[0][l] = ln[l].u_hold[0]; u[1][l] = ln[l].u_hold[1]; ok[l] = 1; }
+        for (int l = 0; l < LN; ++l) { u[0][l] = ln[l].c.u_hold[0]; u[1][l] = ln[l].c.u_hold[1]; ok[l] = 1; }
         int have_k1 = 0;
         if (k % s->decimate == 0 && rec < s->n_rec) {
             rhs_v(x, pp, u, k1, ok);     /* the scalar code evaluates rhs here too: same failure step */
@@ -704,7 +702,7 @@ static void simulate_lanes(const ivm_sim_t *s, const int *idx, int nl, int forke
                 if (!L->alive) continue;
                 double *o = L->out + (size_t)rec * (NS + 2);
                 for (int i = 0; i < NS; ++i) o[i] = x[i][l];
-                o[NS] = L->u_hold[0]; o[NS + 1] = L->u_hold[1];
+                o[NS] = L->c.u_hold[0]; o[NS + 1] = L->c.u_hold[1];
             }
             ++rec;
         }
