@@ -33,9 +33,14 @@ def _config(modes: int):
                              "move": {"periods": 2, "hold_s": 0.5}})
 
 
-@pytest.fixture(scope="module", params=[3, 2], ids=["3+3 modes", "2+2 modes"])
+@pytest.fixture(scope="module", params=[(3, 0), (2, 0), (3, 1)],
+                ids=["3+3 modes", "2+2 modes", "3+3 modes, one step per tick"])
 def prob(request) -> D.Problem:
-    return D.prepare(_config(request.param))[0]
+    """The design grids (two RK4 steps per tick), and one step per tick as the robust design's
+    sensitivity runs take (the reference at mid-tick is then a step's middle, not a step's start)."""
+    modes, sub = request.param
+    pr = D.prepare(_config(modes))[0]
+    return pr.with_substeps(sub) if sub else pr
 
 
 def _references(pr: D.Problem):
@@ -294,7 +299,8 @@ def test_a_failed_base_hands_its_failure_to_the_runs_forked_after_it(prob):
 
 def test_fork_steps_precede_the_first_reference_sample_that_differs(prob):
     """The plan's fork step of each run is a tick boundary before any reference value the controller
-    reads differs from its base's (tick k reads step k + ctrl_substeps / 2)."""
+    reads differs from its base's (tick k reads step k + ctrl_substeps // 2: its start for an even
+    count, its middle for an odd one)."""
     from codegen.control.sim import fork_plan, reference_samples, reference_terms
     runs = _sensitivity_runs(prob, np.random.default_rng(11))
     n_steps = prob.n_move
@@ -305,8 +311,9 @@ def test_fork_steps_precede_the_first_reference_sample_that_differs(prob):
     for b in np.flatnonzero(plan.fork_from >= 0):
         base, k = int(plan.fork_from[b]), int(plan.fork_step[b])
         mine, theirs = rows[index[b]], rows[index[base]]
-        # every tick before the fork reads the same reference as the base's
-        assert (mine[: k - cs // 2 + 1] == theirs[: k - cs // 2 + 1]).all()
+        # every tick before the fork (the last starts at k - cs) reads the same reference as the base's
+        last = k - cs + cs // 2
+        assert (mine[: last + 1] == theirs[: last + 1]).all()
         # and the perturbed period begins within one tick after it
         diff = np.flatnonzero((mine != theirs).any(axis=(1, 2)))
         assert len(diff) and k <= diff[0] < k + cs
@@ -360,3 +367,35 @@ def test_the_batch_paths_run_clean_under_asan_and_ubsan():
     from codegen.common.resources import repo_root
     res = run_sanitized(SANITIZED_SCRIPT, cwd=repo_root(), timeout=900)
     assert "sanitized kernel: clean" in res.stdout
+
+
+@pytest.mark.parametrize("modes", [3, 2])
+def test_one_step_per_tick_converges_to_finer_grids(modes):
+    """One RK4 step per tick (the robust design's sensitivity grid) reads the reference at the step's
+    middle, which is mid-tick: its torques and states differ from four steps per tick by the
+    integration error only, about ten times two steps' (RK4's order). A reference read at the step's
+    start instead (a quarter tick early) leaves a difference a thousand times larger."""
+    pr = D.prepare(_config(modes))[0]
+    refs = _references(pr)
+    out = {}
+    for cs in (1, 2, 4):
+        p = pr.with_substeps(cs)
+        assert p.dt * cs == pytest.approx(pr.dt * pr.ctrl_substeps, rel=1e-15) and p.n_move // cs == pr.n_move // pr.ctrl_substeps
+        runs = [p.run(r, p.plant(1.1, 0.9, encoder_lsb_rad=0.0)) for r in refs]
+        a, st = simulate_status(p.model, runs, p.dt, p.n_move + 100 * cs, cs, cs)
+        assert (st > 0).all()
+        out[cs] = a
+    du1, du2 = (float(np.max(np.abs(out[c].u - out[4].u))) for c in (1, 2))
+    dx1, dx2 = (float(np.max(np.abs(out[c].x - out[4].x))) for c in (1, 2))
+    assert 0 < du2 < du1 < 30 * du2 and 0 < dx2 < dx1 < 30 * dx2
+
+
+def test_with_substeps_keeps_the_tick_and_refuses_a_continuous_law(prob):
+    p = prob.with_substeps(3)
+    assert p.ctrl_substeps == 3 and p.with_substeps(3) is p
+    assert p.dt * 3 == pytest.approx(prob.dt * prob.ctrl_substeps, rel=1e-15)
+    assert p.n_move // 3 == prob.n_move // prob.ctrl_substeps and p.duration == prob.duration
+    with pytest.raises(ValueError, match="substeps >= 1"):
+        prob.with_substeps(0)
+    with pytest.raises(ValueError, match="sampled controller"):
+        dataclasses.replace(prob, ctrl_substeps=0).with_substeps(1)

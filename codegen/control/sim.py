@@ -150,7 +150,7 @@ def fork_plan(runs: list[Run], rt: ReferenceTerms, n_steps: int, ctrl_substeps: 
     """Which runs can start from another's state instead of from rest: the same plant, model, path,
     gains, servo block, start and reference but for harmonic amplitudes, so the two are the same to
     the bit until the first period whose amplitude differs begins.  A sampled controller at tick k
-    reads the reference of step k + ctrl_substeps / 2 (ticks every ctrl_substeps steps), so the fork
+    reads the reference at mid-tick, step k + ctrl_substeps // 2 (ticks every ctrl_substeps steps), so the fork
     step is the last tick boundary at or before that period's first step.  The first run of each
     such family is its base.  None if no run forks (the optimizer's sensitivity batches fork all but
     one run per plant: each perturbs one period)."""
@@ -229,8 +229,8 @@ def simulate_status(model: ArmModel, runs: list[Run], dt: float, n_steps: int, d
                     forks: bool = True) -> tuple[SimResult, np.ndarray]:
     """:func:`simulate` without the check: the result and the kernel's status of each run (the number
     of records, or ``-(k + 1)`` for a run that failed at step k, whose records stop there)."""
-    if ctrl_substeps < 0 or ctrl_substeps % 2:
-        raise ValueError(f"ctrl_substeps must be 0 or a positive even number, got {ctrl_substeps}")
+    if ctrl_substeps < 0:
+        raise ValueError(f"ctrl_substeps must be 0 or a positive integer, got {ctrl_substeps}")
     if not runs:
         raise ValueError("no runs to simulate")
     modes = {r.mode for r in runs}

@@ -108,7 +108,9 @@ class RobustConfig:
     payload_scales: tuple[float, ...] = (0.8, 1.0, 1.2)
     criterion: str = "minimax"                # "minimax" (LP, worst case) or "weighted_sum" (least squares)
     extra_k: tuple[float, ...] = ()           # harmonics added to harmonics.k for the robust design
-    sensitivity_dt_s: float = 5.0e-4          # step of the sensitivity simulations (0: move.dt_s)
+    # step of the sensitivity and screening simulations (0: the design's); with a sampled controller the
+    # control tick in round(T / this) RK4 steps; the models' offsets and the chord steps stay on the design's
+    sensitivity_dt_s: float = 5.0e-4
     max_torque_change: float = 0.10           # bound on the torque change (predicted linearly, 80 % used)
     l1_penalty: float = 1.0e-4                # minimax: penalty on sum |A| (picks small amplitudes)
     regularization: float = 1.0e-8            # weighted_sum: Tikhonov weight relative to sigma_max^2

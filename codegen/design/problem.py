@@ -7,7 +7,7 @@ them together is :mod:`codegen.design.pipeline`; the robust optimizer, :mod:`cod
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -76,6 +76,17 @@ class Problem:
 
     def simulate(self, runs: list[Run], n_steps: int, decimate: int) -> SimResult:
         return simulate(self.model, runs, self.dt, n_steps, decimate, self.ctrl_substeps)
+
+    def with_substeps(self, substeps: int) -> "Problem":
+        """This problem with each control tick integrated in ``substeps`` RK4 steps (a sampled
+        controller's grid: the tick, the move's ticks and everything else unchanged)."""
+        if not self.ctrl_substeps or substeps < 1:
+            raise ValueError(f"with_substeps({substeps}) needs a sampled controller and substeps >= 1")
+        if substeps == self.ctrl_substeps:
+            return self
+        T = self.dt * self.ctrl_substeps
+        return replace(self, dt=T / substeps, ctrl_substeps=substeps,
+                       n_move=self.n_move // self.ctrl_substeps * substeps)
 
     def plant(self, stiffness: float = 1.0, payload: float = 1.0, damping: float = 1.0, delay_ticks: int = 0,
               encoder_lsb_rad: float | None = None, strain_noise: float | None = None, seed: int = 0) -> Plant:

@@ -31,7 +31,6 @@ from functools import lru_cache
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import linprog
 
 from codegen.common.tasks import TaskPool
 from codegen.control.sim import simulate
@@ -51,6 +50,7 @@ class RobustResult:
     simulations: int
     wall_s: float
     history: list[dict] = field(default_factory=list)
+    sensitivity_dt_s: float = 0.0     # the grid of the sensitivities and the screening (offsets and rounds: the design's)
 
 
 def robust_harmonic_ks(problem, rc) -> list[float]:
@@ -86,6 +86,19 @@ def _aligned_steps(problem, base: Reference, dt_target: float) -> tuple[float, i
     return problem.duration / n, n
 
 
+def sensitivity_problem(problem, dt_target: float):
+    """``problem`` on the grid of the sensitivity runs of the robust structure: each control tick
+    in ``round(T / dt_target)`` RK4 steps (at least one) instead of ``control.substeps``. The plant,
+    servo, sensing and reference are the same; only the plant's integration is coarser, which moves
+    the residual's sensitivities by far less than the chord step on the design grid corrects
+    (``robust_design``). Exact structure, or no coarser grid: ``problem`` itself."""
+    cs = problem.ctrl_substeps
+    if problem.servo is None or not cs or not dt_target:
+        return problem
+    sub = max(1, int(round(problem.dt * cs / dt_target)))
+    return problem.with_substeps(sub) if sub < cs else problem
+
+
 def _model_plant(problem, key: tuple[float, float]):
     """A plant of the model set (stiffness, payload) as the optimizer sees it: exact joint sensing, since
     finite-difference sensitivities through encoder rounding would be noise (the verification on the
@@ -99,11 +112,13 @@ def grid(lo_hi: tuple[float, float], step: float) -> list[float]:
     return [round(lo + (hi - lo) * i / n, 6) for i in range(n + 1)]
 
 
-def local_residuals(problem, base: Reference, dt: float, n_steps: int, plants, amps: list[np.ndarray]) -> np.ndarray:
+def local_residuals(problem, base: Reference, dt: float, n_steps: int, plants, amps: list[np.ndarray],
+                    substeps: int = 0) -> np.ndarray:
     """``(len(plants), len(amps), n_res)`` end residuals of ``base`` with each amplitude vector on
-    each plant, one batched simulation in this process."""
+    each plant, one batched simulation in this process; ``substeps`` > 0: the robust structure's
+    runs on that grid (:func:`sensitivity_problem`) instead of the design's."""
     from codegen.design.problem import end_residual, residual_weights
-    pr = problem
+    pr = problem.with_substeps(substeps) if substeps and problem.servo is not None else problem
     if pr.servo is not None:   # the real loop's residual over the hold window (Problem.residuals)
         R = pr.residuals([(base.with_amplitudes(a), pl) for pl in plants for a in amps])
         return R.reshape(len(plants), len(amps), -1)
@@ -123,16 +138,23 @@ def _worker_problem(config_json: str):
     return prepare(config_from_dict(data, name=data.get("name", "custom")))[0]
 
 
-def residuals_task(config_json: str, base: Reference, dt: float, n_steps: int, plants, amps) -> np.ndarray:
+def residuals_task(config_json: str, base: Reference, dt: float, n_steps: int, plants, amps,
+                   substeps: int = 0) -> np.ndarray:
     """:func:`local_residuals` on a worker (the task ``design --robust --workers/--scheduler`` submits)."""
-    return local_residuals(_worker_problem(config_json), base, dt, n_steps, plants, amps)
+    return local_residuals(_worker_problem(config_json), base, dt, n_steps, plants, amps, substeps)
 
 
 class _Models:
-    """Per-model offsets, sensitivities and weights, extended model by model."""
+    """Per-model offsets, sensitivities and weights, extended model by model.
 
-    def __init__(self, problem, base: Reference, dt: float, n_steps: int, step: float, pool: TaskPool | None = None):
+    The offsets ``r0`` and every residual the rounds solve against are on the design grid; the
+    sensitivities ``G`` are on ``sens_substeps`` steps per tick where that is coarser (the runs
+    that are 64 of each model's 65)."""
+
+    def __init__(self, problem, base: Reference, dt: float, n_steps: int, step: float, pool: TaskPool | None = None,
+                 sens_substeps: int = 0):
         self.problem, self.base, self.dt, self.n, self.step = problem, base, dt, n_steps, step
+        self.sens_substeps = sens_substeps
         # a distributed pool gets the batches as tasks, each worker rebuilding the problem from the config
         self.pool = pool if pool is not None and pool.distributed else None
         self._config_json = json.dumps(problem.config.to_dict()) if self.pool is not None else ""
@@ -142,16 +164,17 @@ class _Models:
         self.G: list[np.ndarray] = []
         self.simulations = 0
 
-    def residuals(self, plants, amps: list[np.ndarray]) -> np.ndarray:
-        """``(len(plants), len(amps), n_res)`` end residuals: one batch here, or one task per group
-        of plants (every simulation is independent, so the split changes no number)."""
+    def residuals(self, plants, amps: list[np.ndarray], substeps: int = 0) -> np.ndarray:
+        """``(len(plants), len(amps), n_res)`` end residuals (``substeps``: see :func:`local_residuals`):
+        one batch here, or one task per group of plants (every simulation is independent, so the
+        split changes no number)."""
         self.simulations += len(plants) * len(amps)
         if self.pool is None or len(plants) < 2:
-            return local_residuals(self.problem, self.base, self.dt, self.n, plants, amps)
+            return local_residuals(self.problem, self.base, self.dt, self.n, plants, amps, substeps)
         n_chunks = min(len(plants), 4 * max(self.pool.workers, 2))
         chunks = [c for c in np.array_split(np.arange(len(plants)), n_chunks) if len(c)]
-        parts = self.pool.map(residuals_task, [(self._config_json, self.base, self.dt, self.n, [plants[i] for i in c], amps)
-                                               for c in chunks], label="robust batch")
+        parts = self.pool.map(residuals_task, [(self._config_json, self.base, self.dt, self.n, [plants[i] for i in c], amps,
+                                                substeps) for c in chunks], label="robust batch")
         return np.concatenate(parts, axis=0)
 
     def add(self, keys: list[tuple[float, float]]) -> None:
@@ -160,10 +183,11 @@ class _Models:
             return
         plants = [_model_plant(self.problem, k) for k in keys]
         amps = [np.zeros(self.n_amp)] + [self.step * e for e in np.eye(self.n_amp)]
-        R = self.residuals(plants, amps)
-        for k, Rm in zip(keys, R):
+        R = self.residuals(plants, amps, self.sens_substeps)
+        r0 = self.residuals(plants, amps[:1])[:, 0] if self.sens_substeps else R[:, 0]
+        for k, Rm, r in zip(keys, R, r0):
             self.keys.append(k)
-            self.r0.append(Rm[0])
+            self.r0.append(r)
             self.G.append((Rm[1:] - Rm[0]).T / self.step)
 
 
@@ -233,6 +257,7 @@ def _linprog_cutting(c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, bounds, 
     (benchmarks/bench_robust_lp.py times both).  After LAZY_ROUNDS relaxations, or one HiGHS cannot
     solve, the whole LP is solved instead.
     ``time_limit`` [s] bounds the whole loop (None: no limit); past it a RuntimeError says so."""
+    from scipy.optimize import linprog     # here, not at import (see codegen.design.optimize._l1_step)
     lazy = np.arange(n_lazy)
     rest = np.arange(n_lazy, A_ub.shape[0])
     sel = lazy[::LAZY_STRIDE]
@@ -308,21 +333,25 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     base = robust_base(problem, ks)
     dt_s = rc.sensitivity_dt_s or problem.config.move.dt_s
     dt, n_steps = _aligned_steps(problem, base, dt_s)
+    coarse = sensitivity_problem(problem, dt_s)
+    sens_sub = coarse.ctrl_substeps if coarse is not problem else 0
     step = problem.config.optimizer.step
-    M = _Models(problem, base, dt, n_steps, step, pool)
+    M = _Models(problem, base, dt, n_steps, step, pool, sens_sub)
     initial = [(float(k), float(m)) for k in rc.stiffness_scales for m in rc.payload_scales]
-    say(f"robust: sensitivities of {M.n_amp} amplitudes (k = {', '.join(f'{k:g}' for k in ks)}) on "
-        f"{len(initial)} plant models, {(M.n_amp + 1) * len(initial)} simulations at dt {dt:.3g} s")
-    M.add(initial)
-    D, u_max, n_sim = torque_sensitivity(problem, base, dt, n_steps, step)
-    M.simulations += n_sim
     # The screening grid spans the model set's box; computed torque's residual there is
-    # computed once (it is also the weight of a grid plant once it becomes a model).
+    # computed once. The grid is screened on the sensitivity grid: it only picks the plant
+    # the next round adds and the round kept; robust_summary verifies on the design grid.
     ks_grid = grid((min(rc.stiffness_scales), max(rc.stiffness_scales)), rc.screen_stiffness_step)
     ms_grid = grid((min(rc.payload_scales), max(rc.payload_scales)), rc.screen_payload_step)
     cand = list(itertools.product(ks_grid, ms_grid))
     cand_plants = [_model_plant(problem, c) for c in cand]
-    ct_norm = np.linalg.norm(M.residuals(cand_plants, [np.zeros(M.n_amp)])[:, 0], axis=-1)
+    ct_norm = np.linalg.norm(M.residuals(cand_plants, [np.zeros(M.n_amp)], sens_sub)[:, 0], axis=-1)
+    grid_note = f"{coarse.dt:.3g} s ({sens_sub} per tick; offsets and rounds at {dt:.3g} s)" if sens_sub else f"{dt:.3g} s"
+    say(f"robust: sensitivities of {M.n_amp} amplitudes (k = {', '.join(f'{k:g}' for k in ks)}) on "
+        f"{len(initial)} plant models, {(M.n_amp + 1) * len(initial)} simulations at dt {grid_note}")
+    M.add(initial)
+    D, u_max, n_sim = torque_sensitivity(coarse, base, coarse.dt, coarse.n_move if sens_sub else n_steps, step)
+    M.simulations += n_sim
     floor = rc.weight_floor * float(np.median(ct_norm))
     added: list[tuple[float, float]] = []
     hist: list[dict] = []
@@ -332,7 +361,7 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     lim = 0.8 * rc.max_torque_change
 
     def screen(A: np.ndarray) -> tuple[np.ndarray, list[dict]]:
-        rob = np.linalg.norm(M.residuals(cand_plants, [A])[:, 0], axis=-1)
+        rob = np.linalg.norm(M.residuals(cand_plants, [A], sens_sub)[:, 0], axis=-1)
         db = 20 * np.log10(np.maximum(ct_norm, floor) / np.maximum(rob, 1e-300))
         return db, [{"stiffness_scale": c[0], "payload_scale": c[1], "relative_residual_db": float(v)}
                     for c, v in zip(cand, db)]
@@ -386,7 +415,12 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
                     A, screening = A2, scr2
     tc = float(np.max(np.abs(D @ A)) / u_max)
     return RobustResult(base.with_amplitudes(A), list(M.keys), added, screening, ks, tc, M.simulations,
-                        time.perf_counter() - t0, hist)
+                        time.perf_counter() - t0, hist, coarse.dt if sens_sub else dt)
+
+
+def _plant_key(p) -> tuple:
+    return (p.stiffness_scale, p.payload_scale, p.damping_scale, p.delay_ticks, p.encoder_lsb_rad, p.strain_noise,
+            p.seed, p.params.tobytes())
 
 
 def robust_summary(problem, rob: RobustResult, runs: list) -> dict:
@@ -406,11 +440,22 @@ def robust_summary(problem, rob: RobustResult, runs: list) -> dict:
     pA = _Ref(problem.quintic()).eval(np.array([problem.duration]))
 
     # verification box: every screened plant, at the design dt, peak deflection over the hold
+    # A box plant the evaluation already ran both methods on is taken from there: the same plant and
+    # reference give the same numbers to the bit, and the peak is over [T, T + hold] whatever the
+    # run's length (the evaluation's runs last as long as its longest shaper).
     box = [problem.plant(r["stiffness_scale"], r["payload_scale"]) for r in rob.screening]
-    vr = run_methods(problem, {"computed_torque": _Ref(problem.quintic()), "robust": rob.reference}, box, hold)
-    by = {}
+    done: dict = {}
+    for r in runs:
+        if r.name in ("computed_torque", "robust"):
+            done.setdefault(_plant_key(r.plant), {})[r.name] = r
+    have = [p for p in box if len(done.get(_plant_key(p), {})) == 2]
+    todo = [p for p in box if len(done.get(_plant_key(p), {})) != 2]
+    vr = [done[_plant_key(p)][m] for p in have for m in ("computed_torque", "robust")]
+    if todo:
+        vr += run_methods(problem, {"computed_torque": _Ref(problem.quintic()), "robust": rob.reference}, todo, hold)
+    by: dict = {(p.stiffness_scale, p.payload_scale): {} for p in box}     # rows in the screening's order
     for r in vr:
-        by.setdefault((r.plant.stiffness_scale, r.plant.payload_scale), {})[r.name] = \
+        by[(r.plant.stiffness_scale, r.plant.payload_scale)][r.name] = \
             metrics(problem, r, hold)["peak_beam_deflection_m"]
     rows = []
     for (k, m), v in by.items():
@@ -439,5 +484,6 @@ def robust_summary(problem, rob: RobustResult, runs: list) -> dict:
         "targets": {"below_computed_torque_db": 20.0, "nominal_attenuation_db": 40.0, "torque_change_ratio": 0.10,
                     "met": bool(worst["below_computed_torque_db"] >= 20 and att >= 40 and torque_change <= 0.10)},
         "verification": rows,
-        "optimizer": {"simulations": rob.simulations, "wall_s": rob.wall_s, "history": rob.history},
+        "optimizer": {"simulations": rob.simulations, "wall_s": rob.wall_s, "history": rob.history,
+                      "sensitivity_dt_s": rob.sensitivity_dt_s, "design_dt_s": problem.dt},
     }

@@ -150,6 +150,15 @@ def _fig_robust(res: DesignResult, path: Path) -> None:
     _save(fig, path)
 
 
+def _grid_note(rb: dict) -> str:
+    o = rb["optimizer"]
+    sd, dd = o.get("sensitivity_dt_s"), o.get("design_dt_s")
+    if not sd or not dd or sd <= dd * (1 + 1e-9):
+        return ""
+    return (f" The sensitivities and the screening ran at a {1e3 * sd:g} ms step, the models' offsets and every"
+            f" round's chord step at the design's {1e3 * dd:g} ms (`robust.sensitivity_dt_s`; 0: the design step throughout).")
+
+
 def robust_markdown(res: DesignResult) -> str:
     s = res.summary
     rb = s["robust"]
@@ -182,7 +191,7 @@ The amplitudes are designed against a set of plant models (stiffness scale, payl
 of every model relative to computed torque on that model (an LP; if the nominal model's residual is then above {s['config']['robust']['nominal_attenuation_db']:g} dB below computed torque, a final LP
 holds it there and is kept only if the screened worst case loses at most {s['config']['robust']['robust_slack_db']:g} dB),
 with the torque change bounded linearly. After each solve a grid of plants over the box is screened and the worst
-one joins the model set (exchange step): {hist}. {rb['optimizer']['simulations']} simulations, {rb['optimizer']['wall_s']:.1f} s.
+one joins the model set (exchange step): {hist}. {rb['optimizer']['simulations']} simulations, {rb['optimizer']['wall_s']:.1f} s.{_grid_note(rb)}
 
 What the optimizer chose (per harmonic; all amplitudes are per full period, so invariance is exact and the move
 time is unchanged: |p(T) - p_A(T)| = {rb['invariance_error']['p_end']:.1e} rad, |pdot(T) - pdot_A(T)| = {rb['invariance_error']['pdot_end']:.1e} rad/s):

@@ -361,6 +361,16 @@ static void ref_step(const ivm_sim_t *s, int b, const double *row, int kk, doubl
     else ref_at(s, b, row, s->n_steps - 1, 2, r);
 }
 
+/* The reference at the middle of the control tick that starts at step k: step k + cs/2's start
+ * (cs even) or step k + cs/2's middle (cs odd: one RK4 step per tick, the robust design's
+ * sensitivity runs); past the last step, the last step's end */
+static void ref_mid_tick(const ivm_sim_t *s, int b, const double *row, int k, double *r)
+{
+    const int cs = s->ctrl_substeps, kk = k + cs / 2;
+    if (cs % 2 == 0 || kk >= s->n_steps) ref_step(s, b, row, kk, r);
+    else ref_at(s, b, row, kk, 1, r);
+}
+
 /* Sampled controller: the law evaluated once per control tick of `cs` steps and held (ZOH).
  * The torque held over [t_k, t_k + T) is the law at the state predicted to the middle of the
  * tick, q + T/2 qd and qd + T/2 qdd with qdd the backward difference of the measured
@@ -414,12 +424,12 @@ static int simulate_one(const ivm_sim_t *s, int b)
         }
         if (joint && k % s->ctrl_substeps == 0) {
             double rmid[3], un[2];
-            ref_step(s, b, ref, k + s->ctrl_substeps / 2, rmid);
+            ref_mid_tick(s, b, ref, k, rmid);
             if (!joint_law(jc, pc, x, rmid, 1.0 / (s->ctrl_substeps * s->dt), &js, un)) return -(k + 1);
             delay_command(fifo, delay, k / s->ctrl_substeps, un, u_hold);
         } else if (sampled && k % s->ctrl_substeps == 0) {
             double rmid[3];
-            ref_step(s, b, ref, k + s->ctrl_substeps / 2, rmid);
+            ref_mid_tick(s, b, ref, k, rmid);
             if (!sampled_law(s, x, qd_prev, pc, path, rmid, gains, u_hold)) return -(k + 1);
             memcpy(qd_prev, x + N, sizeof qd_prev);
         }
@@ -663,7 +673,7 @@ static void simulate_lanes(const ivm_sim_t *s, const int *idx, int nl, int forke
                 double rbuf[LN][3];
                 const double *rmid[LN];
                 for (int l = 0; l < LN; ++l) {
-                    ref_step(s, ln[l].b, ln[l].ref, k + s->ctrl_substeps / 2, rbuf[l]);
+                    ref_mid_tick(s, ln[l].b, ln[l].ref, k, rbuf[l]);
                     rmid[l] = rbuf[l];
                 }
                 joint_ff_lanes(ln, rmid, uff, thr, thdr, Y, ffok);
@@ -682,7 +692,7 @@ static void simulate_lanes(const ivm_sim_t *s, const int *idx, int nl, int forke
                     delay_command(L->c.fifo, L->delay, k / s->ctrl_substeps, un, L->c.u_hold);
                 } else {
                     double rmid[3];
-                    ref_step(s, L->b, L->ref, k + s->ctrl_substeps / 2, rmid);
+                    ref_mid_tick(s, L->b, L->ref, k, rmid);
                     if (!sampled_law(s, xl, L->c.qd_prev, L->pc, L->path, rmid, L->gains, L->c.u_hold)) {
                         lane_fail(L, status, -(k + 1));
                         continue;
