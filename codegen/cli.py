@@ -336,6 +336,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except Exception as e:
+        code = _error_exit_code(e)
+        if code is None:
+            raise
+        return code
+
+
+def _error_exit_code(e: Exception) -> int | None:
+    """The exit code of an error invctl explains (its message printed), None for a bug. The error
+    classes are imported here, not at start: a command pays only for the modules it uses (the
+    design's natural motion, the HIL's cantools), and an error's module is loaded once it is raised."""
     from codegen.design.config import ConfigError
     from codegen.design.problem import DesignError
     from codegen.model.zero_dynamics import UnstableZeroDynamics
@@ -348,25 +363,19 @@ def main(argv: list[str] | None = None) -> int:
     from hil.harness import HilError
     from hil.vcan import VcanUnavailable
     from codegen.common.tasks import TaskError, WorkersError
-    ap = build_parser()
-    args = ap.parse_args(argv)
-    try:
-        return args.func(args)
-    except (ConfigError, DesignError, UnstableZeroDynamics, GenerateError, BusLoadError, FaultSpecError,
-            ManifestError, WorkersError) as e:
+    if isinstance(e, (ConfigError, DesignError, UnstableZeroDynamics, GenerateError, BusLoadError, FaultSpecError,
+                      ManifestError, WorkersError)):
         print(f"invctl: error: {e}", file=sys.stderr)
         return 2
-    except TaskError as e:
+    if isinstance(e, (TaskError, HilError, BuildError, VcanUnavailable)):
         print(f"invctl: error: {e}", file=sys.stderr)
         return 3
-    except (HilError, BuildError, VcanUnavailable) as e:
-        print(f"invctl: error: {e}", file=sys.stderr)
-        return 3
-    except SimulationError as e:
+    if isinstance(e, SimulationError):
         print(f"invctl: error: {e}. The closed loop diverged: with a sampled controller "
               "(move.control_rate_hz) light actuators need a higher rate or more reflected rotor "
               "inertia (model.base_rotor_inertia_kgm2, model.elbow_rotor_inertia_kgm2)", file=sys.stderr)
         return 2
+    return None
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import linprog
 
 
 @dataclass
@@ -80,6 +79,7 @@ def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, obj
 
 def _l1_step(G: np.ndarray, r: np.ndarray, A: np.ndarray, mu: float = 1e-9) -> np.ndarray:
     """min sum|r + G dA| + mu sum|A + dA| as an LP in (dA, t, s)."""
+    from scipy.optimize import linprog     # here: scipy.optimize costs the lsq design's start 0.4 s
     m, n = G.shape
     # variables: dA (n, free), t (m >= 0), s (n >= 0)
     c = np.concatenate([np.zeros(n), np.ones(m), mu * np.ones(n) * max(1.0, np.abs(r).sum())])

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from codegen.design.pipeline import DesignResult  # noqa: E402
+from codegen.report.render import render_figures  # noqa: E402
 
 METHOD_LABEL = {"computed_torque": "computed torque", "invariant": "invariant (harmonics)",
                 "zv": "ZV shaper", "zvd": "ZVD shaper", "ei": "EI shaper", "robust": "robust invariant"}
@@ -224,6 +225,10 @@ FIGURES = {
     "path_error.png": _fig_path,
 }
 
+#: relative drawing time of each figure on the preset (s, measured), to split them between two processes
+FIGURE_COST = {"natural_motion.png": 0.3, "parameter.png": 0.2, "torques.png": 0.45, "residual.png": 0.3,
+               "robustness.png": 0.22, "path_error.png": 0.35, "robust.png": 0.4}
+
 
 def _table(rows: list[list], head: list[str]) -> str:
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -401,10 +406,11 @@ def write_design(res: DesignResult, out: Path) -> None:
     """Write design.json, report.md and the figures into the (new, empty) directory ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "design.json").write_text(json.dumps(res.to_json(), indent=2, allow_nan=False) + "\n")
-    for name, fn in FIGURES.items():
-        fn(res, out / name)
+    jobs = [(fn, out / name) for name, fn in FIGURES.items()]
+    if "robust" in res.summary:
+        jobs.append((_fig_robust, out / "robust.png"))
+    render_figures(jobs, res, cost=lambda j: FIGURE_COST.get(j[1].name, 1.0))
     text = report_markdown(res)
     if "robust" in res.summary:
-        _fig_robust(res, out / "robust.png")
         text += robust_markdown(res)
     (out / "report.md").write_text(text)
