@@ -37,8 +37,8 @@ def test_a_failing_figure_is_named_whichever_process_drew_it(tmp_path, where):
     jobs[where] = (_broken, tmp_path / "broken.png")
     with pytest.raises(RenderError, match=r"figure broken\.png: ValueError: no data for broken\.png"):
         render_figures(jobs, "D", cost=lambda j: 2.0 if j[1].name == "broken.png" and where == 0 else 1.0)
-    other = jobs[1 - where][1]
-    assert other.read_text().startswith(("a", "b"))          # the other process finished its figure
+    if threading.active_count() == 1:                        # forked: the other process finished its figure
+        assert jobs[1 - where][1].read_text().startswith(("a", "b"))
 
 
 def test_with_other_threads_running_the_figures_are_drawn_here(tmp_path):
