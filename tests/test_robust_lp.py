@@ -75,3 +75,26 @@ def test_the_polish_is_refused_at_once_when_the_nominal_plant_cannot_reach_its_b
     A2 = robust._nominal_bounded(keys, r0, G, w, D, 1.0, rc, 1.2 * best)
     assert np.max(np.abs(w[0] * (r0[0] + G[0] @ A2))) <= 1.2 * best * (1 + 1e-7)
     assert np.max(np.abs(D @ A2)) <= torque_limit * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_pre_check_stops_at_the_first_relaxation_above_the_bound(seed, monkeypatch):
+    """A cutting-plane relaxation's optimum bounds the whole LP's from below, so once one exceeds
+    the polish's bound the pre-check may stop: its value is then between the bound and the optimum,
+    and it took fewer LP solves."""
+    import scipy.optimize
+    r0, G, w, D = _problem(seed, rows=200, k=100)
+    calls = []
+    real = scipy.optimize.linprog
+    monkeypatch.setattr(scipy.optimize, "linprog", lambda *a, **k: calls.append(1) or real(*a, **k))
+    best = robust.nominal_best(r0[0], G[0], w[0], D, 1.0, 0.05)
+    whole = len(calls)
+    calls.clear()
+    for frac in (0.5, 0.9, 0.999):
+        lb = robust.nominal_best(r0[0], G[0], w[0], D, 1.0, 0.05, stop_above=frac * best)
+        assert frac * best < lb <= best * (1 + 1e-9)
+    assert len(calls) < 3 * whole
+    # above the optimum the loop runs to the end and gives the optimum itself
+    assert robust.nominal_best(r0[0], G[0], w[0], D, 1.0, 0.05, stop_above=1.01 * best) == pytest.approx(best, rel=1e-9)
+    with pytest.raises(ValueError, match="l1_penalty = 0"):
+        robust._minimax_lp([r0[0]], [G[0]], w[:1], D, 1.0, 0.05, 1e-4, stop_above=1.0)

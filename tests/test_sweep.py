@@ -189,6 +189,36 @@ def test_run_tasks_keeps_the_input_order_and_names_a_failing_task(where, request
         run_tasks(_slow_square, [(1.0,), (-1.0,)], names=["point a", "point b"], **kw)
 
 
+def _timed(x: float, sleep: float) -> tuple[float, float, float]:
+    import time
+    t0 = time.time()
+    time.sleep(sleep)
+    return x, t0, time.time()
+
+
+@pytest.mark.parametrize("where", ["here", "cluster"])
+def test_costliest_tasks_start_first_on_a_cluster_and_results_keep_their_order(where, request):
+    """With ``cost``: on the 2 workers the two costliest tasks start first and every later one only as
+    a worker frees up, the costliest left first (longest processing time first); here, in order."""
+    from codegen.common.tasks import run_tasks
+    kw = {"scheduler": request.getfixturevalue("scheduler")} if where == "cluster" else {}
+    sleeps = [0.05, 0.6, 0.1, 0.4, 0.05, 0.2]
+    out = run_tasks(_timed, [(float(i), s) for i, s in enumerate(sleeps)], cost=sleeps, **kw)
+    assert [o[0] for o in out] == [float(i) for i in range(len(sleeps))]
+    starts = [o[1] for o in out]
+    if where == "here":
+        assert starts == sorted(starts)
+        return
+    by_start = sorted(range(len(sleeps)), key=lambda i: starts[i])
+    assert set(by_start[:2]) == {1, 3}                 # the two costliest, at once
+    later = by_start[2:]
+    assert [sleeps[i] for i in later] == sorted((sleeps[i] for i in later), reverse=True)
+    # nothing later starts before the first of the two finished (one task per worker thread)
+    assert min(starts[i] for i in later) >= min(out[1][2], out[3][2]) - 0.02
+    with pytest.raises(ValueError, match="2 costs for 3 tasks"):
+        run_tasks(_timed, [(0.0, 0.0)] * 3, cost=[1.0, 2.0], **kw)
+
+
 def test_an_unreachable_scheduler_is_named(monkeypatch):
     from codegen.common import tasks
     from codegen.common.tasks import TaskError, run_tasks

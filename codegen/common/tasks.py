@@ -112,11 +112,13 @@ class TaskPool:
 
     def map(self, fn: Callable[..., Any], tasks: Sequence[tuple], *, label: str = "tasks",
             names: Sequence[str] | None = None, say: Say | None = None,
-            on_result: Callable[[int, Any], Any] | None = None) -> list:
+            on_result: Callable[[int, Any], Any] | None = None, cost: Sequence[float] | None = None) -> list:
         """``[fn(*t) for t in tasks]`` here or on the pool's cluster; see :func:`run_tasks`."""
         names = list(names) if names is not None else [f"{label} {i}" for i in range(len(tasks))]
         if len(names) != len(tasks):
             raise ValueError(f"{len(names)} names for {len(tasks)} tasks")
+        if cost is not None and len(cost) != len(tasks):
+            raise ValueError(f"{len(cost)} costs for {len(tasks)} tasks")
         keep = on_result or (lambda i, r: r)
         prog = _Progress(len(tasks), label, say)
         try:
@@ -132,23 +134,27 @@ class TaskPool:
                 return out
             if self._client is None:
                 raise RuntimeError("TaskPool.map outside its with block")
-            return _map_dask(self._client, fn, tasks, names, prog, keep)
+            return _map_dask(self._client, fn, tasks, names, prog, keep, cost)
         finally:
             prog.close()
 
 
 def run_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], *, workers: int = 1, scheduler: str | None = None,
               label: str = "tasks", names: Sequence[str] | None = None, say: Say | None = None,
-              on_result: Callable[[int, Any], Any] | None = None) -> list:
+              on_result: Callable[[int, Any], Any] | None = None, cost: Sequence[float] | None = None) -> list:
     """``[fn(*t) for t in tasks]``, serially or on Dask (see the module docstring), on a pool opened
     for this call.
 
     ``on_result(i, result)``, when given, is called in this process as each task finishes (in
     completion order) and what it returns is kept instead of the result: a caller that writes a
     large result to disk keeps only a summary in memory.
+
+    ``cost`` (one estimate per task, any unit): on a cluster the costliest tasks start first, so the
+    longest one does not start last and run alone (longest processing time first); results keep the
+    tasks' order either way, and a serial run runs them in order.
     """
     with TaskPool(workers, scheduler) as pool:
-        return pool.map(fn, tasks, label=label, names=names, say=say, on_result=on_result)
+        return pool.map(fn, tasks, label=label, names=names, say=say, on_result=on_result, cost=cost)
 
 
 def _connect(workers: int, scheduler: str | None):
@@ -174,15 +180,31 @@ def _connect(workers: int, scheduler: str | None):
     return Client(cluster), cluster
 
 
-def _map_dask(client, fn, tasks, names, prog: _Progress, keep) -> list:
+def _map_dask(client, fn, tasks, names, prog: _Progress, keep, cost: Sequence[float] | None = None) -> list:
+    """Every task submitted at once; with ``cost``, costliest first and only as many in flight as
+    the cluster has threads, the next costliest submitted as one finishes: a worker that frees up
+    then takes the costliest task left, instead of one the scheduler queued on a worker busy with a
+    long task (longest processing time first: the frontier's 16-period point no longer starts last)."""
     from dask.distributed import as_completed
-    # pure=False: equal arguments are still separate tasks (never merged by key)
-    futs = [client.submit(fn, *t, pure=False, key=f"invctl-{i}-{os.getpid()}-{time.time_ns()}")
-            for i, t in enumerate(tasks)]
-    index = {f.key: i for i, f in enumerate(futs)}
-    results: list = [None] * len(futs)
+    n = len(tasks)
+    order = list(range(n))
+    if cost is not None:
+        order.sort(key=lambda i: -cost[i])
+        slots = max(1, sum(client.nthreads().values()))
+    else:
+        slots = n
+    stamp = f"{os.getpid()}-{time.time_ns()}"
+
+    def submit(i: int):
+        # pure=False: equal arguments are still separate tasks (never merged by key)
+        return client.submit(fn, *tasks[i], pure=False, key=f"invctl-{i}-{stamp}")
+    futs = {i: submit(i) for i in order[:slots]}
+    queue = order[slots:]
+    index = {f.key: i for i, f in futs.items()}
+    results: list = [None] * n
+    done = as_completed(list(futs.values()))
     try:
-        for f in as_completed(futs):
+        for f in done:
             i = index[f.key]
             if f.status == "error":
                 err = f.exception()
@@ -190,7 +212,12 @@ def _map_dask(client, fn, tasks, names, prog: _Progress, keep) -> list:
             results[i] = keep(i, f.result())
             f.release()          # the result lives on only as what keep returned
             prog.step(names[i])
+            if queue:
+                j = queue.pop(0)
+                futs[j] = submit(j)
+                index[futs[j].key] = j
+                done.add(futs[j])
     except BaseException:
-        client.cancel(futs)      # a pool that stays open must not keep computing a failed batch
+        client.cancel(list(futs.values()))      # a pool that stays open must not keep computing a failed batch
         raise
     return results

@@ -123,7 +123,8 @@ def run_frontier(cfg: DesignConfig, workers: int = 1, progress: Progress | None 
         point_config(cfg, n)            # fail fast on a move no harmonic fits
     t0 = time.perf_counter()
     points = run_tasks(frontier_point, [(cfg, n) for n in fc.periods], workers=workers, scheduler=scheduler,
-                       label="frontier", names=[f"T = {n}/f_N" for n in fc.periods], say=progress)
+                       label="frontier", names=[f"T = {n}/f_N" for n in fc.periods], say=progress,
+                       cost=[n * n for n in fc.periods])     # sensitivities ~ amplitudes x move length
     return {
         "preset": cfg.name,
         "f_n_hz": points[0]["f_n_hz"],

@@ -211,6 +211,17 @@ def solve_minimax(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray, D: n
     ``|w_m (r_m + G_m A)_i| <= hard[m]``: the nominal plant must keep its attenuation, and a
     weight on it in the minimax would trade robustness for it instead.
     """
+    return _minimax_lp(r0, G, w, D, u_max, torque_limit, l1_penalty, hard, time_limit)[:G[0].shape[1]]
+
+
+def _minimax_lp(r0, G, w, D, u_max, torque_limit, l1_penalty, hard=None, time_limit=None,
+                stop_above: float | None = None) -> np.ndarray:
+    """:func:`solve_minimax`'s LP solution ``x = [A, t, s]``. ``stop_above`` (with no L1 term, so
+    the objective is the worst weighted residual ``t``): stop at the first cutting-plane relaxation
+    whose ``t`` exceeds it; a relaxation's optimum bounds the whole LP's from below, so the whole
+    LP's ``t`` exceeds it too."""
+    if stop_above is not None and l1_penalty:
+        raise ValueError("stop_above needs l1_penalty = 0 (the objective is then the worst residual)")
     n = G[0].shape[1]
     hard = np.zeros(len(G)) if hard is None else np.asarray(hard, float)
     soft = [i for i in range(len(G)) if not hard[i] > 0]
@@ -233,7 +244,8 @@ def solve_minimax(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray, D: n
     b_ub = np.concatenate([-rs, rs, bh - rh, bh + rh, np.full(2 * k, torque_limit * u_max), np.zeros(2 * n)])
     c = np.concatenate([np.zeros(n), [1.0], np.full(n, l1_penalty)])
     bounds = [(None, None)] * n + [(0, None)] * (n + 1)
-    return _linprog_cutting(c, A_ub, b_ub, bounds, n_lazy=2 * (m + h + k), time_limit=time_limit)[:n]
+    stop = None if stop_above is None else (n, stop_above)
+    return _linprog_cutting(c, A_ub, b_ub, bounds, n_lazy=2 * (m + h + k), time_limit=time_limit, stop=stop)
 
 
 #: first cut of the lazy rows: every LAZY_STRIDE-th; violated rows join until none is left
@@ -247,7 +259,7 @@ POLISH_TIME_LIMIT_S = 30.0
 
 
 def _linprog_cutting(c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, bounds, n_lazy: int,
-                     time_limit: float | None = None) -> np.ndarray:
+                     time_limit: float | None = None, stop: tuple[int, float] | None = None) -> np.ndarray:
     """``linprog`` (HiGHS) of ``min c x, A_ub x <= b_ub`` whose first ``n_lazy`` rows are added only as
     they are violated (a cutting-plane loop).  The minimax LP has ~80,000 rows (each model's residual
     samples and the torque bound at every 1 ms) of which a few hundred are active: solving on a
@@ -256,7 +268,9 @@ def _linprog_cutting(c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, bounds, 
     the whole LP and hence optimal for it) in a fraction of the whole LP's time
     (benchmarks/bench_robust_lp.py times both).  After LAZY_ROUNDS relaxations, or one HiGHS cannot
     solve, the whole LP is solved instead.
-    ``time_limit`` [s] bounds the whole loop (None: no limit); past it a RuntimeError says so."""
+    ``time_limit`` [s] bounds the whole loop (None: no limit); past it a RuntimeError says so.
+    ``stop = (i, v)``: return the first relaxation's solution whose ``x[i]`` exceeds ``v`` (where
+    ``c = e_i`` that is a lower bound of the optimum above ``v``: enough to know the optimum is too)."""
     from scipy.optimize import linprog     # here, not at import (see codegen.design.optimize._l1_step)
     lazy = np.arange(n_lazy)
     rest = np.arange(n_lazy, A_ub.shape[0])
@@ -278,6 +292,8 @@ def _linprog_cutting(c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, bounds, 
         sol = solve(np.concatenate([sel, rest]))
         if sol is None or not sol.success:
             break            # a relaxation HiGHS cannot settle: the whole LP decides
+        if stop is not None and sol.x[stop[0]] > stop[1]:
+            return sol.x
         viol = A_ub[:n_lazy] @ sol.x - b_ub[:n_lazy]
         new = np.setdiff1d(np.flatnonzero(viol > tol), sel)
         if not len(new):
@@ -299,11 +315,17 @@ def solve_weighted_sum(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray,
     return -np.linalg.solve(Gs.T @ Gs + regularization * s1 * s1 * np.eye(Gs.shape[1]), Gs.T @ rs)
 
 
-def nominal_best(r0: np.ndarray, G: np.ndarray, w: float, D: np.ndarray, u_max: float, torque_limit: float) -> float:
+def nominal_best(r0: np.ndarray, G: np.ndarray, w: float, D: np.ndarray, u_max: float, torque_limit: float,
+                 stop_above: float | None = None) -> float:
     """``min_A max_i |w (r0 + G A)_i|`` within the torque bound: the smallest bound the nominal plant
-    can be held at (an LP on the nominal model's rows alone, a second or so)."""
-    A = solve_minimax([r0], [G], np.array([w]), D, u_max, torque_limit, 0.0)
-    return float(np.max(np.abs(w * (r0 + G @ A))))
+    can be held at (an LP on the nominal model's rows alone, a second or so). With ``stop_above``,
+    a value above it may be a lower bound of that optimum (a cutting-plane relaxation's): all the
+    polish needs to know is that the bound is out of reach."""
+    x = _minimax_lp([r0], [G], np.array([w]), D, u_max, torque_limit, 0.0, stop_above=stop_above)
+    n = G.shape[1]
+    if stop_above is not None and x[n] > stop_above:
+        return float(x[n])
+    return float(np.max(np.abs(w * (r0 + G @ x[:n]))))
 
 
 def _nominal_bounded(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.ndarray:
@@ -314,11 +336,11 @@ def _nominal_bounded(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.n
     (on the preset it had not after 20 min; POLISH_TIME_LIMIT_S then cut it off)."""
     lim = 0.8 * rc.max_torque_change
     i = keys.index((1.0, 1.0))
-    best = nominal_best(r0[i], G[i], w[i], D, u_max, lim)
+    best = nominal_best(r0[i], G[i], w[i], D, u_max, lim, stop_above=nominal_bound * (1 + 1e-6))
     if best > nominal_bound * (1 + 1e-6):
-        raise RuntimeError(f"infeasible: within the torque bound the nominal plant's residual stays "
+        raise RuntimeError(f"infeasible: within the torque bound the nominal plant's residual stays at least "
                            f"{20 * math.log10(best / nominal_bound):.1f} dB above its bound "
-                           f"({rc.nominal_attenuation_db:g} dB below computed torque) at best")
+                           f"({rc.nominal_attenuation_db:g} dB below computed torque)")
     hard = np.array([nominal_bound if k == (1.0, 1.0) else 0.0 for k in keys])
     return solve_minimax(r0, G, w, D, u_max, lim, rc.l1_penalty, hard, POLISH_TIME_LIMIT_S)
 
