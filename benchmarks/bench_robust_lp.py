@@ -41,10 +41,10 @@ def main() -> None:
     cutting = robust._linprog_cutting
     rows = []
 
-    def timed(c, A_ub, b_ub, bounds, n_lazy, time_limit=None):
+    def timed(c, A_ub, b_ub, bounds, n_lazy, time_limit=None, stop=None):
         t = time.perf_counter()
         try:
-            x = cutting(c, A_ub, b_ub, bounds, n_lazy, time_limit)
+            x = cutting(c, A_ub, b_ub, bounds, n_lazy, time_limit, stop)
         except RuntimeError as e:
             rows.append((A_ub.shape, time.perf_counter() - t, None, None, str(e)))
             raise
@@ -54,7 +54,10 @@ def main() -> None:
                         options={"time_limit": a.whole_limit})
         t_whole = time.perf_counter() - t
         dx = float(np.max(np.abs(whole.x - x))) if whole.success else None
-        rows.append((A_ub.shape, t_cut, t_whole, dx, "" if whole.success else whole.message[:60]))
+        note = "" if whole.success else whole.message[:60]
+        if stop is not None and x[stop[0]] > stop[1]:
+            note = "polish pre-check: stopped at a relaxation above the bound (x differs by design)"
+        rows.append((A_ub.shape, t_cut, t_whole, dx, note))
         return x
 
     robust._linprog_cutting = timed
