@@ -17,6 +17,12 @@ from typing import Callable
 import numpy as np
 
 
+#: a chord step that lowers the residual by less than this (relative) is the last one: on the preset
+#: the third step gained nothing measurable (3.931e-09 three times), on a 10-period 1 kHz config
+#: steps 2-6 gained 1e-4 together, each a simulation of the whole move
+MIN_GAIN = 1e-3
+
+
 @dataclass
 class OptimizerResult:
     amplitudes: np.ndarray
@@ -30,10 +36,13 @@ class OptimizerResult:
 
 def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, objective: str = "lsq",
              step: float = 1e-3, max_iterations: int = 10, tolerance: float = 1e-13,
-             rcond: float = 1e-6, progress: Callable[[str], None] | None = None) -> OptimizerResult:
+             rcond: float = 1e-6, progress: Callable[[str], None] | None = None,
+             min_gain: float = MIN_GAIN) -> OptimizerResult:
     """``evaluate(list of amplitude vectors) -> (len, n_res)`` weighted residual vectors.
 
-    ``objective`` ``"lsq"`` minimizes ``||r||_2``, ``"l1"`` minimizes ``||r||_1``.
+    ``objective`` ``"lsq"`` minimizes ``||r||_2``, ``"l1"`` minimizes ``||r||_1``. The chord steps
+    stop at the first that does not lower the residual, or lowers it by less than ``min_gain``
+    (relative; that step is kept).
     """
     t0 = time.perf_counter()
     norm = (lambda r: float(np.linalg.norm(r))) if objective == "lsq" else (lambda r: float(np.sum(np.abs(r))))
@@ -68,8 +77,11 @@ def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, obj
         if progress:
             progress(f"iteration {it}: residual {v:.3e}")
         if v < best:
+            gain = (best - v) / best
             best, best_A = v, A_new.copy()
             A, r = A_new, r_new
+            if gain < min_gain:
+                break         # converged: the next chord step would cost a simulation for less
         else:
             break
         if v <= tolerance * r0:
