@@ -44,43 +44,7 @@ def host() -> dict:
 
 
 def _without_timing(doc: dict) -> dict:
-    doc = json.loads(json.dumps(doc))
-    for path in TIMING_FIELDS:
-        node = doc
-        for key in path[:-1]:
-            node = node[key]
-        node.pop(path[-1])
-    return doc
-
-
-def _differences(a, b, where: str = "") -> list[str]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = [f"{where}.{k}: only in one" for k in sorted(set(a) ^ set(b))]
-        for k in sorted(set(a) & set(b)):
-            out += _differences(a[k], b[k], f"{where}.{k}")
-        return out
-    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
-        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _differences(x, y, f"{where}[{i}]")]
-    return [] if a == b else [f"{where}: {a!r} != {b!r}"]
-
-
-def _close(a, b, where: str = "", scale: float | None = None) -> list[str]:
-    """:func:`_differences` within the cross-host tolerances: equal structure, strings, booleans and
-    integers; floats within CROSS_HOST_RTOL, a list's floats also within CROSS_HOST_LIST_ATOL of its
-    largest entry (an amplitude 1e-7 next to 0.2 is that list's noise, not a design change)."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = [f"{where}.{k}: only in one" for k in sorted(set(a) ^ set(b))]
-        for k in sorted(set(a) & set(b)):
-            out += _close(a[k], b[k], f"{where}.{k}")
-        return out
-    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
-        nums = [abs(v) for v in a + b if isinstance(v, float) and math.isfinite(v)]
-        sc = max(nums) if nums and len(nums) == len(a) + len(b) else None
-        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _close(x, y, f"{where}[{i}]", sc)]
-    if isinstance(a, float) and isinstance(b, float):
-        tol = CROSS_HOST_RTOL * max(abs(a), abs(b)) + (CROSS_HOST_LIST_ATOL * scale if scale else 1e-15)
-        return [] if abs(a - b) <= tol else [f"{where}: {a!r} != {b!r} (beyond the cross-host tolerance)"]
-    return [] if a == b else [f"{where}: {a!r} != {b!r}"]
+    return _drop(doc, TIMING_FIELDS)
 
 
 def _drop(doc: dict, paths) -> dict:
@@ -91,6 +55,30 @@ def _drop(doc: dict, paths) -> dict:
             node = node.get(key, {})
         node.pop(path[-1], None)
     return doc
+
+
+def _differences(a, b, where: str = "", close: bool = False, scale: float | None = None) -> list[str]:
+    """Every place ``a`` and ``b`` differ: exactly, or with ``close`` within the cross-host
+    tolerances (equal structure, strings, booleans and integers; floats within CROSS_HOST_RTOL, a
+    list's floats also within CROSS_HOST_LIST_ATOL of its largest entry: an amplitude 1e-7 next to
+    0.2 is that list's noise, not a design change)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = [f"{where}.{k}: only in one" for k in sorted(set(a) ^ set(b))]
+        for k in sorted(set(a) & set(b)):
+            out += _differences(a[k], b[k], f"{where}.{k}", close)
+        return out
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        nums = [abs(v) for v in a + b if isinstance(v, float) and math.isfinite(v)]
+        sc = max(nums) if nums and len(nums) == len(a) + len(b) else None
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _differences(x, y, f"{where}[{i}]", close, sc)]
+    if close and isinstance(a, float) and isinstance(b, float):
+        tol = CROSS_HOST_RTOL * max(abs(a), abs(b)) + (CROSS_HOST_LIST_ATOL * scale if scale else 1e-15)
+        return [] if abs(a - b) <= tol else [f"{where}: {a!r} != {b!r} (beyond the cross-host tolerance)"]
+    return [] if a == b else [f"{where}: {a!r} != {b!r}"]
+
+
+def _close(a, b) -> list[str]:
+    return _differences(a, b, close=True)
 
 
 @pytest.mark.design
