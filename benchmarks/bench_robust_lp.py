@@ -41,10 +41,10 @@ def main() -> None:
     cutting = robust._linprog_cutting
     rows = []
 
-    def timed(c, A_ub, b_ub, bounds, n_lazy, time_limit=None, stop=None):
+    def timed(c, A_ub, b_ub, bounds, n_lazy, time_limit=None, stop=None, cuts=None):
         t = time.perf_counter()
         try:
-            x = cutting(c, A_ub, b_ub, bounds, n_lazy, time_limit, stop)
+            x = cutting(c, A_ub, b_ub, bounds, n_lazy, time_limit, stop, cuts)
         except RuntimeError as e:
             rows.append((A_ub.shape, time.perf_counter() - t, None, None, str(e)))
             raise

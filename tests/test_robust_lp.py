@@ -98,3 +98,37 @@ def test_the_pre_check_stops_at_the_first_relaxation_above_the_bound(seed, monke
     assert robust.nominal_best(r0[0], G[0], w[0], D, 1.0, 0.05, stop_above=1.01 * best) == pytest.approx(best, rel=1e-9)
     with pytest.raises(ValueError, match="l1_penalty = 0"):
         robust._minimax_lp([r0[0]], [G[0]], w[:1], D, 1.0, 0.05, 1e-4, stop_above=1.0)
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("torque_limit", [0.05, 5.0])
+def test_a_chord_step_started_from_the_first_solves_cuts_reaches_the_same_optimum(seed, torque_limit, monkeypatch):
+    """A round solves, then solves again with new offsets (the chord step): started from the first
+    solve's rows it reaches the optimum of a cold start in fewer LP solves; an LP of another shape
+    ignores the rows."""
+    import scipy.optimize
+    r0, G, w, D = _problem(seed)
+    rng = np.random.default_rng(50 + seed)
+    r1 = [r + 0.05 * rng.normal(size=r.shape) for r in r0]           # the chord step's offsets
+    calls = []
+    real = scipy.optimize.linprog
+    monkeypatch.setattr(scipy.optimize, "linprog", lambda *a, **k: calls.append(1) or real(*a, **k))
+    worst = lambda r, A: max(np.max(np.abs(wi * (ri + g @ A))) for wi, ri, g in zip(w, r, G))  # noqa: E731
+    cold = robust.solve_minimax(r1, G, w, D, 1.0, torque_limit, 1e-4)
+    n_cold = len(calls)
+    cuts = robust.Cuts()
+    robust.solve_minimax(r0, G, w, D, 1.0, torque_limit, 1e-4, cuts=cuts)
+    assert cuts.rows is not None and cuts.shape is not None
+    calls.clear()
+    warm = robust.solve_minimax(r1, G, w, D, 1.0, torque_limit, 1e-4, cuts=cuts)
+    assert len(calls) <= n_cold and (len(calls) < n_cold or n_cold == 1)   # measured: 2-4 solves -> 1-2
+    assert worst(r1, warm) == pytest.approx(worst(r1, cold), rel=1e-9, abs=1e-12)
+    assert np.allclose(warm, cold, rtol=1e-7, atol=1e-9)
+    assert np.max(np.abs(D @ warm)) <= torque_limit * (1 + 1e-9)
+    # another shape (a model fewer): the rows are not used, and the solve is the cold one
+    calls.clear()
+    other = robust.solve_minimax(r1[:-1], G[:-1], w[:-1], D, 1.0, torque_limit, 1e-4, cuts=robust.Cuts(cuts.rows, cuts.shape))
+    n_other = len(calls)
+    calls.clear()
+    assert np.array_equal(other, robust.solve_minimax(r1[:-1], G[:-1], w[:-1], D, 1.0, torque_limit, 1e-4))
+    assert n_other == len(calls)

@@ -202,20 +202,30 @@ def torque_sensitivity(problem, base: Reference, dt: float, n_steps: int, step: 
     return (U[1:] - U[0]).T / step, float(np.max(np.abs(U[0]))), len(runs)
 
 
+@dataclass
+class Cuts:
+    """The lazy rows a cutting-plane solve ended with, to start the next solve of an LP with the same
+    rows (a round's chord step changes only the offsets): it then needs one or two relaxations
+    instead of five (on the frontier's 16-period point: 1.1-1.9 s each)."""
+    rows: np.ndarray | None = None
+    shape: tuple[int, int] | None = None
+
+
 def solve_minimax(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray, D: np.ndarray, u_max: float,
                   torque_limit: float, l1_penalty: float, hard: np.ndarray | None = None,
-                  time_limit: float | None = None) -> np.ndarray:
+                  time_limit: float | None = None, cuts: Cuts | None = None) -> np.ndarray:
     """min_A max_{m,i} |w_m (r_m + G_m A)_i| + eps sum|A|  s.t.  |D A| <= limit * u_max (LP).
 
     ``hard[m]`` (> 0) replaces model m's share of the worst case by the fixed bound
     ``|w_m (r_m + G_m A)_i| <= hard[m]``: the nominal plant must keep its attenuation, and a
-    weight on it in the minimax would trade robustness for it instead.
+    weight on it in the minimax would trade robustness for it instead. ``cuts``: start from (and
+    leave) the rows of an earlier solve of the same rows (:class:`Cuts`).
     """
-    return _minimax_lp(r0, G, w, D, u_max, torque_limit, l1_penalty, hard, time_limit)[:G[0].shape[1]]
+    return _minimax_lp(r0, G, w, D, u_max, torque_limit, l1_penalty, hard, time_limit, cuts=cuts)[:G[0].shape[1]]
 
 
 def _minimax_lp(r0, G, w, D, u_max, torque_limit, l1_penalty, hard=None, time_limit=None,
-                stop_above: float | None = None) -> np.ndarray:
+                stop_above: float | None = None, cuts: Cuts | None = None) -> np.ndarray:
     """:func:`solve_minimax`'s LP solution ``x = [A, t, s]``. ``stop_above`` (with no L1 term, so
     the objective is the worst weighted residual ``t``): stop at the first cutting-plane relaxation
     whose ``t`` exceeds it; a relaxation's optimum bounds the whole LP's from below, so the whole
@@ -245,7 +255,8 @@ def _minimax_lp(r0, G, w, D, u_max, torque_limit, l1_penalty, hard=None, time_li
     c = np.concatenate([np.zeros(n), [1.0], np.full(n, l1_penalty)])
     bounds = [(None, None)] * n + [(0, None)] * (n + 1)
     stop = None if stop_above is None else (n, stop_above)
-    return _linprog_cutting(c, A_ub, b_ub, bounds, n_lazy=2 * (m + h + k), time_limit=time_limit, stop=stop)
+    return _linprog_cutting(c, A_ub, b_ub, bounds, n_lazy=2 * (m + h + k), time_limit=time_limit, stop=stop,
+                            cuts=cuts)
 
 
 #: first cut of the lazy rows: every LAZY_STRIDE-th; violated rows join until none is left
@@ -259,7 +270,8 @@ POLISH_TIME_LIMIT_S = 30.0
 
 
 def _linprog_cutting(c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, bounds, n_lazy: int,
-                     time_limit: float | None = None, stop: tuple[int, float] | None = None) -> np.ndarray:
+                     time_limit: float | None = None, stop: tuple[int, float] | None = None,
+                     cuts: Cuts | None = None) -> np.ndarray:
     """``linprog`` (HiGHS) of ``min c x, A_ub x <= b_ub`` whose first ``n_lazy`` rows are added only as
     they are violated (a cutting-plane loop).  The minimax LP has ~80,000 rows (each model's residual
     samples and the torque bound at every 1 ms) of which a few hundred are active: solving on a
@@ -270,11 +282,15 @@ def _linprog_cutting(c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, bounds, 
     solve, the whole LP is solved instead.
     ``time_limit`` [s] bounds the whole loop (None: no limit); past it a RuntimeError says so.
     ``stop = (i, v)``: return the first relaxation's solution whose ``x[i]`` exceeds ``v`` (where
-    ``c = e_i`` that is a lower bound of the optimum above ``v``: enough to know the optimum is too)."""
+    ``c = e_i`` that is a lower bound of the optimum above ``v``: enough to know the optimum is too).
+    ``cuts``: the first relaxation also holds the rows an earlier solve of an LP of this shape ended
+    with; this solve's final rows are left there (the optimum is the whole LP's either way)."""
     from scipy.optimize import linprog     # here, not at import (see codegen.design.optimize._l1_step)
     lazy = np.arange(n_lazy)
     rest = np.arange(n_lazy, A_ub.shape[0])
     sel = lazy[::LAZY_STRIDE]
+    if cuts is not None and cuts.rows is not None and cuts.shape == A_ub.shape:
+        sel = np.union1d(sel, cuts.rows)
     tol = 1e-9 * max(1e-12, float(np.max(np.abs(b_ub[:n_lazy]))) if n_lazy else 1.0)
     deadline = None if time_limit is None else time.perf_counter() + time_limit   # the whole loop's
 
@@ -297,6 +313,8 @@ def _linprog_cutting(c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, bounds, 
         viol = A_ub[:n_lazy] @ sol.x - b_ub[:n_lazy]
         new = np.setdiff1d(np.flatnonzero(viol > tol), sel)
         if not len(new):
+            if cuts is not None:
+                cuts.rows, cuts.shape = sel, A_ub.shape
             return sol.x
         sel = np.union1d(sel, new)
     sol = solve(None)
@@ -393,10 +411,12 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     for rnd in range(rc.exchange_rounds + 1):
         w = 1.0 / np.maximum([np.linalg.norm(r) for r in M.r0], floor)
         if rc.criterion == "minimax":
-            A = solve_minimax(M.r0, M.G, w, D, u_max, lim, rc.l1_penalty)
-            # one chord step on the true residuals of the models (the response is affine to ~1e-3)
+            cuts = Cuts()
+            A = solve_minimax(M.r0, M.G, w, D, u_max, lim, rc.l1_penalty, cuts=cuts)
+            # one chord step on the true residuals of the models (the response is affine to ~1e-3);
+            # the same rows but for the offsets, so it starts from the first solve's cuts
             Rm = M.residuals([_model_plant(problem, k) for k in M.keys], [A])[:, 0]
-            A = solve_minimax([r - g @ A for r, g in zip(Rm, M.G)], M.G, w, D, u_max, lim, rc.l1_penalty)
+            A = solve_minimax([r - g @ A for r, g in zip(Rm, M.G)], M.G, w, D, u_max, lim, rc.l1_penalty, cuts=cuts)
         else:
             A = solve_weighted_sum(M.r0, M.G, w, rc.regularization)
         db, screening = screen(A)
