@@ -312,3 +312,20 @@ def test_a_task_pool_keeps_one_local_cluster_for_all_its_batches():
     assert pool._client is None and cluster.status.name == "closed"
     with pytest.raises(RuntimeError, match="outside its with block"):
         pool.map(_slow_square, [(1.0,)])
+
+
+def test_the_eta_weighs_finished_tasks_by_their_cost(monkeypatch):
+    """After the costliest of three tasks (cost 8 of 10, 8 s), 2 s are left, not 16 s."""
+    from codegen.common import tasks
+    clock = iter([0.0, 8.0, 9.0, 10.0])
+    monkeypatch.setattr(tasks.time, "perf_counter", lambda: next(clock))
+    lines: list[str] = []
+    p = tasks._Progress(3, "frontier", lines.append, cost=[8.0, 1.0, 1.0])
+    for name, c in (("a", 8.0), ("b", 1.0), ("c", 1.0)):
+        p.step(name, c)
+    assert [ln.split("ETA ")[1] for ln in lines] == ["2 s)", "1 s)", "0 s)"]
+    clock = iter([0.0, 8.0])
+    lines.clear()
+    q = tasks._Progress(3, "points", lines.append)           # no cost: counted by tasks
+    q.step("a")
+    assert lines == ["points: 1/3 done (a; ETA 16 s)"]

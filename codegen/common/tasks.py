@@ -46,24 +46,30 @@ def _bar_wanted(say: Say | None) -> bool:
 
 
 class _Progress:
-    """A tqdm bar on a terminal, else one ``say`` line per finished task."""
+    """A tqdm bar on a terminal, else one ``say`` line per finished task. The ETA weighs the tasks
+    by ``cost`` where given (the frontier starts its costliest points first: counted by tasks, the
+    first line after a long point said 349 s for a 76 s run)."""
 
-    def __init__(self, total: int, label: str, say: Say | None):
+    def __init__(self, total: int, label: str, say: Say | None, cost: Sequence[float] | None = None):
         self.total, self.label, self.say, self.done = total, label, say, 0
+        self.cost_total = float(sum(cost)) if cost is not None else float(total)
+        self.cost_done = 0.0
         self.t0 = time.perf_counter()
         self.bar = None
         if _bar_wanted(say):
             from tqdm import tqdm
             self.bar = tqdm(total=total, desc=label, unit="task", file=sys.stderr, dynamic_ncols=True)
 
-    def step(self, what: str) -> None:
+    def step(self, what: str, cost: float = 1.0) -> None:
         self.done += 1
+        self.cost_done += cost
         if self.bar is not None:
             self.bar.set_postfix_str(what, refresh=False)
             self.bar.update(1)
         elif self.say is not None:
             el = time.perf_counter() - self.t0
-            eta = el / self.done * (self.total - self.done)
+            left = max(0.0, self.cost_total - self.cost_done)
+            eta = el / self.cost_done * left if self.cost_done > 0 else 0.0
             self.say(f"{self.label}: {self.done}/{self.total} done ({what}; ETA {eta:.0f} s)")
 
     def close(self) -> None:
@@ -120,7 +126,7 @@ class TaskPool:
         if cost is not None and len(cost) != len(tasks):
             raise ValueError(f"{len(cost)} costs for {len(tasks)} tasks")
         keep = on_result or (lambda i, r: r)
-        prog = _Progress(len(tasks), label, say)
+        prog = _Progress(len(tasks), label, say, cost)
         try:
             if not self.distributed:
                 out = []
@@ -130,7 +136,7 @@ class TaskPool:
                     except Exception as e:
                         raise TaskError(f"{nm}: {type(e).__name__}: {e}") from e
                     out.append(keep(i, r))
-                    prog.step(nm)
+                    prog.step(nm, cost[i] if cost is not None else 1.0)
                 return out
             if self._client is None:
                 raise RuntimeError("TaskPool.map outside its with block")
@@ -211,7 +217,7 @@ def _map_dask(client, fn, tasks, names, prog: _Progress, keep, cost: Sequence[fl
                 raise TaskError(f"{names[i]}: {type(err).__name__}: {err}") from err
             results[i] = keep(i, f.result())
             f.release()          # the result lives on only as what keep returned
-            prog.step(names[i])
+            prog.step(names[i], cost[i] if cost is not None else 1.0)
             if queue:
                 j = queue.pop(0)
                 futs[j] = submit(j)
