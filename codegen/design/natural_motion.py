@@ -4,7 +4,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import welch
 
 
 @dataclass(frozen=True)
@@ -31,7 +30,7 @@ def peak_frequency(signals: np.ndarray, fs: float, nperseg_s: float = 4.0, zero_
     std = x.std(axis=0)
     x = x[:, std > 0] / std[std > 0]
     nper = min(len(x), int(round(nperseg_s * fs)))
-    f, P = welch(x, fs=fs, window="hann", nperseg=nper, nfft=zero_pad * nper, axis=0, detrend=detrend)
+    f, P = welch_hann(x, fs, nper, zero_pad * nper, detrend)
     P = P.sum(axis=1)
     lo = max(1, int(np.searchsorted(f, min_hz)))
     k = int(np.argmax(P[lo:]) + lo)
@@ -42,3 +41,84 @@ def peak_frequency(signals: np.ndarray, fs: float, nperseg_s: float = 4.0, zero_
     else:
         peak = f[k]
     return Spectrum(f, P, float(peak))
+
+
+def welch_hann(x: np.ndarray, fs: float, nperseg: int, nfft: int, detrend: str = "constant") -> tuple[np.ndarray, np.ndarray]:
+    """``scipy.signal.welch(x, fs, window="hann", nperseg, nfft=nfft, axis=0, detrend=detrend)`` for
+    ``x`` of shape (samples, channels), to the bit: the operations of scipy 1.17's path (the periodic
+    Hann window of ``_general_cosine_impl``, ``ShortTimeFFT`` with PSD scaling, half-overlapping
+    slices of the zero-padded signal, each detrended and transformed, the one-sided doubling, the
+    mean over slices), in its order and on arrays of its layout. Importing scipy.signal for this one
+    function cost every design 0.5-0.7 s of its start; tests/test_natural_motion_welch.py compares the
+    two on generated signals."""
+    if detrend not in ("constant", "linear", False):
+        raise ValueError(f"welch_hann: detrend must be 'constant', 'linear' or False, got {detrend!r}")
+    x = np.asarray(x)
+    n = x.shape[0]
+    if not 1 <= nperseg <= n or nfft < nperseg:
+        raise ValueError(f"welch_hann: need 1 <= nperseg ({nperseg}) <= samples ({n}) and nfft ({nfft}) >= nperseg")
+    # window: scipy.signal.windows.hann(nperseg, sym=False)
+    if nperseg <= 1:
+        win = np.ones(nperseg, dtype=np.float64)
+    else:
+        a = np.asarray([0.5, 1.0 - 0.5], dtype=np.float64)
+        fac = np.linspace(-np.pi, np.pi, nperseg + 1, dtype=np.float64)
+        w = np.zeros(nperseg + 1, dtype=np.float64)
+        for k in range(a.shape[0]):
+            w += a[k] * np.cos(k * fac)
+        win = w[:-1]
+    noverlap = nperseg // 2
+    hop = nperseg - noverlap
+    T = 1 / fs
+    win = win * (1 / np.sqrt(sum(win.real**2 + win.imag**2) / T))   # ShortTimeFFT.scale_to("psd")
+    # ShortTimeFFT.stft_detrend over axis 0, slices p0 = 0 .. p1 = (n - noverlap) // hop, k_offset = nperseg // 2
+    xm = np.moveaxis(x, 0, -1)
+    p1 = (n - noverlap) // hop
+    n1 = p1 * hop
+    k0 = 0 - nperseg // 2 + nperseg // 2
+    k1 = k0 + n1 + nperseg
+    i0, i1 = max(k0, 0), min(k1, n)
+    pad = [(0, 0)] * (xm.ndim - 1) + [(-min(k0, 0), max(k1 - n, 0))]
+    x1 = np.pad(xm[..., i0:i1], pad, mode="constant", constant_values=(0, 0))
+    f_pts = nfft // 2 + 1
+    S = np.zeros(xm.shape[:-1] + (f_pts, p1), dtype=complex)
+    for p_, k_ in enumerate(range(0, n1, hop)):
+        x_ = x1[..., k_:k_ + nperseg]
+        if detrend == "constant":
+            x_ = x_ - np.mean(x_, -1, keepdims=True)
+        elif detrend == "linear":
+            x_ = _detrend_linear(x_)
+        S[..., :, p_] = np.fft.rfft(x_ * win.conj(), n=nfft, axis=-1)
+    if xm.ndim > 1:
+        S = np.moveaxis(S, -2, 0)
+    P = S.real**2 + S.imag**2
+    # csd: the one-sided doubling along the frequency axis, then the mean over slices
+    P = np.moveaxis(P, 0, -1)
+    P[..., 1:-1 if nfft % 2 == 0 else None] *= 2
+    P = np.moveaxis(P, -1, 0)
+    if P.shape[-1] > 1:
+        P = P.mean(axis=-1)
+    else:
+        P = np.reshape(P, P.shape[:-1])
+    P = P.astype(np.result_type(x, np.complex64)).real
+    return np.fft.rfftfreq(nfft, T), P
+
+
+def _detrend_linear(data: np.ndarray) -> np.ndarray:
+    """``scipy.signal.detrend(data, axis=-1, type="linear")`` (one piece, no break points), to the
+    bit: the least-squares line by scipy.linalg.lstsq on scipy's design matrix, subtracted."""
+    from scipy import linalg      # already loaded by the design (zero dynamics); scipy.signal is not
+    dtype = data.dtype.char
+    if dtype not in "dfDF":
+        dtype = "d"
+    N = data.shape[-1]
+    newdata = np.moveaxis(data, -1, 0)
+    shape = newdata.shape
+    newdata = newdata.reshape(N, -1).copy()
+    if newdata.dtype.char not in "dfDF":
+        newdata = newdata.astype(dtype)
+    A = np.ones((N, 2), dtype)
+    A[:, 0] = np.arange(1, N + 1, dtype=dtype) / N
+    coef, _, _, _ = linalg.lstsq(A, newdata[0:N])
+    newdata[0:N] = newdata[0:N] - A @ coef
+    return np.moveaxis(newdata.reshape(shape), 0, -1)
