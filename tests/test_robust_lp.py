@@ -19,6 +19,16 @@ def _problem(seed: int, n: int = 12, models: int = 4, rows: int = 400, k: int = 
     return r0, G, w, D
 
 
+@pytest.fixture
+def linprog_calls(monkeypatch) -> list:
+    """One entry per HiGHS solve the robust module asks for (it imports linprog when it solves)."""
+    import scipy.optimize
+    calls: list = []
+    real = scipy.optimize.linprog
+    monkeypatch.setattr(scipy.optimize, "linprog", lambda *a, **k: calls.append(1) or real(*a, **k))
+    return calls
+
+
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("torque_limit", [0.05, 0.5, 50.0])
 def test_cutting_planes_reach_the_whole_lps_optimum(seed, torque_limit, monkeypatch):
@@ -78,15 +88,12 @@ def test_the_polish_is_refused_at_once_when_the_nominal_plant_cannot_reach_its_b
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_the_pre_check_stops_at_the_first_relaxation_above_the_bound(seed, monkeypatch):
+def test_the_pre_check_stops_at_the_first_relaxation_above_the_bound(seed, linprog_calls):
     """A cutting-plane relaxation's optimum bounds the whole LP's from below, so once one exceeds
     the polish's bound the pre-check may stop: its value is then between the bound and the optimum,
     and it took fewer LP solves."""
-    import scipy.optimize
+    calls = linprog_calls
     r0, G, w, D = _problem(seed, rows=200, k=100)
-    calls = []
-    real = scipy.optimize.linprog
-    monkeypatch.setattr(scipy.optimize, "linprog", lambda *a, **k: calls.append(1) or real(*a, **k))
     best = robust.nominal_best(r0[0], G[0], w[0], D, 1.0, 0.05)
     whole = len(calls)
     calls.clear()
@@ -102,17 +109,14 @@ def test_the_pre_check_stops_at_the_first_relaxation_above_the_bound(seed, monke
 
 @pytest.mark.parametrize("seed", range(5))
 @pytest.mark.parametrize("torque_limit", [0.05, 5.0])
-def test_a_chord_step_started_from_the_first_solves_cuts_reaches_the_same_optimum(seed, torque_limit, monkeypatch):
+def test_a_chord_step_started_from_the_first_solves_cuts_reaches_the_same_optimum(seed, torque_limit, linprog_calls):
     """A round solves, then solves again with new offsets (the chord step): started from the first
     solve's rows it reaches the optimum of a cold start in fewer LP solves; an LP of another shape
     ignores the rows."""
-    import scipy.optimize
+    calls = linprog_calls
     r0, G, w, D = _problem(seed)
     rng = np.random.default_rng(50 + seed)
     r1 = [r + 0.05 * rng.normal(size=r.shape) for r in r0]           # the chord step's offsets
-    calls = []
-    real = scipy.optimize.linprog
-    monkeypatch.setattr(scipy.optimize, "linprog", lambda *a, **k: calls.append(1) or real(*a, **k))
     worst = lambda r, A: max(np.max(np.abs(wi * (ri + g @ A))) for wi, ri, g in zip(w, r, G))  # noqa: E731
     cold = robust.solve_minimax(r1, G, w, D, 1.0, torque_limit, 1e-4)
     n_cold = len(calls)

@@ -126,7 +126,8 @@ class TaskPool:
         if cost is not None and len(cost) != len(tasks):
             raise ValueError(f"{len(cost)} costs for {len(tasks)} tasks")
         keep = on_result or (lambda i, r: r)
-        prog = _Progress(len(tasks), label, say, cost)
+        weights = list(cost) if cost is not None else [1.0] * len(tasks)
+        prog = _Progress(len(tasks), label, say, weights)
         try:
             if not self.distributed:
                 out = []
@@ -136,11 +137,11 @@ class TaskPool:
                     except Exception as e:
                         raise TaskError(f"{nm}: {type(e).__name__}: {e}") from e
                     out.append(keep(i, r))
-                    prog.step(nm, cost[i] if cost is not None else 1.0)
+                    prog.step(nm, weights[i])
                 return out
             if self._client is None:
                 raise RuntimeError("TaskPool.map outside its with block")
-            return _map_dask(self._client, fn, tasks, names, prog, keep, cost)
+            return _map_dask(self._client, fn, tasks, names, prog, keep, weights, ordered=cost is not None)
         finally:
             prog.close()
 
@@ -186,15 +187,15 @@ def _connect(workers: int, scheduler: str | None):
     return Client(cluster), cluster
 
 
-def _map_dask(client, fn, tasks, names, prog: _Progress, keep, cost: Sequence[float] | None = None) -> list:
-    """Every task submitted at once; with ``cost``, costliest first and only as many in flight as
+def _map_dask(client, fn, tasks, names, prog: _Progress, keep, cost: Sequence[float], ordered: bool) -> list:
+    """Every task submitted at once; ``ordered``: costliest first and only as many in flight as
     the cluster has threads, the next costliest submitted as one finishes: a worker that frees up
     then takes the costliest task left, instead of one the scheduler queued on a worker busy with a
     long task (longest processing time first: the frontier's 16-period point no longer starts last)."""
     from dask.distributed import as_completed
     n = len(tasks)
     order = list(range(n))
-    if cost is not None:
+    if ordered:
         order.sort(key=lambda i: -cost[i])
         slots = max(1, sum(client.nthreads().values()))
     else:
@@ -217,7 +218,7 @@ def _map_dask(client, fn, tasks, names, prog: _Progress, keep, cost: Sequence[fl
                 raise TaskError(f"{names[i]}: {type(err).__name__}: {err}") from err
             results[i] = keep(i, f.result())
             f.release()          # the result lives on only as what keep returned
-            prog.step(names[i], cost[i] if cost is not None else 1.0)
+            prog.step(names[i], cost[i])
             if queue:
                 j = queue.pop(0)
                 futs[j] = submit(j)

@@ -70,16 +70,16 @@ def welch_hann(x: np.ndarray, fs: float, nperseg: int, nfft: int, detrend: str =
     noverlap = nperseg // 2
     hop = nperseg - noverlap
     T = 1 / fs
-    win = win * (1 / np.sqrt(sum(win.real**2 + win.imag**2) / T))   # ShortTimeFFT.scale_to("psd")
-    # ShortTimeFFT.stft_detrend over axis 0, slices p0 = 0 .. p1 = (n - noverlap) // hop, k_offset = nperseg // 2
+    # ShortTimeFFT.scale_to("psd"): Python's sum (sequential, not numpy's pairwise) of the squares
+    win = win * (1 / np.sqrt(sum(win**2) / T))
+    # ShortTimeFFT.stft_detrend over axis 0, slices p0 = 0 .. p1 = (n - noverlap) // hop; with
+    # k_offset = nperseg // 2 the first slice starts at sample 0, and the last may reach past the end
     xm = np.moveaxis(x, 0, -1)
     p1 = (n - noverlap) // hop
     n1 = p1 * hop
-    k0 = 0 - nperseg // 2 + nperseg // 2
-    k1 = k0 + n1 + nperseg
-    i0, i1 = max(k0, 0), min(k1, n)
-    pad = [(0, 0)] * (xm.ndim - 1) + [(-min(k0, 0), max(k1 - n, 0))]
-    x1 = np.pad(xm[..., i0:i1], pad, mode="constant", constant_values=(0, 0))
+    k1 = n1 + nperseg
+    pad = [(0, 0)] * (xm.ndim - 1) + [(0, max(k1 - n, 0))]
+    x1 = np.pad(xm[..., :min(k1, n)], pad, mode="constant", constant_values=(0, 0))
     f_pts = nfft // 2 + 1
     S = np.zeros(xm.shape[:-1] + (f_pts, p1), dtype=complex)
     for p_, k_ in enumerate(range(0, n1, hop)):
@@ -88,7 +88,7 @@ def welch_hann(x: np.ndarray, fs: float, nperseg: int, nfft: int, detrend: str =
             x_ = x_ - np.mean(x_, -1, keepdims=True)
         elif detrend == "linear":
             x_ = _detrend_linear(x_)
-        S[..., :, p_] = np.fft.rfft(x_ * win.conj(), n=nfft, axis=-1)
+        S[..., :, p_] = np.fft.rfft(x_ * win, n=nfft, axis=-1)
     if xm.ndim > 1:
         S = np.moveaxis(S, -2, 0)
     P = S.real**2 + S.imag**2
@@ -108,17 +108,12 @@ def _detrend_linear(data: np.ndarray) -> np.ndarray:
     """``scipy.signal.detrend(data, axis=-1, type="linear")`` (one piece, no break points), to the
     bit: the least-squares line by scipy.linalg.lstsq on scipy's design matrix, subtracted."""
     from scipy import linalg      # already loaded by the design (zero dynamics); scipy.signal is not
-    dtype = data.dtype.char
-    if dtype not in "dfDF":
-        dtype = "d"
+    dtype = data.dtype.char if data.dtype.char in "dfDF" else "d"
     N = data.shape[-1]
     newdata = np.moveaxis(data, -1, 0)
     shape = newdata.shape
-    newdata = newdata.reshape(N, -1).copy()
-    if newdata.dtype.char not in "dfDF":
-        newdata = newdata.astype(dtype)
+    newdata = newdata.reshape(N, -1).astype(dtype)       # a copy, as scipy's
     A = np.ones((N, 2), dtype)
     A[:, 0] = np.arange(1, N + 1, dtype=dtype) / N
-    coef, _, _, _ = linalg.lstsq(A, newdata[0:N])
-    newdata[0:N] = newdata[0:N] - A @ coef
-    return np.moveaxis(newdata.reshape(shape), 0, -1)
+    coef = linalg.lstsq(A, newdata)[0]
+    return np.moveaxis((newdata - A @ coef).reshape(shape), 0, -1)
