@@ -4,7 +4,9 @@
 
 Runs inside vcan (natively when the kernel has CAN, else inside User-Mode Linux, as ``invctl hil``
 does) and prints the cost of each part of the plant's tick path: clock reads and ``select`` (in UML
-every system call traps to the host, clock reads included), python-can's ``SocketcanBus.send``
+every system call traps to the host, clock reads included; :mod:`hil.tick_clock` reads the TSC
+there, and the row below it is how far its readings fell outside two ``time.monotonic`` ones),
+python-can's ``SocketcanBus.send``
 against :class:`hil.socketcan_lean.LeanSocketcanBus`, a frame round trip between two processes with
 each bus, and the plant's one-tick step (a kernel batch of one, outside OpenMP, and a batch of two,
 inside its parallel region). ``invctl hil`` itself reports the
@@ -66,6 +68,16 @@ def inside() -> None:
 
     print(f"{'clock read (time.monotonic)':44s} {per_call_us(time.monotonic):8.1f} us")
     print(f"{'clock read (time.time)':44s} {per_call_us(time.time):8.1f} us")
+    from hil.tick_clock import monotonic_clock
+    now, source = monotonic_clock("auto")
+    print(f"{'clock read (hil.tick_clock, ' + source + ')':44s} {per_call_us(now):8.1f} us")
+    off = []
+    for _ in range(200):
+        a = time.monotonic()
+        t = now()
+        b = time.monotonic()
+        off.append(max(a - t, t - b, 0.0))
+    print(f"{'  outside time.monotonic bracket, worst':44s} {max(off) * 1e6:8.1f} us")
     import select
     import socket
     a, _ = socket.socketpair()

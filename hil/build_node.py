@@ -22,7 +22,7 @@ from .protocol import BusProtocol
 CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2",
           # SocketCAN/select/clock_gettime are POSIX + Linux, not ISO C99
           "-D_DEFAULT_SOURCE", "-D_POSIX_C_SOURCE=200809L")
-NODE_SOURCES = ("ivc_e2e.c", "ivc_node.c", "ivc_can_linux.c", "ivc_node_main_linux.c")
+NODE_SOURCES = ("ivc_e2e.c", "ivc_node.c", "ivc_can_linux.c", "ivc_clock_linux.c", "ivc_node_main_linux.c")
 
 
 class BuildError(RuntimeError):

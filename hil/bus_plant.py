@@ -101,10 +101,12 @@ class NodeLink:
     sent: int = 0
     received: int = 0
     _parts: dict[str, dict[int, tuple[int, dict]]] = field(default_factory=dict)
+    #: CLOCK_MONOTONIC seconds (the session's hil.tick_clock: a system call per read in UML otherwise)
+    clock: Callable[[], float] = time.monotonic
 
     def __post_init__(self) -> None:
         self._unstamped: list[can.Message] = []
-        self._wall_minus_mono = time.time() - time.monotonic()
+        self._wall_minus_mono = time.time() - self.clock()
         for g in self.proto.groups:
             self.tx_counter[g.name] = 0
             if g.direction == "from_node":
@@ -173,7 +175,7 @@ class NodeLink:
         run may start.  Frames of one socket are handled in order, so the status answering a
         request sent after the sync group reflects it.
         """
-        deadline = time.monotonic() + timeout
+        deadline = self.clock() + timeout
         first = self._status_until(deadline, lambda st: True)
         if first is None:
             raise TimeoutError(f"the controller node did not answer a status request within {timeout:g} s")
@@ -187,10 +189,10 @@ class NodeLink:
 
     def _status_until(self, deadline: float, ok: Callable[[dict], bool]) -> dict | None:
         """Request status (every 50 ms) until a status group satisfies ``ok``; None at the deadline."""
-        while time.monotonic() < deadline:
+        while self.clock() < deadline:
             self.request_status()
-            end = time.monotonic() + min(0.05, max(0.0, deadline - time.monotonic()))
-            while (left := end - time.monotonic()) > 0:
+            end = self.clock() + min(0.05, max(0.0, deadline - self.clock()))
+            while (left := end - self.clock()) > 0:
                 got = self.recv(left)
                 if got is None:
                     break
@@ -204,13 +206,13 @@ class NodeLink:
         ``deadline``: the monotonic time ``timeout`` ends at, when the caller has just read the clock
         (in User-Mode Linux a clock read is a system call: the tick path reads it once)."""
         if deadline is None:
-            deadline = time.monotonic() + timeout
+            deadline = self.clock() + timeout
         overdue = 0
         left = timeout
         first = True
         while True:
             if not first:
-                left = deadline - time.monotonic()
+                left = deadline - self.clock()
             first = False
             # frames that complete no group (rejected, unknown, a group's first part) must not keep
             # the caller here past its deadline when the node sends as fast as this side reads
@@ -267,6 +269,8 @@ class LoopConfig:
     data_bitrate: float = 5e6
     status_every: int = 10
     max_delta: int = 2
+    #: CLOCK_MONOTONIC seconds; hil.session passes hil.tick_clock's (no system call per read in UML)
+    clock: Callable[[], float] = time.monotonic
 
 
 def _result_base(link: NodeLink, faults: FaultInjector | None, cfg: LoopConfig, load) -> dict:
@@ -279,7 +283,8 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
                  faults: FaultInjector | None = None, log: Callable[[can.Message], None] | None = None) -> dict:
     """Deterministic lock-step run; returns the results dict (see module docstring)."""
     load = check_bus_load(proto, 1.0 / cfg.dt, cfg.nominal_bitrate, cfg.data_bitrate, cfg.status_every)
-    link = NodeLink(bus, proto, cfg.max_delta, log)
+    clock = cfg.clock
+    link = NodeLink(bus, proto, cfg.max_delta, log, clock=clock)
     link.wait_ready()
     plant.reset()
     u = [0.0, 0.0]
@@ -289,7 +294,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     last_state = None
     missing_replies = stale_replies = 0
     first_missing: int | None = None     # the first tick whose command did not come back in time
-    t_start = time.monotonic()
+    t_start = clock()
     t_last_sensor: float | None = None   # wall time of the last sensor group sent
     fault_wall: dict = {}
     n_parts = len(proto.group("sensor").parts)
@@ -302,7 +307,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
             if st == "FAULT" and "tick" not in fault_wall:
                 fault_wall.update(tick=k, reason=FAULT_REASONS.get(int(vals.get("fault_reason", -1)), "?"))
                 if t_last_sensor is not None:
-                    fault_wall["after_last_sensor_s"] = time.monotonic() - t_last_sensor
+                    fault_wall["after_last_sensor_s"] = clock() - t_last_sensor
             last_state = st
         if grp == "status":
             statuses.append({"tick": k, **vals})
@@ -319,8 +324,8 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
         row: dict = {"tick": k}
         if faults and faults.silenced(t):
             faults.note_silent_tick(k)
-            end = time.monotonic() + cfg.node_period_s
-            while (left := end - time.monotonic()) > 0:
+            end = clock() + cfg.node_period_s
+            while (left := end - clock()) > 0:
                 got = link.recv(left)
                 if got:
                     v = absorb(k, *got)
@@ -340,7 +345,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
                 for cid, data in frames:
                     link.send_raw(cid, data, stamp_later=True)
                 want = {k}
-            t_last_sensor = now = time.monotonic()   # the tick's one clock read while all goes well
+            t_last_sensor = now = clock()   # the tick's one clock read while all goes well
             link.stamp_sent(now)
             expect_reply = bool(want)
             # a faulted tick expects no reply: a short drain still catches the node's reaction
@@ -356,7 +361,7 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
                     row["reply_tick"] = int(v["tick"])
                     want.discard(int(v["tick"]))
                 if want or not expect_reply:
-                    left = deadline - time.monotonic()
+                    left = deadline - clock()
             if want:
                 missing_replies += 1
                 first_missing = k if first_missing is None else first_missing
@@ -365,12 +370,12 @@ def run_lockstep(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
         plant.step(u, cfg.dt)
     # final counters: ask for a status, drain (shorter than the node's watchdog span)
     link.request_status()
-    end = time.monotonic() + 0.02
-    while (left := end - time.monotonic()) > 0:
+    end = clock() + 0.02
+    while (left := end - clock()) > 0:
         got = link.recv(left)
         if got:
             absorb(cfg.n_ticks, *got)
-    wall = time.monotonic() - t_start
+    wall = clock() - t_start
     res = _result_base(link, faults, cfg, load)
     res.update(mode="lockstep", wall_s=wall, ticks_per_s=cfg.n_ticks / wall, missing_replies=missing_replies,
                first_missing_reply_tick=first_missing, stale_replies=stale_replies, state_changes=state_changes, first_fault=fault_wall or None, last_status=statuses[-1] if statuses else None,
@@ -445,7 +450,8 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     """
     load = check_bus_load(proto, 1.0 / cfg.dt, cfg.nominal_bitrate, cfg.data_bitrate, cfg.status_every)
     rb = _StampedBus(bus)
-    link = NodeLink(rb, proto, cfg.max_delta, log)  # type: ignore[arg-type]
+    clock = cfg.clock
+    link = NodeLink(rb, proto, cfg.max_delta, log, clock=clock)  # type: ignore[arg-type]
     link.wait_ready()
     plant.reset()
     dt = cfg.dt
@@ -487,7 +493,7 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
     def pump(until: float, want: int | None = None) -> None:
         """Process frames until monotonic time `until` (or the command for tick `want`)."""
         while True:
-            left = until - time.monotonic()
+            left = until - clock()
             got = link.recv(max(0.0, left))
             if got is not None:
                 absorb(*got)
@@ -507,7 +513,7 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
             absorb(*got)
 
     t0 = 0.0
-    wall_minus_mono = time.time() - time.monotonic()
+    wall_minus_mono = time.time() - clock()
     for k in range(cfg.n_ticks):
         if k > 0:
             sched = t0 + k * dt
@@ -517,7 +523,7 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
         frames = link.pack("sensor", sensor_group_values(proto, plant, k))
         # one clock read per send: the wall time (for the kernel's CLOCK_REALTIME receive stamps)
         # follows from the monotonic one by the offset read once (each read is a system call in UML)
-        t_mono = time.monotonic()
+        t_mono = clock()
         t_wall = t_mono + wall_minus_mono
         if k == 0:
             t0 = sched = t_mono
@@ -529,10 +535,14 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
         link.stamp_sent(t_mono)
         if k == 0:
             pump(t_mono + cfg.reply_timeout, want=0)   # handshake: the first command starts the clock
-            t0 = time.monotonic()
+            t0 = clock()
         else:
             pump(max(sched + dt, t_mono + dt), want=k)
-        drain()
+        if u_tick != k:
+            # no command for this tick yet: take whatever came (a late one, the watchdog's); with
+            # it in hand, frames behind it (a status) wait for the next tick's pump, which reads
+            # them before that send, saving an empty receive (a system call in UML) per tick
+            drain()
         if u_tick != k:
             stale_steps += 1
             stale_run += 1
@@ -541,9 +551,9 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
             stale_run = 0
         plant.step(u, dt)
     # late replies still count for latency: drain well short of the node's watchdog span
-    end = time.monotonic() + min(0.05, 50 * dt)
-    while time.monotonic() < end and (cfg.n_ticks - 1) not in reply_at:
-        pump(min(end, time.monotonic() + 0.005))
+    end = clock() + min(0.05, 50 * dt)
+    while clock() < end and (cfg.n_ticks - 1) not in reply_at:
+        pump(min(end, clock() + 0.005))
     drain()
 
     n = len(sent_wall)

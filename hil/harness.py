@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 import sys
 import tempfile
@@ -41,6 +42,7 @@ from .dbc import write_dbc
 from .faults import parse_spec
 from .logs import check_log
 from .protocol import FAULT_REASONS, build_protocol
+from .tick_clock import build as build_tick_clock
 from .vcan import run_in_vcan
 
 START_TICK = 10          # IDLE ticks (holding the start) before the start command
@@ -161,6 +163,12 @@ def sequence_error(r: dict) -> str | None:
     return None
 
 
+def _node_clock(stderr: str) -> str | None:
+    """The clock the node's start-up line names (ivc_node_main_linux.c: "clock tsc", "clock system")."""
+    m = re.search(r"\bclock (\w+) \(clock_gettime", stderr)
+    return m.group(1) if m else None
+
+
 def _finite_or_none(d: dict) -> dict:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
@@ -230,6 +238,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         work = Path(tmp)
         say("building the controller node (generated q31 controller + SocketCAN HAL)")
         nb = build_node(proto, ci.source_paths, [ci.include_dir], work / "node")
+        build_tick_clock()   # here, not in the guest, where every compiler start traps
         dbc_path = write_dbc(proto, work / "bus.dbc")
         x0 = setup.x0
         encoder = None
@@ -278,6 +287,8 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
             "state_changes": sess.get("state_changes"), "states_seen": sess.get("states_seen"),
             "first_fault": sess.get("first_fault"),
             "node_exit": sess["node"],
+            # what each side's clock reads (hil.tick_clock, ivc_clock.h): "tsc" inside User-Mode Linux
+            "clocks": {"plant": sess.get("plant_clock"), "node": _node_clock(sess["node"].get("stderr", ""))},
         }
         if mode == "lockstep" and sess.get("wall_s"):
             # the loop alone (no boot, imports or node start): simulated seconds per wall second

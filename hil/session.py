@@ -23,6 +23,7 @@ from .flexarm import EncoderModel, FlexArmPlant, SensorModel
 from .logs import FrameLog
 from .node_process import start_node, stop_node
 from .protocol import build_protocol
+from .tick_clock import monotonic_clock
 
 
 def _start_node(job: dict) -> subprocess.Popen:
@@ -44,7 +45,8 @@ def run(job: dict) -> dict:
     plant = FlexArmPlant(tuple(job["n_modes"]), np.array(job["params"]), np.array(job["x0"]), job["rate_hz"],
                          job.get("substeps", 4), sensor, delay_ticks=int(job.get("delay_ticks", 0)), encoder=encoder)
     dt = 1.0 / job["rate_hz"]
-    cfg = LoopConfig(dt=dt, n_ticks=job["n_ticks"], node_period_s=job["node_period_us"] * 1e-6, controls={int(k): v for k, v in job["controls"].items()},
+    clock, clock_source = monotonic_clock(job.get("clock", "auto"))
+    cfg = LoopConfig(dt=dt, clock=clock, n_ticks=job["n_ticks"], node_period_s=job["node_period_us"] * 1e-6, controls={int(k): v for k, v in job["controls"].items()},
                      nominal_bitrate=job["nominal_bitrate"], data_bitrate=job["data_bitrate"],
                      status_every=job["status_every"], max_delta=job["max_delta"])
     faults = FaultInjector(job["fault"], seed=job.get("seed", 1)) if job.get("fault") else None
@@ -69,6 +71,7 @@ def run(job: dict) -> dict:
     x, u = plant.trajectory()
     np.savez_compressed(out / "plant.npz", x=x, u=u, dt=dt)
     res["node"] = res_node
+    res["plant_clock"] = clock_source
     res["log_files"] = [str(p) for p in log.paths]
     return res
 

@@ -17,13 +17,20 @@ the two hot paths:
   whole jiffies (up to 10 ms at HZ=100), so a short timeout (the real-time loop's wait for the
   next send time) waits in ``select`` instead, which keeps microseconds, and then reads without
   blocking: two system calls, one fewer than python-can's.
+
+Receives go through libc's ``recvmsg`` with no source address (:class:`RecvNoAddress`): for a CAN
+socket, CPython's ``socket.recvmsg`` turns the sender's interface index into a name with an
+``ioctl(SIOCGIFNAME)`` on every frame, a second system call per received frame.
 """
 from __future__ import annotations
 
+import ctypes
 import errno
+import os
 import select
 import socket
 import struct
+import sys
 
 import can
 from can.interfaces.socketcan import constants
@@ -40,6 +47,63 @@ TIMEOUT_SLACK_S = 10e-6
 LONG_TIMEOUT_S = 0.05
 
 
+class _IOVec(ctypes.Structure):
+    _fields_ = [("iov_base", ctypes.c_void_p), ("iov_len", ctypes.c_size_t)]
+
+
+class _MsgHdr(ctypes.Structure):      # glibc's struct msghdr (LP64 Linux)
+    _fields_ = [("msg_name", ctypes.c_void_p), ("msg_namelen", ctypes.c_uint32),
+                ("msg_iov", ctypes.POINTER(_IOVec)), ("msg_iovlen", ctypes.c_size_t),
+                ("msg_control", ctypes.c_void_p), ("msg_controllen", ctypes.c_size_t), ("msg_flags", ctypes.c_int)]
+
+
+_CMSG_HDR = struct.Struct("@Nii")     # struct cmsghdr: cmsg_len, cmsg_level, cmsg_type
+
+
+class RecvNoAddress:
+    """``recvmsg(2)`` on a socket's descriptor with ``msg_name`` NULL: the frame's bytes, its ancillary
+    data and the message flags, as ``socket.recvmsg`` gives them, in one system call (CPython's own
+    ``recvmsg`` converts a CAN sender's address with an extra ``ioctl``).  Returns ``None`` where the
+    call would block, timed out (``SO_RCVTIMEO``) or was interrupted; raises ``OSError`` otherwise.
+    Only for LP64 Linux, where glibc's ``struct msghdr`` has the layout of :class:`_MsgHdr`."""
+
+    supported = sys.platform.startswith("linux") and ctypes.sizeof(ctypes.c_void_p) == 8
+
+    def __init__(self, fd: int, bufsize: int, ancbufsize: int) -> None:
+        libc = ctypes.CDLL(None, use_errno=True)
+        self._call = libc.recvmsg
+        self._call.argtypes = (ctypes.c_int, ctypes.POINTER(_MsgHdr), ctypes.c_int)
+        self._call.restype = ctypes.c_ssize_t
+        self.fd = fd
+        self._buf = ctypes.create_string_buffer(bufsize)
+        self._anc = ctypes.create_string_buffer(ancbufsize)
+        self._iov = _IOVec(ctypes.cast(self._buf, ctypes.c_void_p), bufsize)
+        self._hdr = _MsgHdr(None, 0, ctypes.pointer(self._iov), 1, ctypes.cast(self._anc, ctypes.c_void_p), ancbufsize, 0)
+        self._hdr_ref = ctypes.byref(self._hdr)
+        self._ancbufsize = ancbufsize
+
+    def __call__(self, flags: int) -> tuple[bytes, list[tuple[int, int, bytes]], int] | None:
+        hdr = self._hdr
+        hdr.msg_controllen = self._ancbufsize   # the kernel writes back what it used
+        hdr.msg_flags = 0
+        n = self._call(self.fd, self._hdr_ref, flags)
+        if n < 0:
+            e = ctypes.get_errno()
+            if e in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EINTR):
+                return None
+            raise OSError(e, os.strerror(e))
+        anc_bytes = self._anc.raw[: hdr.msg_controllen]
+        anc = []
+        off, size = 0, _CMSG_HDR.size
+        while off + size <= len(anc_bytes):
+            ln, level, kind = _CMSG_HDR.unpack_from(anc_bytes, off)
+            if ln < size:
+                break
+            anc.append((level, kind, anc_bytes[off + size: off + ln]))
+            off += (ln + 7) & ~7                # CMSG_ALIGN on LP64
+        return self._buf.raw[:n], anc, hdr.msg_flags
+
+
 class LeanSocketcanBus(SocketcanBus):
     """:class:`can.interfaces.socketcan.SocketcanBus` whose ``send`` and ``recv`` make one system call
     per frame (see the module docstring).  Software filters (``can_filters`` the kernel cannot take)
@@ -49,6 +113,7 @@ class LeanSocketcanBus(SocketcanBus):
         super().__init__(channel=channel, fd=fd, **kwargs)
         self.socket.setblocking(True)
         self._rcvtimeo: float | None = None     # the SO_RCVTIMEO in force (None: not set, blocks forever)
+        self._recv_raw = RecvNoAddress(self.socket.fileno(), constants.CANFD_MTU, _ANC) if RecvNoAddress.supported else None
 
     def _set_timeout(self, timeout: float | None) -> None:
         cur = self._rcvtimeo
@@ -79,7 +144,13 @@ class LeanSocketcanBus(SocketcanBus):
 
     def _capture(self, flags: int) -> can.Message | None:
         try:
-            cf, anc, msg_flags, _ = self.socket.recvmsg(constants.CANFD_MTU, _ANC, flags)
+            if self._recv_raw is not None:
+                got = self._recv_raw(flags)
+                if got is None:
+                    return None
+                cf, anc, msg_flags = got
+            else:
+                cf, anc, msg_flags, _ = self.socket.recvmsg(constants.CANFD_MTU, _ANC, flags)
         except (BlockingIOError, InterruptedError):
             return None
         except OSError as e:

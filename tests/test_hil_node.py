@@ -346,7 +346,7 @@ def node_exe(tmp_path_factory):
     (["--watchdog-ticks", ""], "--watchdog-ticks"), (["--watchdog-ticks"], "--watchdog-ticks"),
     (["--max-delta", "0"], "--max-delta"), (["--max-delta", "15"], "--max-delta"),
     (["--period-us", "0"], "--period-us"), (["--status-every", "0"], "--status-every"),
-    (["--bogus", "1"], "--bogus"),
+    (["--clock", "fast"], "--clock"), (["--bogus", "1"], "--bogus"),
 ])
 def test_bad_options_refused_naming_the_option(node_exe, args, needle):
     r = subprocess.run([str(node_exe), "--iface", "nosuchcan0", *args], capture_output=True, text=True, timeout=10)

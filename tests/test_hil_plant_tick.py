@@ -100,3 +100,44 @@ def test_short_timeouts_wait_in_select_not_in_a_jiffy_rounded_receive_timeout(mo
     bus.socket, bus._rcvtimeo, bus._filters, bus._is_filtered = _Sock(), None, None, False
     assert bus.recv(300e-6) is None
     assert calls == [300e-6] and bus.socket.timeouts == []
+
+
+def _timestamped_pair() -> tuple[socket.socket, socket.socket]:
+    from can.interfaces.socketcan import constants
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    b.setsockopt(socket.SOL_SOCKET, constants.SO_TIMESTAMPNS, 1)   # as python-can sets on its CAN socket
+    return a, b
+
+
+@pytest.mark.parametrize("size", [16, 72])
+def test_receive_without_address_gives_what_socket_recvmsg_gives(size):
+    """RecvNoAddress (libc recvmsg, msg_name NULL: no ioctl(SIOCGIFNAME) per CAN frame) returns the
+    bytes, the kernel's receive timestamp and the flags that socket.recvmsg returns for the same frame."""
+    import time
+
+    from hil.socketcan_lean import _ANC, _TIMESPEC, RecvNoAddress
+    a, b = _timestamped_pair()
+    a2, b2 = _timestamped_pair()
+    raw = RecvNoAddress(b.fileno(), 72, _ANC)
+    assert raw(socket.MSG_DONTWAIT) is None                       # empty queue: would block
+    rng = np.random.default_rng(size)
+    for _ in range(20):
+        frame = rng.integers(0, 256, size, dtype=np.uint8).tobytes()
+        t0 = time.time()
+        a.send(frame)
+        a2.send(frame)
+        data, anc, flags = raw(0)
+        sec, ns = _TIMESPEC.unpack(anc[0][2])
+        assert t0 - 1e-3 <= sec + ns * 1e-9 <= time.time() + 1e-3      # the kernel's CLOCK_REALTIME stamp
+        ref_data, ref_anc, ref_flags, _ = b2.recvmsg(72, _ANC, 0)
+        assert data == ref_data == frame and flags == ref_flags
+        assert [(lv, kd) for lv, kd, _ in anc] == [(lv, kd) for lv, kd, _ in ref_anc] != []
+        assert all(len(d) == len(r[2]) == 16 for (_, _, d), r in zip(anc, ref_anc))   # struct timespec
+    a.send(bytes(100))                                            # longer than the buffer: truncated
+    data, _, flags = raw(0)
+    assert data == bytes(72) and flags & socket.MSG_TRUNC
+    b.close()
+    with pytest.raises(OSError):                                  # EBADF is an error, not "no frame"
+        raw(socket.MSG_DONTWAIT)
+    for s in (a, a2, b2):
+        s.close()

@@ -1,4 +1,5 @@
 /* SocketCAN implementation of ivc_can_hal.h (raw socket, optional CAN FD). */
+#define _GNU_SOURCE /* recvmmsg */
 #include "ivc_can_hal.h"
 
 #include <errno.h>
@@ -9,6 +10,7 @@
 #include <string.h>
 #include <sys/ioctl.h>
 #include <sys/socket.h>
+#include <sys/uio.h>
 #include <unistd.h>
 
 #include <linux/can.h>
@@ -60,21 +62,47 @@ int ivc_can_open(ivc_can_hal_t *h, const char *ifname, int fd_mode, char *err, s
     return 0;
 }
 
-int ivc_can_recv(ivc_can_hal_t *h, ivc_can_frame_t *f, uint32_t timeout_us)
-{
-    fd_set rd;
-    struct timeval tv;
-    struct canfd_frame cf;
-    ssize_t n;
-    int r;
+/* frames taken per receive call (the node main asks for at most this many) */
+#define IVC_CAN_RECV_BATCH 64u
 
-    if (timeout_us == 0u) {
-        /* a poll of the queue (the main loop's drain): one system call, not select + read (each
-         * one traps to the host inside User-Mode Linux) */
-        n = recv(h->fd, &cf, sizeof cf, MSG_DONTWAIT);
-    } else {
+/* 1 if the raw frame is one of ours to hand on (data frame, standard or extended id) */
+static int take_frame(const struct canfd_frame *cf, unsigned n_bytes, ivc_can_frame_t *f)
+{
+    if (n_bytes != (unsigned)CAN_MTU && n_bytes != (unsigned)CANFD_MTU) {
+        return 0; /* not a CAN frame: ignore */
+    }
+    if (cf->can_id & (CAN_ERR_FLAG | CAN_RTR_FLAG)) {
+        return 0;
+    }
+    f->id = cf->can_id & (cf->can_id & CAN_EFF_FLAG ? CAN_EFF_MASK : CAN_SFF_MASK);
+    if (cf->can_id & CAN_EFF_FLAG) {
+        f->id |= 0x80000000u; /* keep extended ids distinct: they are never ours */
+    }
+    f->len = cf->len > IVC_CAN_MAX_LEN ? (uint8_t)IVC_CAN_MAX_LEN : cf->len;
+    memcpy(f->data, cf->data, f->len);
+    return 1;
+}
+
+int ivc_can_recv(ivc_can_hal_t *h, ivc_can_frame_t *f, unsigned max, uint32_t timeout_us)
+{
+    struct canfd_frame cf[IVC_CAN_RECV_BATCH];
+    struct iovec iov[IVC_CAN_RECV_BATCH];
+    struct mmsghdr mm[IVC_CAN_RECV_BATCH];
+    unsigned i, got = 0u;
+    int n;
+
+    if (max > IVC_CAN_RECV_BATCH) {
+        max = IVC_CAN_RECV_BATCH;
+    }
+    if (max == 0u) {
+        return 0;
+    }
+    if (timeout_us > 0u) {
         /* select rather than poll: microsecond timeouts keep the watchdog reaction tight
          * (SO_RCVTIMEO would round them up to whole jiffies) */
+        fd_set rd;
+        struct timeval tv;
+        int r;
         FD_ZERO(&rd);
         FD_SET(h->fd, &rd);
         tv.tv_sec = (time_t)(timeout_us / 1000000u);
@@ -86,24 +114,24 @@ int ivc_can_recv(ivc_can_hal_t *h, ivc_can_frame_t *f, uint32_t timeout_us)
         if (r == 0) {
             return 0;
         }
-        n = read(h->fd, &cf, sizeof cf);
     }
+    /* everything queued in one system call (a group's frames, and what came while this process
+     * was descheduled): recvmmsg, never blocking, since select said the queue is not empty */
+    memset(mm, 0, sizeof mm[0] * max);
+    for (i = 0u; i < max; ++i) {
+        iov[i].iov_base = &cf[i];
+        iov[i].iov_len = sizeof cf[i];
+        mm[i].msg_hdr.msg_iov = &iov[i];
+        mm[i].msg_hdr.msg_iovlen = 1;
+    }
+    n = recvmmsg(h->fd, mm, max, MSG_DONTWAIT, NULL);
     if (n < 0) {
         return errno == EINTR || errno == EAGAIN ? 0 : -1; /* EWOULDBLOCK is EAGAIN on Linux */
     }
-    if (n != (ssize_t)CAN_MTU && n != (ssize_t)CANFD_MTU) {
-        return 0; /* not a CAN frame: ignore */
+    for (i = 0u; i < (unsigned)n; ++i) {
+        got += (unsigned)take_frame(&cf[i], mm[i].msg_len, &f[got]);
     }
-    if (cf.can_id & (CAN_ERR_FLAG | CAN_RTR_FLAG)) {
-        return 0;
-    }
-    f->id = cf.can_id & (cf.can_id & CAN_EFF_FLAG ? CAN_EFF_MASK : CAN_SFF_MASK);
-    if (cf.can_id & CAN_EFF_FLAG) {
-        f->id |= 0x80000000u; /* keep extended ids distinct: they are never ours */
-    }
-    f->len = cf.len > IVC_CAN_MAX_LEN ? (uint8_t)IVC_CAN_MAX_LEN : cf.len;
-    memcpy(f->data, cf.data, f->len);
-    return 1;
+    return (int)got;
 }
 
 int ivc_can_send(ivc_can_hal_t *h, const ivc_can_frame_t *f)

@@ -1,7 +1,7 @@
 /* Controller node executable for Linux/SocketCAN.
  *
  * usage: ivc_node [--iface NAME] [--fd|--classic] [--period-us N] [--watchdog-ticks N (1..200)]
- *                 [--status-every N] [--max-delta N] [--timeout-s S]
+ *                 [--status-every N] [--max-delta N] [--timeout-s S] [--clock auto|system|tsc]
  * exit codes: 0 clean shutdown (SIGINT/SIGTERM or --timeout-s elapsed), 2 usage error,
  *             3 CAN interface error, 4 I/O error while running. */
 #include <errno.h>
@@ -9,15 +9,14 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <time.h>
-
 #include "ivc_can_hal.h"
+#include "ivc_clock.h"
 #include "ivc_node.h"
 
 #define EXIT_USAGE 2
 #define EXIT_IFACE 3
 #define EXIT_IO 4
-/* frames processed after one before the watchdog is judged again (a few groups of the largest layout) */
+/* frames taken by one receive before the watchdog is judged again (a few groups of the largest layout) */
 #define IVC_NODE_DRAIN_MAX 64u
 
 static volatile sig_atomic_t g_stop = 0;
@@ -26,13 +25,6 @@ static void on_signal(int sig)
 {
     (void)sig;
     g_stop = 1;
-}
-
-static uint64_t now_us(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
 }
 
 static int send_cb(void *ctx, uint32_t id, const uint8_t *data, uint8_t len)
@@ -60,20 +52,23 @@ static int parse_u32(const char *s, unsigned long max, uint32_t *out)
 static void usage(const char *argv0)
 {
     fprintf(stderr, "usage: %s [--iface NAME] [--fd|--classic] [--period-us N] [--watchdog-ticks N]\n"
-                    "          [--status-every N] [--max-delta N] [--timeout-s S]\n", argv0);
+                    "          [--status-every N] [--max-delta N] [--timeout-s S] [--clock auto|system|tsc]\n",
+            argv0);
 }
 
 int main(int argc, char **argv)
 {
     const char *iface = "vcan0";
     int fd_mode = IVC_BUS_FD;
+    ivc_clock_mode_t clock_mode = IVC_CLOCK_AUTO;
     uint32_t timeout_s = 0, max_delta = 2;
     ivc_node_config_t cfg;
     ivc_can_hal_t hal;
     ivc_node_t node;
     struct sigaction sa;
     char err[256];
-    uint64_t t_end = 0;
+    static ivc_can_frame_t frames[IVC_NODE_DRAIN_MAX];
+    uint64_t t_end = 0, t;
     int i, rc = 0;
 
     cfg.period_us = 1000u;
@@ -115,6 +110,17 @@ int main(int argc, char **argv)
             bad = parse_u32(v, IVC_E2E_MAX_DELTA_LIMIT, &max_delta) || max_delta == 0u;
         } else if (strcmp(a, "--timeout-s") == 0) {
             bad = parse_u32(v, 86400ul, &timeout_s);
+        } else if (strcmp(a, "--clock") == 0) {
+            if (strcmp(v, "auto") == 0) {
+                clock_mode = IVC_CLOCK_AUTO;
+            } else if (strcmp(v, "system") == 0) {
+                clock_mode = IVC_CLOCK_SYSTEM;
+            } else if (strcmp(v, "tsc") == 0) {
+                clock_mode = IVC_CLOCK_TSC;
+            } else {
+                fprintf(stderr, "ivc_node: bad value '%s' for --clock: must be auto, system or tsc\n", v);
+                return EXIT_USAGE;
+            }
         } else {
             fprintf(stderr, "ivc_node: unknown option %s\n", a);
             usage(argv[0]);
@@ -141,6 +147,10 @@ int main(int argc, char **argv)
     sigaction(SIGINT, &sa, NULL);
     sigaction(SIGTERM, &sa, NULL);
 
+    if (ivc_clock_init(clock_mode, err, sizeof err) != 0) {
+        fprintf(stderr, "ivc_node: %s\n", err);
+        return EXIT_USAGE;
+    }
     if (ivc_can_open(&hal, iface, fd_mode, err, sizeof err) != 0) {
         fprintf(stderr, "ivc_node: %s\n", err);
         return EXIT_IFACE;
@@ -151,42 +161,37 @@ int main(int argc, char **argv)
         ivc_can_close(&hal);
         return EXIT_USAGE;
     }
-    fprintf(stderr, "ivc_node: running on %s (%s, layout 0x%08X), period %u us, watchdog %u ticks\n", iface,
-            fd_mode ? "CAN FD" : "classic CAN", (unsigned)IVC_BUS_LAYOUT_HASH, (unsigned)cfg.period_us,
-            (unsigned)cfg.watchdog_ticks);
+    fprintf(stderr, "ivc_node: running on %s (%s, layout 0x%08X), period %u us, watchdog %u ticks, clock %s "
+                    "(clock_gettime %u ns)\n", iface, fd_mode ? "CAN FD" : "classic CAN", (unsigned)IVC_BUS_LAYOUT_HASH,
+            (unsigned)cfg.period_us, (unsigned)cfg.watchdog_ticks, ivc_clock_source(),
+            (unsigned)ivc_clock_system_cost_ns());
     if (timeout_s > 0u) {
-        t_end = now_us() + (uint64_t)timeout_s * 1000000u;
+        t_end = ivc_clock_now_us() + (uint64_t)timeout_s * 1000000u;
     }
+    /* One clock read per wake-up: the time after a receive returns stamps its frames and then
+     * sets the next wait.  That wait is thus long by this pass's own work (the control step and
+     * the command's send, tens of microseconds against a watchdog span of whole ticks), and the
+     * watchdog is judged on a fresh reading when the wait ends.  Inside User-Mode Linux each
+     * clock_gettime traps to the host, as the receive does: there --clock auto reads the TSC. */
+    t = ivc_clock_now_us();
     while (!g_stop) {
-        ivc_can_frame_t f;
-        uint64_t t = now_us();
         int r;
         if (t_end != 0u && t >= t_end) {
             break;
         }
-        r = ivc_can_recv(&hal, &f, ivc_node_next_timeout_us(&node, t));
-        t = now_us();
+        r = ivc_can_recv(&hal, frames, IVC_NODE_DRAIN_MAX, ivc_node_next_timeout_us(&node, t));
+        t = ivc_clock_now_us();
         if (r < 0) {
             fprintf(stderr, "ivc_node: receive on %s failed: %s\n", iface, strerror(errno));
             rc = EXIT_IO;
             break;
         }
-        if (r > 0) {
-            unsigned drained = 0u;
-            (void)ivc_node_on_frame(&node, f.id, f.data, f.len, t);
-            /* Judge silence only on an empty queue: after this process was descheduled, frames
-             * that arrived meanwhile are not silence (one frame, then the watchdog check, tripped
-             * it with the rest of a group queued).  Bounded so a flood cannot starve the check. */
-            while (drained < IVC_NODE_DRAIN_MAX && (r = ivc_can_recv(&hal, &f, 0u)) > 0) {
-                t = now_us();
-                (void)ivc_node_on_frame(&node, f.id, f.data, f.len, t);
-                drained++;
-            }
-            if (r < 0) {
-                fprintf(stderr, "ivc_node: receive on %s failed: %s\n", iface, strerror(errno));
-                rc = EXIT_IO;
-                break;
-            }
+        /* Judge silence only on an empty queue: after this process was descheduled, frames
+         * that arrived meanwhile are not silence (one frame, then the watchdog check, tripped
+         * it with the rest of a group queued).  The receive takes what is queued, bounded so a
+         * flood cannot starve the check. */
+        for (i = 0; i < r; ++i) {
+            (void)ivc_node_on_frame(&node, frames[i].id, frames[i].data, frames[i].len, t);
         }
         ivc_node_on_time(&node, t);
     }
