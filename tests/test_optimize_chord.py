@@ -55,3 +55,30 @@ def test_min_gain_saves_the_steps_that_gain_nothing():
     a, b = spent[MIN_GAIN], spent[0.0]
     assert a.simulations < b.simulations
     assert a.residual_norm <= b.residual_norm * (1 + 10 * MIN_GAIN)
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("g_error", [0.0, 0.01, 0.05])
+def test_a_cheaper_sensitivity_only_sets_the_directions(seed, g_error):
+    """``sensitivity`` (a coarser grid's residuals) gives G alone: the residual at zero amplitudes and
+    every chord step come from ``evaluate``, so the result is evaluate's own residual, and a G a few
+    per cent off (the coarse grid's is 0.9 %) converges to what the exact G reaches."""
+    evaluate, calls, n = _problem(seed)
+    rng = np.random.default_rng(100 + seed)
+    E = g_error * rng.normal(size=(30, n))
+    offset = rng.normal(size=30)               # the coarse grid's residuals differ by more than G's error
+    coarse_calls: list[int] = []
+
+    def coarse(amps):
+        coarse_calls.append(len(amps))
+        return np.stack([r + offset + E @ a for r, a in zip(evaluate(amps), amps)])
+
+    exact = optimize(evaluate, n, step=1e-6, max_iterations=40, rcond=1e-12, min_gain=1e-9)
+    calls.clear()
+    res = optimize(evaluate, n, step=1e-6, max_iterations=40, rcond=1e-12, min_gain=1e-9, sensitivity=coarse)
+    assert coarse_calls == [n + 1]                                  # one batch: the differences
+    assert res.simulations == (n + 1) + 1 + res.iterations
+    assert sum(calls) == res.simulations                           # (coarse's batch runs evaluate inside)
+    assert res.initial_residual_norm == exact.initial_residual_norm  # the true residual, not the coarse one
+    assert np.linalg.norm(evaluate([res.amplitudes])[0]) == pytest.approx(res.residual_norm, rel=1e-12)
+    assert res.residual_norm <= exact.residual_norm * (1 + 1e-3)

@@ -88,6 +88,9 @@ class OptimizerConfig:
     # (design.RCOND_DEFAULT: 1e-6 exact, 1e-2 robust, where the weak directions only buy
     # mismatch sensitivity)
     rcond: float = 0.0
+    # step of the finite-difference sensitivity runs (robust structure: the control tick in round(T / this)
+    # RK4 steps, as robust.sensitivity_dt_s; 0: the design's); the residual and chord steps stay on the design's
+    sensitivity_dt_s: float = 5.0e-4
 
 
 @dataclass(frozen=True)

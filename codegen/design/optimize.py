@@ -37,8 +37,13 @@ class OptimizerResult:
 def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, objective: str = "lsq",
              step: float = 1e-3, max_iterations: int = 10, tolerance: float = 1e-13,
              rcond: float = 1e-6, progress: Callable[[str], None] | None = None,
-             min_gain: float = MIN_GAIN) -> OptimizerResult:
+             min_gain: float = MIN_GAIN,
+             sensitivity: Callable[[list[np.ndarray]], np.ndarray] | None = None) -> OptimizerResult:
     """``evaluate(list of amplitude vectors) -> (len, n_res)`` weighted residual vectors.
+
+    ``sensitivity``: the same residuals from a cheaper simulation (a coarser grid), for the
+    finite-difference sensitivity only; the residual at zero amplitudes and every chord step then
+    come from ``evaluate``, so the steps solve against the true residual.
 
     ``objective`` ``"lsq"`` minimizes ``||r||_2``, ``"l1"`` minimizes ``||r||_1``. The chord steps
     stop at the first that does not lower the residual, or lowers it by less than ``min_gain``
@@ -48,14 +53,21 @@ def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, obj
     norm = (lambda r: float(np.linalg.norm(r))) if objective == "lsq" else (lambda r: float(np.sum(np.abs(r))))
     A = np.zeros(n_amp)
     batch = [A] + [A + step * e for e in np.eye(n_amp)]
-    R = evaluate(batch)
-    sims = len(batch)
-    r = R[0]
-    G = (R[1:] - r).T / step
+    if sensitivity is None:
+        R = evaluate(batch)
+        sims = len(batch)
+        r = R[0]
+        G = (R[1:] - r).T / step
+    else:
+        R = sensitivity(batch)
+        G = (R[1:] - R[0]).T / step
+        r = evaluate([A])[0]
+        sims = len(batch) + 1
     r0 = norm(r)
     hist = [r0]
     if progress:
-        progress(f"sensitivity from {sims} simulations; computed-torque residual {r0:.3e}")
+        grid = " (differences on the sensitivity grid)" if sensitivity is not None else ""
+        progress(f"sensitivity from {sims} simulations{grid}; computed-torque residual {r0:.3e}")
     # Directions the harmonics barely reach (the high assumed modes, far above k f_N)
     # carry next to no residual energy; truncating them keeps the amplitudes small.
     Gpinv = np.linalg.pinv(G, rcond=rcond)

@@ -137,6 +137,8 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
         "path_error": {k: {a: b for a, b in v.items() if not a.startswith("_")} for k, v in errs.items()},
         "robustness": robustness,
         "optimizer": {"objective": cfg.optimizer.objective, "rcond": optimizer_rcond(problem), "wall_s": opt.wall_s, "simulations": opt.simulations,
+                      # the grid of the finite-difference runs (the design's where no coarser one applies)
+                      "sensitivity_dt_s": problem.coarse(cfg.optimizer.sensitivity_dt_s).dt, "design_dt_s": problem.dt,
                       "iterations": opt.iterations, "initial_residual": opt.initial_residual_norm,
                       "final_residual": opt.residual_norm, "history": opt.history},
     }

@@ -88,6 +88,18 @@ class Problem:
         return replace(self, dt=T / substeps, ctrl_substeps=substeps,
                        n_move=self.n_move // self.ctrl_substeps * substeps)
 
+    def coarse(self, dt_target: float) -> "Problem":
+        """This problem on the grid of the robust structure's sensitivity runs: each control tick in
+        ``round(T / dt_target)`` RK4 steps (at least one) instead of ``control.substeps``. The plant,
+        servo, sensing and reference are the same; only the plant's integration is coarser, which
+        moves the residual's sensitivities by far less than a chord step on the design grid corrects
+        (``optimize``, ``robust_design``). Exact structure, or no coarser grid: this problem itself."""
+        cs = self.ctrl_substeps
+        if self.servo is None or not cs or not dt_target:
+            return self
+        sub = max(1, int(round(self.dt * cs / dt_target)))
+        return self.with_substeps(sub) if sub < cs else self
+
     def plant(self, stiffness: float = 1.0, payload: float = 1.0, damping: float = 1.0, delay_ticks: int = 0,
               encoder_lsb_rad: float | None = None, strain_noise: float | None = None, seed: int = 0) -> Plant:
         """A perturbed plant, at rest with the controlled point on the path at both ends. Exact
@@ -592,11 +604,15 @@ def optimize_harmonics(problem: Problem, progress: Progress | None = None) -> tu
     # amplitudes are fitted with exact joint sensing (every evaluation then runs the real encoders)
     plant = problem.plant(encoder_lsb_rad=0.0)
 
-    def evaluate(amps: list[np.ndarray]) -> np.ndarray:
-        return problem.residuals([(base.with_amplitudes(a), plant) for a in amps], cfg.objective)
+    coarse = problem.coarse(cfg.sensitivity_dt_s)
 
+    def evaluate(amps: list[np.ndarray], pr: Problem = problem) -> np.ndarray:
+        return pr.residuals([(base.with_amplitudes(a), plant) for a in amps], cfg.objective)
+
+    # the finite differences on the coarser grid, the residual and every chord step on the design's
+    sens = None if coarse is problem else (lambda amps: evaluate(amps, coarse))
     opt = optimize(evaluate, n_amp, cfg.objective, cfg.step, cfg.max_iterations, cfg.tolerance,
-                   rcond=optimizer_rcond(problem), progress=progress)
+                   rcond=optimizer_rcond(problem), progress=progress, sensitivity=sens)
     return base.with_amplitudes(opt.amplitudes), opt
 
 

@@ -87,16 +87,8 @@ def _aligned_steps(problem, base: Reference, dt_target: float) -> tuple[float, i
 
 
 def sensitivity_problem(problem, dt_target: float):
-    """``problem`` on the grid of the sensitivity runs of the robust structure: each control tick
-    in ``round(T / dt_target)`` RK4 steps (at least one) instead of ``control.substeps``. The plant,
-    servo, sensing and reference are the same; only the plant's integration is coarser, which moves
-    the residual's sensitivities by far less than the chord step on the design grid corrects
-    (``robust_design``). Exact structure, or no coarser grid: ``problem`` itself."""
-    cs = problem.ctrl_substeps
-    if problem.servo is None or not cs or not dt_target:
-        return problem
-    sub = max(1, int(round(problem.dt * cs / dt_target)))
-    return problem.with_substeps(sub) if sub < cs else problem
+    """``problem`` on the grid of the robust structure's sensitivity runs (:meth:`Problem.coarse`)."""
+    return problem.coarse(dt_target)
 
 
 def _model_plant(problem, key: tuple[float, float]):
