@@ -105,3 +105,34 @@ def test_robust_extra_k_must_fit(preset):
                   robust=replace(preset.robust, enabled=True, extra_k=(0.5,)))
     with pytest.raises(DesignError, match="robust.extra_k"):
         prepare(cfg)
+
+
+def test_the_nominal_optimizers_sensitivity_stands_in_for_the_nominal_model():
+    """robust_design(nominal=opt) takes the nominal model's offset and sensitivity from the nominal
+    optimizer instead of simulating the same 65 runs again (robust structure, 1 kHz, 6 periods): the
+    design is the same to the bit, with those runs fewer; where the structure, the harmonics or the
+    grid differ nothing is taken."""
+    from codegen.design.config import load_preset
+    from codegen.design.problem import optimize_harmonics, prepare
+    from codegen.design.robust import nominal_sensitivity, robust_design
+    base = load_preset("neusser2022")
+    rc = replace(base.robust, enabled=True, stiffness_scales=(0.9, 1.0, 1.1), payload_scales=(1.0,), exchange_rounds=1,
+                 screen_stiffness_step=0.1, screen_payload_step=0.2)
+    cfg = replace(base, move=replace(base.move, periods=6, control_rate_hz=1000.0, hold_s=2.0), robust=rc,
+                  control=replace(base.control, joint_bandwidth_hz=1.5))
+    problem = prepare(cfg)[0]
+    assert problem.structure == "robust"
+    _, opt = optimize_harmonics(problem)
+    known = nominal_sensitivity(problem, rc, opt)
+    assert list(known) == [(1.0, 1.0)]
+    plain = robust_design(problem, rc)
+    reused = robust_design(problem, rc, nominal=opt)
+    np.testing.assert_array_equal(reused.reference.amplitude_vector(), plain.reference.amplitude_vector())
+    assert reused.models == plain.models and reused.history == plain.history
+    n_amp = len(plain.reference.amplitude_vector())
+    assert plain.simulations - reused.simulations == (n_amp + 1) + 1     # its sensitivity batch and its offset
+    # another grid, harmonics the optimizer did not have, or the exact law: nothing taken
+    assert nominal_sensitivity(problem, replace(rc, sensitivity_dt_s=problem.dt), opt) == {}
+    assert nominal_sensitivity(problem, replace(rc, extra_k=(1.5,)), opt) == {}
+    exact = prepare(replace(cfg, control=replace(cfg.control, structure="exact")))[0]
+    assert nominal_sensitivity(exact, rc, optimize_harmonics(exact)[1]) == {}

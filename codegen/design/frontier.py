@@ -52,8 +52,8 @@ def frontier_point(cfg: DesignConfig, periods: int) -> dict:
     refs = {"computed_torque": Reference(problem.quintic())}
     for s in ("zv", "zvd", "ei"):
         refs[s] = shaped_reference(problem, s)
-    refs["invariant"], _ = optimize_harmonics(problem)
-    rob = robust_design(problem, pc.robust)
+    refs["invariant"], opt = optimize_harmonics(problem)
+    rob = robust_design(problem, pc.robust, nominal=opt)
     refs["robust"] = rob.reference
     band = sorted(set(cfg.frontier.band_stiffness_scales) | {1.0})
     plants = [problem.plant(k) for k in band]

@@ -32,6 +32,10 @@ class OptimizerResult:
     simulations: int
     wall_s: float
     history: list[float] = field(default_factory=list)
+    #: the finite-difference sensitivity at zero amplitudes and the residual there (robust_design
+    #: takes the nominal model's from here instead of simulating them again)
+    sensitivity: np.ndarray | None = None
+    initial_residual: np.ndarray | None = None
 
 
 def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, objective: str = "lsq",
@@ -63,6 +67,7 @@ def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, obj
         G = (R[1:] - R[0]).T / step
         r = evaluate([A])[0]
         sims = len(batch) + 1
+    r0_vec = r
     r0 = norm(r)
     hist = [r0]
     if progress:
@@ -98,7 +103,7 @@ def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, obj
             break
         if v <= tolerance * r0:
             break
-    return OptimizerResult(best_A, best, r0, it, sims, time.perf_counter() - t0, hist)
+    return OptimizerResult(best_A, best, r0, it, sims, time.perf_counter() - t0, hist, G, r0_vec)
 
 
 def _l1_step(G: np.ndarray, r: np.ndarray, A: np.ndarray, mu: float = 1e-9) -> np.ndarray:

@@ -65,7 +65,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
     rob = None
     if cfg.robust.enabled:
         t = time.perf_counter()
-        rob = robust_design(problem, cfg.robust, say, pool)
+        rob = robust_design(problem, cfg.robust, say, pool, nominal=opt)
         timings["robust_s"] = time.perf_counter() - t
 
     t = time.perf_counter()

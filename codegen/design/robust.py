@@ -144,9 +144,11 @@ class _Models:
     that are 64 of each model's 65)."""
 
     def __init__(self, problem, base: Reference, dt: float, n_steps: int, step: float, pool: TaskPool | None = None,
-                 sens_substeps: int = 0):
+                 sens_substeps: int = 0, known: dict | None = None):
         self.problem, self.base, self.dt, self.n, self.step = problem, base, dt, n_steps, step
         self.sens_substeps = sens_substeps
+        # (stiffness, payload) -> (r0, G) computed elsewhere with these very runs (nominal_sensitivity)
+        self.known = dict(known or {})
         # a distributed pool gets the batches as tasks, each worker rebuilding the problem from the config
         self.pool = pool if pool is not None and pool.distributed else None
         self._config_json = json.dumps(problem.config.to_dict()) if self.pool is not None else ""
@@ -173,14 +175,19 @@ class _Models:
         keys = [k for k in keys if k not in self.keys]
         if not keys:
             return
-        plants = [_model_plant(self.problem, k) for k in keys]
-        amps = [np.zeros(self.n_amp)] + [self.step * e for e in np.eye(self.n_amp)]
-        R = self.residuals(plants, amps, self.sens_substeps)
-        r0 = self.residuals(plants, amps[:1])[:, 0] if self.sens_substeps else R[:, 0]
-        for k, Rm, r in zip(keys, R, r0):
+        got = {k: self.known[k] for k in keys if k in self.known}
+        todo = [k for k in keys if k not in got]
+        if todo:
+            plants = [_model_plant(self.problem, k) for k in todo]
+            amps = [np.zeros(self.n_amp)] + [self.step * e for e in np.eye(self.n_amp)]
+            R = self.residuals(plants, amps, self.sens_substeps)
+            r0 = self.residuals(plants, amps[:1])[:, 0] if self.sens_substeps else R[:, 0]
+            for k, Rm, r in zip(todo, R, r0):
+                got[k] = (r, (Rm[1:] - Rm[0]).T / self.step)
+        for k in keys:
             self.keys.append(k)
-            self.r0.append(r)
-            self.G.append((Rm[1:] - Rm[0]).T / self.step)
+            self.r0.append(got[k][0])
+            self.G.append(got[k][1])
 
 
 def torque_sensitivity(problem, base: Reference, dt: float, n_steps: int, step: float) -> tuple[np.ndarray, float, int]:
@@ -355,10 +362,30 @@ def _nominal_bounded(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.n
     return solve_minimax(r0, G, w, D, u_max, lim, rc.l1_penalty, hard, POLISH_TIME_LIMIT_S)
 
 
-def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool | None = None) -> RobustResult:
+def nominal_sensitivity(problem, rc, opt) -> dict:
+    """``{(1.0, 1.0): (r0, G)}`` from the nominal optimizer's result ``opt`` where its runs are the ones
+    :class:`_Models` would make for the nominal model: the robust structure (both call
+    ``Problem.residuals`` of the same problem on the same plant: exact joint sensing, nominal
+    parameters), the same harmonics (no ``robust.extra_k`` beyond them), the same finite-difference
+    step and the same sensitivity grid. Else ``{}``: the robust design simulates them itself."""
+    cfg = problem.config
+    if opt is None or opt.sensitivity is None or problem.servo is None:
+        return {}
+    if robust_harmonic_ks(problem, rc) != list(cfg.harmonics.k):
+        return {}
+    grid = problem.coarse(rc.sensitivity_dt_s or cfg.move.dt_s)
+    if problem.coarse(cfg.optimizer.sensitivity_dt_s).ctrl_substeps != grid.ctrl_substeps:
+        return {}
+    return {(1.0, 1.0): (opt.initial_residual, opt.sensitivity)}
+
+
+def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool | None = None,
+                  nominal=None) -> RobustResult:
     """Amplitudes against the plant set of ``rc`` (a :class:`codegen.design.config.RobustConfig`);
     the model set's and the screening grid's plant batches run on ``pool`` (an open
-    :class:`codegen.common.tasks.TaskPool`; None or a pool of one process: here)."""
+    :class:`codegen.common.tasks.TaskPool`; None or a pool of one process: here). ``nominal``: the
+    nominal optimizer's :class:`OptimizerResult`, whose sensitivity stands in for the nominal
+    model's where it is the same (:func:`nominal_sensitivity`)."""
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
     ks = robust_harmonic_ks(problem, rc)
@@ -368,7 +395,8 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     coarse = sensitivity_problem(problem, dt_s)
     sens_sub = coarse.ctrl_substeps if coarse is not problem else 0
     step = problem.config.optimizer.step
-    M = _Models(problem, base, dt, n_steps, step, pool, sens_sub)
+    known = nominal_sensitivity(problem, rc, nominal)
+    M = _Models(problem, base, dt, n_steps, step, pool, sens_sub, known)
     initial = [(float(k), float(m)) for k in rc.stiffness_scales for m in rc.payload_scales]
     # The screening grid spans the model set's box; computed torque's residual there is
     # computed once. The grid is screened on the sensitivity grid: it only picks the plant
@@ -379,8 +407,10 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     cand_plants = [_model_plant(problem, c) for c in cand]
     ct_norm = np.linalg.norm(M.residuals(cand_plants, [np.zeros(M.n_amp)], sens_sub)[:, 0], axis=-1)
     grid_note = f"{coarse.dt:.3g} s ({sens_sub} per tick; offsets and rounds at {dt:.3g} s)" if sens_sub else f"{dt:.3g} s"
+    fresh = [k for k in initial if k not in known]
+    reused = " (the nominal model's from the optimizer)" if len(fresh) < len(initial) else ""
     say(f"robust: sensitivities of {M.n_amp} amplitudes (k = {', '.join(f'{k:g}' for k in ks)}) on "
-        f"{len(initial)} plant models, {(M.n_amp + 1) * len(initial)} simulations at dt {grid_note}")
+        f"{len(initial)} plant models, {(M.n_amp + 1) * len(fresh)} simulations at dt {grid_note}{reused}")
     M.add(initial)
     D, u_max, n_sim = torque_sensitivity(coarse, base, coarse.dt, coarse.n_move if sens_sub else n_steps, step)
     M.simulations += n_sim
