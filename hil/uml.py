@@ -187,10 +187,12 @@ def run_in_uml(argv: Sequence[str], cwd: str | Path | None = None, env: Mapping[
 
 
 def default_env() -> dict[str, str]:
-    """Environment for a guest workload: this Python first on PATH, the repo importable."""
+    """Environment for a guest workload: this Python first on PATH, the repo importable, and the
+    host's build cache (``INVCTL_CACHE_DIR``, where set): the guest then loads what the host built
+    instead of compiling it again, with a compiler whose every start traps to the host."""
     from codegen.common.resources import repo_root
 
-    keep = ("HOME", "LANG", "LC_ALL", "VIRTUAL_ENV", "PYENV_ROOT", "PYENV_VERSION", "TMPDIR")
+    keep = ("HOME", "LANG", "LC_ALL", "VIRTUAL_ENV", "PYENV_ROOT", "PYENV_VERSION", "TMPDIR", "INVCTL_CACHE_DIR")
     env = {k: os.environ[k] for k in keep if k in os.environ}
     env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), GUEST_PATH, os.environ.get("PATH", "")])
     pp = [str(repo_root())] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])
