@@ -499,6 +499,10 @@ def run_realtime(bus: can.BusABC, proto: BusProtocol, plant: Plant, cfg: LoopCon
                 absorb(*got)
                 if want is not None and want in reply_at:
                     return
+            elif left > 0 and clock() >= until:
+                # the wait ran out: no second, empty receive to find that out (a system call in UML,
+                # one per tick in the wait for the send time)
+                return
             if left <= 0:
                 # past `until` even while groups keep arriving: a node in FAULT sends one per
                 # period, and a slowed plant loop must not stay here reading them (CI: a realtime
