@@ -58,16 +58,28 @@ def main() -> None:
     from codegen.control.sim import simulate
     from codegen.design.problem import Reference
     pr = res.problem
-    n_steps = int(math.ceil((pr.duration + cfg.move.hold_s) / pr.dt / pr.ctrl_substeps)) * pr.ctrl_substeps
-    t = time.perf_counter()
-    simulate(pr.model, [pr.run(Reference(pr.quintic()))] * 8, pr.dt, n_steps, 20, pr.ctrl_substeps, forks=False)
-    per_sim = (time.perf_counter() - t) / 8
-    n_opt, n_eval = res.summary["optimizer"]["simulations"], len(res.runs)
-    for stage, n, key in (("optimizer", n_opt, "optimizer_s"), ("evaluation", n_eval, "evaluation_s")):
-        est = n * per_sim
-        print(f"  kernel-bound {stage:10s}: {n} simulations x {per_sim * 1e3:.0f} ms = {est:6.2f} s; "
-              f"measured {res.timings[key]:6.2f} s (ratio {res.timings[key] / est:.2f})")
 
+    def per_simulation(p) -> float:
+        n_steps = int(math.ceil((p.duration + cfg.move.hold_s) / p.dt / p.ctrl_substeps)) * p.ctrl_substeps
+        t = time.perf_counter()
+        simulate(p.model, [p.run(Reference(p.quintic()))] * 8, p.dt, n_steps, 20, p.ctrl_substeps, forks=False)
+        return (time.perf_counter() - t) / 8
+
+    per_sim = per_simulation(pr)
+    # the optimizer's finite differences (zero amplitudes and one step per amplitude) run on the
+    # sensitivity grid (optimizer.sensitivity_dt_s), its residual and chord steps on the design's
+    coarse = pr.coarse(cfg.optimizer.sensitivity_dt_s)
+    n_sens = len(res.reference.amplitude_vector()) + 1 if coarse is not pr else 0
+    per_coarse = per_simulation(coarse) if n_sens else per_sim
+    n_opt, n_eval = res.summary["optimizer"]["simulations"], len(res.runs)
+    est_opt = n_sens * per_coarse + (n_opt - n_sens) * per_sim
+    grid = (f"{n_sens} x {per_coarse * 1e3:.0f} ms (sensitivity grid) + {n_opt - n_sens} x {per_sim * 1e3:.0f} ms"
+            if n_sens else f"{n_opt} simulations x {per_sim * 1e3:.0f} ms")
+    for stage, label, est, key in (("optimizer", grid, est_opt, "optimizer_s"),
+                                   ("evaluation", f"{n_eval} simulations x {per_sim * 1e3:.0f} ms", n_eval * per_sim,
+                                    "evaluation_s")):
+        print(f"  kernel-bound {stage:10s}: {label} = {est:6.2f} s; "
+              f"measured {res.timings[key]:6.2f} s (ratio {res.timings[key] / est:.2f})")
 
 if __name__ == "__main__":
     main()
