@@ -86,17 +86,23 @@ static void set_rate(void)
 
 int ivc_clock_init(ivc_clock_mode_t mode, char *err, size_t errlen)
 {
-    uint64_t t0, t1;
-    int i;
+    uint64_t best = UINT64_MAX;
+    int b, i;
 
     g.tsc = 0;
     g.last_ns = 0u;
-    t0 = system_ns();
-    for (i = 0; i < 16; ++i) {
-        (void)system_ns();
+    /* the least of five batches: a preemption inside one (a loaded host) is not the clock's cost */
+    for (b = 0; b < 5; ++b) {
+        uint64_t t0 = system_ns(), t1;
+        for (i = 0; i < 4; ++i) {
+            (void)system_ns();
+        }
+        t1 = system_ns();
+        if (t1 - t0 < best) {
+            best = t1 - t0;
+        }
     }
-    t1 = system_ns();
-    g.sys_cost_ns = (uint32_t)((t1 - t0) / 17u);
+    g.sys_cost_ns = (uint32_t)(best / 5u);
     if (mode == IVC_CLOCK_SYSTEM || (mode == IVC_CLOCK_AUTO && g.sys_cost_ns < IVC_CLOCK_SLOW_NS)) {
         return 0;
     }
