@@ -21,12 +21,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 def main() -> None:
     from codegen.design.problem import Reference, prepare
-    from codegen.design.robust import _Models, _model_plant, robust_base, robust_design, sensitivity_problem
+    from codegen.design.robust import _Models, _model_plant, robust_base, robust_design
     from tests.test_robust_grid import CONFIGS, _config
     for label, kw in CONFIGS.items():
         pr = prepare(_config(**kw))[0]
         rc = pr.config.robust
-        c = sensitivity_problem(pr, rc.sensitivity_dt_s)
+        c = pr.coarse(rc.sensitivity_dt_s)
         base = robust_base(pr, list(pr.config.harmonics.k))
         step = pr.config.optimizer.step
         M = _Models(pr, base, pr.dt, pr.n_move, step, None, c.ctrl_substeps)

@@ -39,23 +39,22 @@ def problem(request):
 
 
 def test_the_sensitivity_problem_is_the_tick_on_a_coarser_grid(problem):
-    from codegen.design.robust import sensitivity_problem
-    c = sensitivity_problem(problem, problem.config.robust.sensitivity_dt_s)
+    c = problem.coarse(problem.config.robust.sensitivity_dt_s)
     T = problem.dt * problem.ctrl_substeps
     assert c.ctrl_substeps == max(1, round(T / problem.config.robust.sensitivity_dt_s)) < problem.ctrl_substeps
     assert c.dt * c.ctrl_substeps == pytest.approx(T, rel=1e-15) and c.duration == problem.duration
-    assert sensitivity_problem(problem, 0.0) is problem
-    assert sensitivity_problem(problem, problem.dt) is problem          # not coarser: the design's own grid
+    assert problem.coarse(0.0) is problem
+    assert problem.coarse(problem.dt) is problem          # not coarser: the design's own grid
     exact = replace(problem, servo=None)
-    assert sensitivity_problem(exact, 1e-3) is exact                    # the exact law: always the design's grid
+    assert exact.coarse(1e-3) is exact                    # the exact law: always the design's grid
 
 
 def test_offsets_are_the_design_grids_and_sensitivities_the_coarse_grids(problem):
     """A model's offset is the design grid's residual to the bit; its sensitivity the coarse grid's
     finite difference to the bit; the coarse residual differs from the fine one (it is another grid)."""
-    from codegen.design.robust import _Models, _model_plant, robust_base, sensitivity_problem
+    from codegen.design.robust import _Models, _model_plant, robust_base
     base = robust_base(problem, list(problem.config.harmonics.k))
-    c = sensitivity_problem(problem, problem.config.robust.sensitivity_dt_s)
+    c = problem.coarse(problem.config.robust.sensitivity_dt_s)
     step = problem.config.optimizer.step
     M = _Models(problem, base, problem.dt, problem.n_move, step, None, c.ctrl_substeps)
     key = (1.1, 0.8)

@@ -86,9 +86,10 @@ def _aligned_steps(problem, base: Reference, dt_target: float) -> tuple[float, i
     return problem.duration / n, n
 
 
-def sensitivity_problem(problem, dt_target: float):
-    """``problem`` on the grid of the robust structure's sensitivity runs (:meth:`Problem.coarse`)."""
-    return problem.coarse(dt_target)
+def sensitivity_grid(problem, rc):
+    """``problem`` on the grid of the robust design's sensitivity and screening runs
+    (``rc.sensitivity_dt_s``, 0: the design's step; :meth:`Problem.coarse`)."""
+    return problem.coarse(rc.sensitivity_dt_s or problem.config.move.dt_s)
 
 
 def _model_plant(problem, key: tuple[float, float]):
@@ -108,7 +109,7 @@ def local_residuals(problem, base: Reference, dt: float, n_steps: int, plants, a
                     substeps: int = 0) -> np.ndarray:
     """``(len(plants), len(amps), n_res)`` end residuals of ``base`` with each amplitude vector on
     each plant, one batched simulation in this process; ``substeps`` > 0: the robust structure's
-    runs on that grid (:func:`sensitivity_problem`) instead of the design's."""
+    runs on that grid (:meth:`Problem.coarse`) instead of the design's."""
     from codegen.design.problem import end_residual, residual_weights
     pr = problem.with_substeps(substeps) if substeps and problem.servo is not None else problem
     if pr.servo is not None:   # the real loop's residual over the hold window (Problem.residuals)
@@ -373,8 +374,7 @@ def nominal_sensitivity(problem, rc, opt) -> dict:
         return {}
     if robust_harmonic_ks(problem, rc) != list(cfg.harmonics.k):
         return {}
-    grid = problem.coarse(rc.sensitivity_dt_s or cfg.move.dt_s)
-    if problem.coarse(cfg.optimizer.sensitivity_dt_s).ctrl_substeps != grid.ctrl_substeps:
+    if problem.coarse(cfg.optimizer.sensitivity_dt_s).ctrl_substeps != sensitivity_grid(problem, rc).ctrl_substeps:
         return {}
     return {(1.0, 1.0): (opt.initial_residual, opt.sensitivity)}
 
@@ -392,7 +392,7 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     base = robust_base(problem, ks)
     dt_s = rc.sensitivity_dt_s or problem.config.move.dt_s
     dt, n_steps = _aligned_steps(problem, base, dt_s)
-    coarse = sensitivity_problem(problem, dt_s)
+    coarse = sensitivity_grid(problem, rc)
     sens_sub = coarse.ctrl_substeps if coarse is not problem else 0
     step = problem.config.optimizer.step
     known = nominal_sensitivity(problem, rc, nominal)
