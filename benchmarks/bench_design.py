@@ -69,7 +69,8 @@ def main() -> None:
     # the optimizer's finite differences (zero amplitudes and one step per amplitude) run on the
     # sensitivity grid (optimizer.sensitivity_dt_s), its residual and chord steps on the design's
     coarse = pr.coarse(cfg.optimizer.sensitivity_dt_s)
-    n_sens = len(res.reference.amplitude_vector()) + 1 if coarse is not pr else 0
+    # (the optimizer's runs on the design grid: the residual at zero amplitudes and one per chord step)
+    n_sens = res.summary["optimizer"]["simulations"] - 1 - res.summary["optimizer"]["iterations"] if coarse is not pr else 0
     per_coarse = per_simulation(coarse) if n_sens else per_sim
     n_opt, n_eval = res.summary["optimizer"]["simulations"], len(res.runs)
     est_opt = n_sens * per_coarse + (n_opt - n_sens) * per_sim

@@ -19,6 +19,8 @@ from codegen.design.config import ConfigError, config_from_dict
     ({"path": {"elbow_angle_rad": 0.0}}, r"kinematic singularities"),
     ({"move": {"periods": 2.5}}, r"move\.periods: must be an integer"),
     ({"optimizer": {"objective": "max"}}, r"optimizer\.objective"),
+    ({"optimizer": {"memory_tol": 1.0}}, r"optimizer\.memory_tol: must be in \[0, 1\)"),
+    ({"optimizer": {"memory_tol": -1e-5}}, r"optimizer\.memory_tol: must be in \[0, 1\)"),
 ])
 def test_bad_values_name_the_field(data, match):
     with pytest.raises(ConfigError, match=match):
@@ -37,6 +39,7 @@ def _write(tmp_path, text):
     ("[path]\nradius_m = 1.2\n", "leaves the workspace"),
     ("[model]\noutput_lambda = 1.0\n", "unstable zero dynamics"),
     ("[move\n", "not valid TOML"),
+    ("[optimizer]\nmemory_tol = 2\n", "optimizer.memory_tol: must be in [0, 1)"),
 ])
 def test_cli_rejects_bad_config_and_writes_nothing(tmp_path, capsys, toml, match):
     cfg = _write(tmp_path, toml)

@@ -109,7 +109,7 @@ def test_robust_extra_k_must_fit(preset):
 
 def test_the_nominal_optimizers_sensitivity_stands_in_for_the_nominal_model():
     """robust_design(nominal=opt) takes the nominal model's offset and sensitivity from the nominal
-    optimizer instead of simulating the same 65 runs again (robust structure, 1 kHz, 6 periods): the
+    optimizer instead of simulating the same runs again (robust structure, 1 kHz, 6 periods): the
     design is the same to the bit, with those runs fewer; where the structure, the harmonics or the
     grid differ nothing is taken."""
     from codegen.design.config import load_preset
@@ -129,8 +129,10 @@ def test_the_nominal_optimizers_sensitivity_stands_in_for_the_nominal_model():
     reused = robust_design(problem, rc, nominal=opt)
     np.testing.assert_array_equal(reused.reference.amplitude_vector(), plain.reference.amplitude_vector())
     assert reused.models == plain.models and reused.history == plain.history
-    n_amp = len(plain.reference.amplitude_vector())
-    assert plain.simulations - reused.simulations == (n_amp + 1) + 1     # its sensitivity batch and its offset
+    # its sensitivity rounds (the nominal optimizer's runs but for the residual and chord steps on the
+    # design grid) and its offset; both measured the same periods
+    assert opt.active is not None
+    assert plain.simulations - reused.simulations == (opt.simulations - 1 - opt.iterations) + 1
     # another grid, harmonics the optimizer did not have, or the exact law: nothing taken
     assert nominal_sensitivity(problem, replace(rc, sensitivity_dt_s=problem.dt), opt) == {}
     assert nominal_sensitivity(problem, replace(rc, extra_k=(1.5,)), opt) == {}

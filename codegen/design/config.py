@@ -91,6 +91,10 @@ class OptimizerConfig:
     # step of the finite-difference sensitivity runs (robust structure: the control tick in round(T / this)
     # RK4 steps, as robust.sensitivity_dt_s; 0: the design's); the residual and chord steps stay on the design's
     sensitivity_dt_s: float = 5.0e-4
+    # robust structure: the sensitivity is measured from the last period of each harmonic backwards and
+    # stops where a period's column falls below this times the largest (optimize.backward_sensitivity);
+    # the earlier periods keep amplitude zero. 0: every period (the exact structure always measures all)
+    memory_tol: float = 1.0e-5
 
 
 @dataclass(frozen=True)
@@ -306,6 +310,8 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be 'minimax' or 'weighted_sum'")
     if key == "extra_k" and any(not 0 < x <= 20 for x in v):
         bad("every multiplication factor must be in (0, 20]")
+    if key == "memory_tol" and not 0 <= v < 1:
+        bad("must be in [0, 1) (0: measure every period)")
     if key == "sensitivity_dt_s" and not 0 <= v <= 2e-3:
         bad("must be in [0, 2e-3] s (0: move.dt_s)")
     if key == "max_torque_change" and not 0 < v <= 1:

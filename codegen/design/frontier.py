@@ -43,16 +43,17 @@ def point_config(cfg: DesignConfig, periods: int) -> DesignConfig:
 
 def frontier_point(cfg: DesignConfig, periods: int) -> dict:
     """One move time: every method on the nominal plant and the stiffness band (picklable)."""
-    from codegen.design.problem import (Reference, metrics, optimize_harmonics, prepare, residual_ratio, run_methods,
-                                        shaped_reference)
+    from codegen.design.problem import (computed_torque_reference, metrics, optimize_harmonics, prepare, residual_ratio,
+                                        run_methods, shaped_reference)
     from codegen.design.robust import robust_design
     t0 = time.perf_counter()
     pc = point_config(cfg, periods)
     problem, _ = prepare(pc)
-    refs = {"computed_torque": Reference(problem.quintic())}
+    inv, opt = optimize_harmonics(problem)
+    refs = {"computed_torque": computed_torque_reference(problem, inv)}
     for s in ("zv", "zvd", "ei"):
         refs[s] = shaped_reference(problem, s)
-    refs["invariant"], opt = optimize_harmonics(problem)
+    refs["invariant"] = inv
     rob = robust_design(problem, pc.robust, nominal=opt)
     refs["robust"] = rob.reference
     band = sorted(set(cfg.frontier.band_stiffness_scales) | {1.0})

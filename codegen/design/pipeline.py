@@ -15,7 +15,8 @@ import numpy as np
 from codegen import __version__
 from codegen.design.config import DesignConfig
 from codegen.design.optimize import OptimizerResult
-from codegen.design.problem import (MethodRun, Problem, Progress, strain_record, configured_plant,
+from codegen.design.problem import (MethodRun, Problem, Progress, strain_record, computed_torque_reference,
+                                    configured_plant,
                                     lambda_stability_limit, metrics, optimize_harmonics, optimizer_rcond, path_errors,
                                     prepare, run_methods, shaped_reference)
 from codegen.common.tasks import TaskPool
@@ -70,7 +71,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
 
     t = time.perf_counter()
     say("evaluating computed torque, invariant and input-shaping baselines, and the robustness sweep")
-    refs = {"computed_torque": Reference(problem.quintic()), "invariant": ref_inv}
+    refs = {"computed_torque": computed_torque_reference(problem, ref_inv), "invariant": ref_inv}
     shapers = list(cfg.evaluation.shapers)
     if rob is not None:
         refs["robust"] = rob.reference
@@ -139,6 +140,10 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
         "optimizer": {"objective": cfg.optimizer.objective, "rcond": optimizer_rcond(problem), "wall_s": opt.wall_s, "simulations": opt.simulations,
                       # the grid of the finite-difference runs (the design's where no coarser one applies)
                       "sensitivity_dt_s": problem.coarse(cfg.optimizer.sensitivity_dt_s).dt, "design_dt_s": problem.dt,
+                      # the periods whose sensitivity was measured, from the end backwards (the others stay
+                      # zero); memory_tol 0 where every one was
+                      "memory_tol": cfg.optimizer.memory_tol if opt.active is not None else 0.0,
+                      "measured_amplitudes": int(opt.active.sum()) if opt.active is not None else len(ref_inv.amplitude_vector()),
                       "iterations": opt.iterations, "initial_residual": opt.initial_residual_norm,
                       "final_residual": opt.residual_norm, "history": opt.history},
     }

@@ -16,7 +16,7 @@ from codegen.design.config import DesignConfig
 from codegen.control.law import kernel_law
 from codegen.model.arm import ArmModel
 from codegen.design.natural_motion import peak_frequency
-from codegen.design.optimize import OptimizerResult, optimize
+from codegen.design.optimize import OptimizerResult, backward_sensitivity, memory_chunks, optimize, period_counts
 from codegen.model.params import ArmParams
 from codegen.motion.path import ArcPath, radius_from_elbow, rigid_ik
 from codegen.control.joint_servo import JointServo, ServoError, build_servo, loop_frequencies, strain_rows
@@ -611,9 +611,25 @@ def optimize_harmonics(problem: Problem, progress: Progress | None = None) -> tu
 
     # the finite differences on the coarser grid, the residual and every chord step on the design's
     sens = None if coarse is problem else (lambda amps: evaluate(amps, coarse))
+    measured = None
+    if problem.servo is not None and cfg.memory_tol > 0:
+        def measured():
+            return backward_sensitivity(sens or evaluate, period_counts(base), cfg.step, cfg.memory_tol,
+                                        memory_chunks(base))
     opt = optimize(evaluate, n_amp, cfg.objective, cfg.step, cfg.max_iterations, cfg.tolerance,
-                   rcond=optimizer_rcond(problem), progress=progress, sensitivity=sens)
+                   rcond=optimizer_rcond(problem), progress=progress, sensitivity=sens, measured=measured)
     return base.with_amplitudes(opt.amplitudes), opt
+
+
+def computed_torque_reference(problem: Problem, family: Reference | None = None) -> Reference:
+    """Computed torque's reference: the quintic alone, written as ``family`` (an invariant reference)
+    with every amplitude zero. That sums to the quintic's numbers to the bit, and a batch then runs
+    ``family``'s references on the same plant as forks of it from their first nonzero period
+    (:func:`codegen.control.sim.fork_plan`) instead of from rest: under the robust structure the
+    optimizer leaves the move's first periods at zero (optimize.backward_sensitivity)."""
+    if family is None or problem.servo is None:
+        return Reference(problem.quintic())
+    return family.with_amplitudes(np.zeros(len(family.amplitude_vector())))
 
 
 def shaped_reference(problem: Problem, name: str) -> Reference:

@@ -34,6 +34,7 @@ import numpy as np
 
 from codegen.common.tasks import TaskPool
 from codegen.control.sim import simulate
+from codegen.design.optimize import backward_sensitivity, memory_chunks, period_counts
 from codegen.motion.trajectory import Harmonic, Reference, periods_in_move
 
 Progress = Callable[[str], None]
@@ -154,6 +155,8 @@ class _Models:
         self.pool = pool if pool is not None and pool.distributed else None
         self._config_json = json.dumps(problem.config.to_dict()) if self.pool is not None else ""
         self.n_amp = len(base.amplitude_vector())
+        #: the amplitudes the sensitivities measure (optimize.backward_sensitivity); None: all
+        self.active: np.ndarray | None = None
         self.keys: list[tuple[float, float]] = []
         self.r0: list[np.ndarray] = []
         self.G: list[np.ndarray] = []
@@ -180,26 +183,41 @@ class _Models:
         todo = [k for k in keys if k not in got]
         if todo:
             plants = [_model_plant(self.problem, k) for k in todo]
-            amps = [np.zeros(self.n_amp)] + [self.step * e for e in np.eye(self.n_amp)]
+            cols = np.arange(self.n_amp) if self.active is None else np.flatnonzero(self.active)
+            eye = np.eye(self.n_amp)
+            amps = [np.zeros(self.n_amp)] + [self.step * eye[i] for i in cols]
             R = self.residuals(plants, amps, self.sens_substeps)
             r0 = self.residuals(plants, amps[:1])[:, 0] if self.sens_substeps else R[:, 0]
             for k, Rm, r in zip(todo, R, r0):
-                got[k] = (r, (Rm[1:] - Rm[0]).T / self.step)
+                if self.active is None:
+                    got[k] = (r, (Rm[1:] - Rm[0]).T / self.step)
+                else:
+                    G = np.zeros((Rm.shape[1], self.n_amp))
+                    G[:, cols] = (Rm[1:] - Rm[0]).T / self.step
+                    got[k] = (r, G)
         for k in keys:
             self.keys.append(k)
             self.r0.append(got[k][0])
             self.G.append(got[k][1])
 
 
-def torque_sensitivity(problem, base: Reference, dt: float, n_steps: int, step: float) -> tuple[np.ndarray, float, int]:
-    """``D`` with ``u(A) - u(0) ~ D A`` over the move on the nominal plant, and max |u(0)|."""
+def torque_sensitivity(problem, base: Reference, dt: float, n_steps: int, step: float,
+                       active: np.ndarray | None = None) -> tuple[np.ndarray, float, int]:
+    """``D`` with ``u(A) - u(0) ~ D A`` over the move on the nominal plant, and max |u(0)|; ``active``:
+    only those columns (the others zero)."""
     n_amp = len(base.amplitude_vector())
-    amps = [np.zeros(n_amp)] + [step * e for e in np.eye(n_amp)]
+    cols = np.arange(n_amp) if active is None else np.flatnonzero(active)
+    eye = np.eye(n_amp)
+    amps = [np.zeros(n_amp)] + [step * eye[i] for i in cols]
     runs = [problem.run(base.with_amplitudes(a)) for a in amps]
     dec = max(1, int(round(1e-3 / dt)))      # 1 ms samples: the torque of 100+ runs must fit in memory
     res = simulate(problem.model, runs, dt, n_steps, decimate=dec, ctrl_substeps=problem.ctrl_substeps)
     U = res.u.reshape(len(amps), -1)
-    return (U[1:] - U[0]).T / step, float(np.max(np.abs(U[0]))), len(runs)
+    if active is None:
+        return (U[1:] - U[0]).T / step, float(np.max(np.abs(U[0]))), len(runs)
+    D = np.zeros((U.shape[1], n_amp))
+    D[:, cols] = (U[1:] - U[0]).T / step
+    return D, float(np.max(np.abs(U[0]))), len(runs)
 
 
 @dataclass
@@ -397,6 +415,31 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     step = problem.config.optimizer.step
     known = nominal_sensitivity(problem, rc, nominal)
     M = _Models(problem, base, dt, n_steps, step, pool, sens_sub, known)
+    tol = problem.config.optimizer.memory_tol
+    if known:
+        M.active = nominal.active      # the nominal optimizer's measured set (None: every period)
+    elif problem.servo is not None and tol > 0:
+        # which periods reach the residual, measured on the nominal model from the end backwards
+        # (optimize.backward_sensitivity); every model's sensitivity then measures those
+        key = (1.0, 1.0)
+        pl = [_model_plant(problem, key)]
+        bs = backward_sensitivity(lambda amps: M.residuals(pl, amps, sens_sub)[0], period_counts(base), step, tol,
+                                  memory_chunks(base))
+        r_nom = M.residuals(pl, [np.zeros(M.n_amp)])[0, 0] if sens_sub else bs.residual
+        M.known[key] = (r_nom, bs.G)
+        M.active = bs.active
+    on = np.arange(M.n_amp) if M.active is None else np.flatnonzero(M.active)
+
+    def reduced(G: list[np.ndarray]) -> list[np.ndarray]:
+        """The LPs' variables are the measured amplitudes only."""
+        return G if M.active is None else [g[:, on] for g in G]
+
+    def full(a: np.ndarray) -> np.ndarray:
+        if M.active is None:
+            return a
+        A = np.zeros(M.n_amp)
+        A[on] = a
+        return A
     initial = [(float(k), float(m)) for k in rc.stiffness_scales for m in rc.payload_scales]
     # The screening grid spans the model set's box; computed torque's residual there is
     # computed once. The grid is screened on the sensitivity grid: it only picks the plant
@@ -409,11 +452,14 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     grid_note = f"{coarse.dt:.3g} s ({sens_sub} per tick; offsets and rounds at {dt:.3g} s)" if sens_sub else f"{dt:.3g} s"
     fresh = [k for k in initial if k not in known]
     reused = " (the nominal model's from the optimizer)" if len(fresh) < len(initial) else ""
-    say(f"robust: sensitivities of {M.n_amp} amplitudes (k = {', '.join(f'{k:g}' for k in ks)}) on "
-        f"{len(initial)} plant models, {(M.n_amp + 1) * len(fresh)} simulations at dt {grid_note}{reused}")
+    of = f"{len(on)} of {M.n_amp}" if M.active is not None else f"{M.n_amp}"
+    say(f"robust: sensitivities of {of} amplitudes (k = {', '.join(f'{k:g}' for k in ks)}) on "
+        f"{len(initial)} plant models, {(len(on) + 1) * len(fresh)} simulations at dt {grid_note}{reused}")
     M.add(initial)
-    D, u_max, n_sim = torque_sensitivity(coarse, base, coarse.dt, coarse.n_move if sens_sub else n_steps, step)
+    D, u_max, n_sim = torque_sensitivity(coarse, base, coarse.dt, coarse.n_move if sens_sub else n_steps, step,
+                                         M.active)
     M.simulations += n_sim
+    Don = D if M.active is None else D[:, on]
     floor = rc.weight_floor * float(np.median(ct_norm))
     added: list[tuple[float, float]] = []
     hist: list[dict] = []
@@ -434,13 +480,14 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
         w = 1.0 / np.maximum([np.linalg.norm(r) for r in M.r0], floor)
         if rc.criterion == "minimax":
             cuts = Cuts()
-            A = solve_minimax(M.r0, M.G, w, D, u_max, lim, rc.l1_penalty, cuts=cuts)
+            A = full(solve_minimax(M.r0, reduced(M.G), w, Don, u_max, lim, rc.l1_penalty, cuts=cuts))
             # one chord step on the true residuals of the models (the response is affine to ~1e-3);
             # the same rows but for the offsets, so it starts from the first solve's cuts
             Rm = M.residuals([_model_plant(problem, k) for k in M.keys], [A])[:, 0]
-            A = solve_minimax([r - g @ A for r, g in zip(Rm, M.G)], M.G, w, D, u_max, lim, rc.l1_penalty, cuts=cuts)
+            A = full(solve_minimax([r - g @ A for r, g in zip(Rm, M.G)], reduced(M.G), w, Don, u_max, lim,
+                                   rc.l1_penalty, cuts=cuts))
         else:
-            A = solve_weighted_sum(M.r0, M.G, w, rc.regularization)
+            A = full(solve_weighted_sum(M.r0, reduced(M.G), w, rc.regularization))
         db, screening = screen(A)
         j = int(np.argmin(db))
         if best is None or db[j] > best[0]:
@@ -463,7 +510,7 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
         i = M.keys.index((1.0, 1.0))
         if np.max(np.abs(w[i] * Rm[i])) > nominal_bound:
             try:
-                A2 = _nominal_bounded(M.keys, r_off, M.G, w, D, u_max, rc, nominal_bound)
+                A2 = full(_nominal_bounded(M.keys, r_off, reduced(M.G), w, Don, u_max, rc, nominal_bound))
             except RuntimeError as e:    # infeasible within the torque bound, or unsolved: keep the minimax design
                 A2 = None
                 hist.append({"round": "nominal polish", "models": len(M.keys), "infeasible": True, "accepted": False,
@@ -491,7 +538,7 @@ def robust_summary(problem, rob: RobustResult, runs: list) -> dict:
     """design.json ``robust`` without its harmonics (DesignArtifact writes those from the typed set):
     the model set, what the optimizer chose, and its verification at the design step with the full
     hold on the screening grid (computed torque vs robust)."""
-    from codegen.design.problem import Reference as _Ref, metrics, run_methods
+    from codegen.design.problem import Reference as _Ref, computed_torque_reference, metrics, run_methods
     cfg = problem.config
     rc, hold = cfg.robust, cfg.move.hold_s
     nominal = {r.name: r for r in runs if r.plant is problem.nominal}
@@ -516,7 +563,8 @@ def robust_summary(problem, rob: RobustResult, runs: list) -> dict:
     todo = [p for p in box if len(done.get(_plant_key(p), {})) != 2]
     vr = [done[_plant_key(p)][m] for p in have for m in ("computed_torque", "robust")]
     if todo:
-        vr += run_methods(problem, {"computed_torque": _Ref(problem.quintic()), "robust": rob.reference}, todo, hold)
+        vr += run_methods(problem, {"computed_torque": computed_torque_reference(problem, rob.reference),
+                                    "robust": rob.reference}, todo, hold)
     by: dict = {(p.stiffness_scale, p.payload_scale): {} for p in box}     # rows in the screening's order
     for r in vr:
         by[(r.plant.stiffness_scale, r.plant.payload_scale)][r.name] = \
