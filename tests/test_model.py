@@ -17,6 +17,17 @@ def test_cantilever_roots():
     assert np.allclose(cantilever_beta(3), [1.8751, 4.6941, 7.8548], atol=1e-4)
 
 
+def test_the_root_table_is_what_brents_method_finds_to_the_bit():
+    from codegen.model.beam_modes import BETA_TABLE, _beta_roots
+    n = len(BETA_TABLE)
+    found = _beta_roots(n + 2)
+    assert [float(v).hex() for v in found[:n]] == [v.hex() for v in BETA_TABLE]
+    np.testing.assert_array_equal(cantilever_beta(n), found[:n])
+    np.testing.assert_array_equal(cantilever_beta(n + 2), found)       # past the table: Brent's method
+    for v in found:
+        assert abs(1.0 / np.cosh(v) + np.cos(v)) < 1e-14
+
+
 def test_shapes_orthonormal():
     m = modal_integrals(3)
     assert np.allclose(m.mass, np.eye(3), atol=1e-10)

@@ -14,10 +14,24 @@ from functools import lru_cache
 import numpy as np
 
 
+#: the first roots as :func:`_beta_roots` finds them, to the bit (tests/test_beam_modes.py compares):
+#: importing scipy.optimize for them cost every design 0.13 s
+BETA_TABLE = tuple(float.fromhex(h) for h in (
+    "0x1.e006d1fbb6e39p+0", "0x1.2c6bfd372454bp+2", "0x1.f6b4588acf920p+2", "0x1.5fdb783e4407bp+3",
+    "0x1.c463aef732dd7p+3", "0x1.1475cc8e1c46ap+4", "0x1.46b9c348305acp+4", "0x1.78fdb9eff69a1p+4"))
+
+
 def cantilever_beta(n_modes: int) -> np.ndarray:
     """Roots ``beta_i L`` of ``1 + cos(b) cosh(b) = 0`` (1.8751, 4.6941, 7.8548, ...)."""
     if n_modes < 1:
         raise ValueError(f"n_modes must be >= 1, got {n_modes}")
+    if n_modes <= len(BETA_TABLE):
+        return np.array(BETA_TABLE[:n_modes])
+    return _beta_roots(n_modes)
+
+
+def _beta_roots(n_modes: int) -> np.ndarray:
+    """The roots by Brent's method, bracketed about (2 i + 1) pi / 2."""
 
     def f(b: float) -> float:
         # divided by cosh to stay well scaled for large b
