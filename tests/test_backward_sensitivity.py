@@ -140,3 +140,16 @@ def test_computed_torque_as_the_zero_amplitude_family_is_computed_torque_to_the_
     # the exact structure keeps the plain quintic
     exact = prepare(replace(cfgB, control=replace(cfgB.control, structure="exact")))[0]
     assert computed_torque_reference(exact, inv).harmonics == ()
+
+
+def test_the_exact_structure_measures_every_period():
+    """The paper's law keeps its optimizer (its zero dynamics are lightly damped: every period reaches
+    the end state): its fixture design records every amplitude measured and memory_tol 0."""
+    import json
+    from pathlib import Path
+    d = json.loads((Path(__file__).parent / "fixtures" / "design_exact" / "design.json").read_text())
+    assert d["control"]["structure"] == "exact"
+    n = sum(len(h["amplitudes"]) for h in d["harmonics"])
+    assert d["optimizer"]["memory_tol"] == 0.0 and d["optimizer"]["measured_amplitudes"] == n
+    r = json.loads((Path(__file__).parent / "fixtures" / "design_robust" / "design.json").read_text())
+    assert r["control"]["structure"] == "robust" and r["optimizer"]["memory_tol"] > 0

@@ -65,9 +65,9 @@ def backward_sensitivity(evaluate: Callable[[list[np.ndarray]], np.ndarray], cou
     So the columns are measured in rounds going back from the last period: ``chunks[h]`` periods of
     harmonic h (default 4) first, then as many as the decay measured so far says reach ``tol`` times
     the largest column, plus one. A harmonic stops at the first round whose earliest column is below
-    that; the periods before it keep amplitude zero. Each round is one batch (its zero-amplitude run and the perturbed runs
-    forked from it), and a column is the number the batch of every column would give, to the bit.
-    ``tol = 0`` measures every column (one round of all of them).
+    that; the periods before it keep amplitude zero. Each round is one batch (its zero-amplitude run
+    and the perturbed runs forked from it), and a column is the number the batch of every column
+    would give, to the bit. ``tol = 0`` measures every column (one round of all of them).
     """
     chunks = [4] * len(counts) if chunks is None else [int(c) for c in chunks]
     if tol < 0 or len(chunks) != len(counts) or any(c < 1 for c in chunks):
@@ -157,8 +157,8 @@ def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, obj
     t0 = time.perf_counter()
     norm = (lambda r: float(np.linalg.norm(r))) if objective == "lsq" else (lambda r: float(np.sum(np.abs(r))))
     A = np.zeros(n_amp)
-    batch = [A] + [A + step * e for e in np.eye(n_amp)]
     active = None
+    batch = [A] + [A + step * e for e in np.eye(n_amp)] if measured is None else []
     if measured is not None:
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(1) as ex:
