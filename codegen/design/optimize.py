@@ -126,10 +126,14 @@ def period_counts(reference) -> list[int]:
 
 
 def memory_chunks(reference) -> list[int]:
-    """Periods per round of :func:`backward_sensitivity` for each harmonic: two first-mode periods
-    of the move (a harmonic k f_N has round(2 k) periods in them; at least three, so that the first
-    round measures a decay without the last period)."""
-    return [max(3, int(round(2 * h.k))) for h in reference.harmonics]
+    """Periods of each harmonic in the first round of :func:`backward_sensitivity`: eight first-mode
+    periods of the move (a harmonic k f_N has round(8 k) of them; at least three, so that the round
+    measures a decay without the last period). That is about what the robust structure's servo
+    remembers to 1e-5 on the preset (its k = 1 columns are at 5e-7 of the largest eight periods
+    before the end), so one round usually does, and a round's zero-amplitude run (a whole move on
+    one core before its forked runs start) is paid once: 0.92 s for the optimizer instead of 1.20 s
+    with two first-mode periods and a second round."""
+    return [max(3, int(round(8 * h.k))) for h in reference.harmonics]
 
 
 def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, objective: str = "lsq",
