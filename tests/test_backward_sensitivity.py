@@ -153,3 +153,25 @@ def test_the_exact_structure_measures_every_period():
     assert d["optimizer"]["memory_tol"] == 0.0 and d["optimizer"]["measured_amplitudes"] == n
     r = json.loads((Path(__file__).parent / "fixtures" / "design_robust" / "design.json").read_text())
     assert r["control"]["structure"] == "robust" and r["optimizer"]["memory_tol"] > 0
+
+
+def test_the_robust_design_measures_the_same_periods_on_every_model(cfgB):
+    """design --robust with a harmonic the nominal optimizer did not have (robust.extra_k): the robust
+    design measures its own periods backwards on the nominal model and only those on every model; the
+    others stay zero, and the design screens as the one that measures every period."""
+    from codegen.design.problem import prepare
+    from codegen.design.robust import robust_design
+    # nominal_attenuation_db = 0: no nominal polish (its LP is what the timing would be about)
+    rc = replace(cfgB.robust, enabled=True, stiffness_scales=(0.9, 1.0, 1.1), payload_scales=(1.0,), exchange_rounds=0,
+                 extra_k=(1.5,), screen_stiffness_step=0.2, screen_payload_step=0.2, nominal_attenuation_db=0.0)
+    cfg = replace(cfgB, robust=rc, move=replace(cfgB.move, hold_s=1.5))
+    problem = prepare(cfg)[0]
+    rob = robust_design(problem, rc)
+    assert rob.active is not None and 0 < rob.active.sum() < len(rob.active)
+    A = rob.reference.amplitude_vector()
+    assert not A[~rob.active].any() and A[rob.active].any()
+    every = robust_design(replace(problem, config=replace(cfg, optimizer=replace(cfg.optimizer, memory_tol=0.0))), rc)
+    assert every.active is None and every.simulations > rob.simulations
+    worst = min(r["relative_residual_db"] for r in rob.screening)
+    worst_all = min(r["relative_residual_db"] for r in every.screening)
+    assert abs(worst - worst_all) < 0.05        # 17.5 dB both (the robust loop's model plants, exact sensing)

@@ -138,3 +138,17 @@ def test_the_nominal_optimizers_sensitivity_stands_in_for_the_nominal_model():
     assert nominal_sensitivity(problem, replace(rc, extra_k=(1.5,)), opt) == {}
     exact = prepare(replace(cfg, control=replace(cfg.control, structure="exact")))[0]
     assert nominal_sensitivity(exact, rc, optimize_harmonics(exact)[1]) == {}
+
+
+def test_the_nominal_polishs_feasibility_lp_has_a_time_limit():
+    """HiGHS can sit on nominal_best's LP (a 1.5 s hold at 0.5 kg / 1.2 rad / 20 periods / 1 kHz with
+    robust.extra_k = [1.5] had not returned after 14 min): past its limit it says so, and robust_design
+    then rejects the polish with that reason instead of hanging."""
+    from codegen.design.robust import nominal_best
+    rng = np.random.default_rng(0)
+    G = rng.normal(size=(400, 12))
+    r0 = rng.normal(size=400)
+    D = rng.normal(size=(50, 12))
+    assert nominal_best(r0, G, 1.0, D, 1.0, 0.1) > 0            # without a limit: solved
+    with pytest.raises(RuntimeError, match="not solved within 1e-09 s"):
+        nominal_best(r0, G, 1.0, D, 1.0, 0.1, time_limit=1e-9)

@@ -52,6 +52,7 @@ class RobustResult:
     wall_s: float
     history: list[dict] = field(default_factory=list)
     sensitivity_dt_s: float = 0.0     # the grid of the sensitivities and the screening (offsets and rounds: the design's)
+    active: np.ndarray | None = None  # the amplitudes the sensitivities measured (the others zero); None: all
 
 
 def robust_harmonic_ks(problem, rc) -> list[float]:
@@ -352,12 +353,15 @@ def solve_weighted_sum(r0: list[np.ndarray], G: list[np.ndarray], w: np.ndarray,
 
 
 def nominal_best(r0: np.ndarray, G: np.ndarray, w: float, D: np.ndarray, u_max: float, torque_limit: float,
-                 stop_above: float | None = None) -> float:
+                 stop_above: float | None = None, time_limit: float | None = None) -> float:
     """``min_A max_i |w (r0 + G A)_i|`` within the torque bound: the smallest bound the nominal plant
     can be held at (an LP on the nominal model's rows alone, a second or so). With ``stop_above``,
     a value above it may be a lower bound of that optimum (a cutting-plane relaxation's): all the
-    polish needs to know is that the bound is out of reach."""
-    x = _minimax_lp([r0], [G], np.array([w]), D, u_max, torque_limit, 0.0, stop_above=stop_above)
+    polish needs to know is that the bound is out of reach. ``time_limit`` [s]: past it a RuntimeError
+    says so (HiGHS can sit on this LP: 0.5 kg / 1.2 rad / 20 periods / 1 kHz with a 1.5 s hold and
+    robust.extra_k = [1.5] had not returned after 14 min)."""
+    x = _minimax_lp([r0], [G], np.array([w]), D, u_max, torque_limit, 0.0, time_limit=time_limit,
+                    stop_above=stop_above)
     n = G.shape[1]
     if stop_above is not None and x[n] > stop_above:
         return float(x[n])
@@ -372,7 +376,8 @@ def _nominal_bounded(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.n
     (on the preset it had not after 20 min; POLISH_TIME_LIMIT_S then cut it off)."""
     lim = 0.8 * rc.max_torque_change
     i = keys.index((1.0, 1.0))
-    best = nominal_best(r0[i], G[i], w[i], D, u_max, lim, stop_above=nominal_bound * (1 + 1e-6))
+    best = nominal_best(r0[i], G[i], w[i], D, u_max, lim, stop_above=nominal_bound * (1 + 1e-6),
+                        time_limit=POLISH_TIME_LIMIT_S)
     if best > nominal_bound * (1 + 1e-6):
         raise RuntimeError(f"infeasible: within the torque bound the nominal plant's residual stays at least "
                            f"{20 * math.log10(best / nominal_bound):.1f} dB above its bound "
@@ -526,7 +531,7 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
                     A, screening = A2, scr2
     tc = float(np.max(np.abs(D @ A)) / u_max)
     return RobustResult(base.with_amplitudes(A), list(M.keys), added, screening, ks, tc, M.simulations,
-                        time.perf_counter() - t0, hist, coarse.dt if sens_sub else dt)
+                        time.perf_counter() - t0, hist, coarse.dt if sens_sub else dt, M.active)
 
 
 def _plant_key(p) -> tuple:
@@ -597,5 +602,7 @@ def robust_summary(problem, rob: RobustResult, runs: list) -> dict:
                     "met": bool(worst["below_computed_torque_db"] >= 20 and att >= 40 and torque_change <= 0.10)},
         "verification": rows,
         "optimizer": {"simulations": rob.simulations, "wall_s": rob.wall_s, "history": rob.history,
-                      "sensitivity_dt_s": rob.sensitivity_dt_s, "design_dt_s": problem.dt},
+                      "sensitivity_dt_s": rob.sensitivity_dt_s, "design_dt_s": problem.dt,
+                      "measured_amplitudes": int(rob.active.sum()) if rob.active is not None
+                      else len(rob.reference.amplitude_vector())},
     }
