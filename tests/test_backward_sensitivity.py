@@ -118,7 +118,7 @@ def test_computed_torque_as_the_zero_amplitude_family_is_computed_torque_to_the_
     the invariant runs fork from it (codegen.control.sim.fork_plan): same numbers as the plain quintic."""
     from codegen.control.sim import fork_plan, reference_terms
     from codegen.design.problem import (Reference, computed_torque_reference, invariant_reference, prepare,
-                                        run_methods)
+                                        run_methods, shaped_reference)
     problem = prepare(cfgB)[0]
     base = invariant_reference(problem)
     A = np.zeros(len(base.amplitude_vector()))
@@ -126,14 +126,18 @@ def test_computed_torque_as_the_zero_amplitude_family_is_computed_torque_to_the_
     inv = base.with_amplitudes(A)
     ct0 = computed_torque_reference(problem, inv)
     assert not ct0.amplitude_vector().any() and len(ct0.harmonics) == len(inv.harmonics)
-    plants = [problem.nominal, problem.plant(1.1, 0.9, delay_ticks=1)]
-    plain = run_methods(problem, {"computed_torque": Reference(problem.quintic()), "invariant": inv}, plants, 1.0)
-    forked = run_methods(problem, {"computed_torque": ct0, "invariant": inv}, plants, 1.0)
+    # with unforked runs of their own in the batch (the shapers'), in more lane groups than threads, as
+    # in the evaluation
+    plants = [problem.nominal, problem.plant(1.1, 0.9, delay_ticks=1), problem.plant(0.9), problem.plant(damping=0.5)]
+    zv, zvd = shaped_reference(problem, "zv"), shaped_reference(problem, "zvd")
+    plain = run_methods(problem, {"computed_torque": Reference(problem.quintic()), "invariant": inv, "zv": zv,
+                                  "zvd": zvd}, plants, 1.0)
+    forked = run_methods(problem, {"computed_torque": ct0, "invariant": inv, "zv": zv, "zvd": zvd}, plants, 1.0)
     for a, b in zip(plain, forked):
         assert (a.name, a.plant.label) == (b.name, b.plant.label)
         np.testing.assert_array_equal(a.x, b.x)
         np.testing.assert_array_equal(a.u, b.u)
-    runs = [problem.run(r, p) for p in plants for r in (ct0, inv)]
+    runs = [problem.run(r, p) for p in plants[:2] for r in (ct0, inv)]
     n = problem.n_move
     plan = fork_plan(runs, reference_terms([r.reference for r in runs], problem.dt, n, 8), n, problem.ctrl_substeps)
     assert plan is not None and list(plan.fork_from) == [-1, 0, -1, 2]
