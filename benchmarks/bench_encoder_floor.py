@@ -5,7 +5,7 @@
 Designs (robust structure, the default), then runs computed torque and the invariant harmonics
 on the nominal plant with exact sensing and with encoders of 1x, 4x and 16x the configured LSB.
 Prints the peak residual tip deflection over the hold and from 1 s after arrival on: the figures
-behind README's "at the encoders' floor" (each count a joint crosses steps the torque by Kp*LSB).
+behind README's "at the encoders' floor" (each count a joint crosses steps the D term's torque by Kd*LSB/T).
 """
 from __future__ import annotations
 
