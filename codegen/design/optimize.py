@@ -53,6 +53,24 @@ class BackwardSensitivity:
     rounds: int
 
 
+def step_batch(n_amp: int, step: float, cols=None) -> list[np.ndarray]:
+    """A finite-difference batch: zero amplitudes, then one ``step`` along each amplitude of ``cols``
+    (None: every one), in that order."""
+    eye = np.eye(n_amp)
+    return [np.zeros(n_amp)] + [step * eye[i] for i in (range(n_amp) if cols is None else cols)]
+
+
+def difference_columns(R: np.ndarray, step: float, n_amp: int, cols=None) -> np.ndarray:
+    """The sensitivity ``(R[1:] - R[0]).T / step`` from the residuals ``R`` of a :func:`step_batch`; with
+    ``cols``, as those columns of an ``(n_res, n_amp)`` matrix that is zero in the others."""
+    d = (R[1:] - R[0]).T / step
+    if cols is None:
+        return d
+    G = np.zeros((d.shape[0], n_amp))
+    G[:, cols] = d
+    return G
+
+
 def backward_sensitivity(evaluate: Callable[[list[np.ndarray]], np.ndarray], counts: list[int], step: float,
                          tol: float, chunks: list[int] | None = None) -> BackwardSensitivity:
     """The finite-difference sensitivity of the amplitudes that reach the residual, from the end backwards.
@@ -82,8 +100,7 @@ def backward_sensitivity(evaluate: Callable[[list[np.ndarray]], np.ndarray], cou
     peak, sims, rounds = 0.0, 0, 0
     while todo:
         idx = [offs[h] + i for h, f in todo.items() for i in range(max(0, f - size[h]), f)]
-        A = np.zeros(n_amp)
-        R = evaluate([A] + [A + step * np.eye(1, n_amp, i)[0] for i in idx])
+        R = evaluate(step_batch(n_amp, step, idx))
         sims += len(idx) + 1
         rounds += 1
         r = R[0]
@@ -162,7 +179,6 @@ def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, obj
     norm = (lambda r: float(np.linalg.norm(r))) if objective == "lsq" else (lambda r: float(np.sum(np.abs(r))))
     A = np.zeros(n_amp)
     active = None
-    batch = [A] + [A + step * e for e in np.eye(n_amp)] if measured is None else []
     if measured is not None:
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(1) as ex:
@@ -171,16 +187,17 @@ def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, obj
             r = fut.result()[0]
         G, active = bs.G, bs.active
         sims = bs.simulations + 1
-    elif sensitivity is None:
-        R = evaluate(batch)
-        sims = len(batch)
-        r = R[0]
-        G = (R[1:] - r).T / step
     else:
-        R = sensitivity(batch)
-        G = (R[1:] - R[0]).T / step
-        r = evaluate([A])[0]
-        sims = len(batch) + 1
+        batch = step_batch(n_amp, step)
+        if sensitivity is None:
+            R = evaluate(batch)
+            r = R[0]
+            sims = len(batch)
+        else:
+            R = sensitivity(batch)
+            r = evaluate([A])[0]
+            sims = len(batch) + 1
+        G = difference_columns(R, step, n_amp)
     r0_vec = r
     r0 = norm(r)
     hist = [r0]
@@ -208,9 +225,8 @@ def optimize(evaluate: Callable[[list[np.ndarray]], np.ndarray], n_amp: int, obj
                 it -= 1
                 break       # the linearized residual gains less than min_gain: not worth a simulation
         else:
-            dA = _l1_step(G, r, A) if active is None else np.zeros(n_amp)
-            if active is not None:
-                dA[on] = _l1_step(Gon, r, A[on])
+            dA = np.zeros(n_amp)
+            dA[on] = _l1_step(Gon, r, A[on])
         A_new = A + dA
         r_new = evaluate([A_new])[0]
         sims += 1

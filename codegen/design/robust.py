@@ -34,7 +34,8 @@ import numpy as np
 
 from codegen.common.tasks import TaskPool
 from codegen.control.sim import simulate
-from codegen.design.optimize import backward_sensitivity, memory_chunks, period_counts
+from codegen.design.optimize import (backward_sensitivity, difference_columns, memory_chunks, period_counts,
+                                     step_batch)
 from codegen.motion.trajectory import Harmonic, Reference, periods_in_move
 
 Progress = Callable[[str], None]
@@ -184,18 +185,12 @@ class _Models:
         todo = [k for k in keys if k not in got]
         if todo:
             plants = [_model_plant(self.problem, k) for k in todo]
-            cols = np.arange(self.n_amp) if self.active is None else np.flatnonzero(self.active)
-            eye = np.eye(self.n_amp)
-            amps = [np.zeros(self.n_amp)] + [self.step * eye[i] for i in cols]
+            cols = None if self.active is None else np.flatnonzero(self.active)
+            amps = step_batch(self.n_amp, self.step, cols)
             R = self.residuals(plants, amps, self.sens_substeps)
             r0 = self.residuals(plants, amps[:1])[:, 0] if self.sens_substeps else R[:, 0]
             for k, Rm, r in zip(todo, R, r0):
-                if self.active is None:
-                    got[k] = (r, (Rm[1:] - Rm[0]).T / self.step)
-                else:
-                    G = np.zeros((Rm.shape[1], self.n_amp))
-                    G[:, cols] = (Rm[1:] - Rm[0]).T / self.step
-                    got[k] = (r, G)
+                got[k] = (r, difference_columns(Rm, self.step, self.n_amp, cols))
         for k in keys:
             self.keys.append(k)
             self.r0.append(got[k][0])
@@ -207,18 +202,13 @@ def torque_sensitivity(problem, base: Reference, dt: float, n_steps: int, step: 
     """``D`` with ``u(A) - u(0) ~ D A`` over the move on the nominal plant, and max |u(0)|; ``active``:
     only those columns (the others zero)."""
     n_amp = len(base.amplitude_vector())
-    cols = np.arange(n_amp) if active is None else np.flatnonzero(active)
-    eye = np.eye(n_amp)
-    amps = [np.zeros(n_amp)] + [step * eye[i] for i in cols]
+    cols = None if active is None else np.flatnonzero(active)
+    amps = step_batch(n_amp, step, cols)
     runs = [problem.run(base.with_amplitudes(a)) for a in amps]
     dec = max(1, int(round(1e-3 / dt)))      # 1 ms samples: the torque of 100+ runs must fit in memory
     res = simulate(problem.model, runs, dt, n_steps, decimate=dec, ctrl_substeps=problem.ctrl_substeps)
     U = res.u.reshape(len(amps), -1)
-    if active is None:
-        return (U[1:] - U[0]).T / step, float(np.max(np.abs(U[0]))), len(runs)
-    D = np.zeros((U.shape[1], n_amp))
-    D[:, cols] = (U[1:] - U[0]).T / step
-    return D, float(np.max(np.abs(U[0]))), len(runs)
+    return difference_columns(U, step, n_amp, cols), float(np.max(np.abs(U[0]))), len(runs)
 
 
 @dataclass
