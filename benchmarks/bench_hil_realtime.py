@@ -10,7 +10,8 @@ lateness, and the residual against lock-step in dB, then the goals of issue 12 w
 
 The tests only check that realtime mode closes the loop and that its metrics are causal
 (tests/test_hil_*.py); how well a shared, non-real-time host keeps time is a measurement, so it
-lives here.
+lives here.  Inside User-Mode Linux the guest is pinned to one host CPU (hil.uml.guest_cpu);
+``INVCTL_UML_CPU=off`` runs it unpinned, for the comparison.
 """
 from __future__ import annotations
 
@@ -58,7 +59,10 @@ def main() -> None:
         # the peak residual needs the run to last 1 s past arrival (default duration: move + hold)
         ref = (lock.get("closed_loop") or {}).get("peak_beam_deflection_m") or math.nan
         print(f"lock-step: {lock['n_ticks']} ticks at {lock['rate_hz']:g} Hz in {lock_wall:.1f} s wall "
-              f"({lock['n_ticks'] / lock['rate_hz'] / lock_wall:.2f}x real time), peak residual {ref:.4g} m")
+              f"({lock['n_ticks'] / lock['rate_hz'] / lock_wall:.2f}x real time with the boot, "
+              f"{lock.get('real_time_factor', math.nan):.2f}x the loop alone), peak residual {ref:.4g} m; "
+              f"vcan: {lock['vcan']}" + (f", guest pinned to host CPU {lock['uml_cpu']} "
+                                         f"(INVCTL_UML_CPU=off: not pinned)" if lock.get("uml_cpu") is not None else ""))
         worst = {"rate_err": 0.0, "missed": 0.0, "p99": 0.0, "db": 0.0}
         for i in range(a.runs):
             r, wall = run(design, "realtime", extra)

@@ -262,7 +262,8 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         say(f"running {mode} HIL for {n_ticks} ticks at {rate:g} Hz")
         r = run_in_vcan([sys.executable, "-m", "hil.session", "--job", str(work / "job.json")],
                         cwd=str(repo_root()), timeout=900, channel=channel, fd=fd)
-        say(f"vcan: {r.path} (boot {r.boot_s} s, wall {r.wall_s:.1f} s)")
+        pin = f", pinned to host CPU {r.cpu}" if r.cpu is not None else ""
+        say(f"vcan: {r.path} (boot {r.boot_s} s, wall {r.wall_s:.1f} s{pin})")
         sess_file = work / "run" / "session.json"
         if not sess_file.is_file():
             raise HilError(f"HIL session produced no result ({r.path}, exit {r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}")
@@ -273,7 +274,7 @@ def run_hil(design_dir: str | Path, mode: str = "lockstep", channel: str = "vcan
         model = ArmModel.get(*spec.n_modes)
         k0 = move_start_tick(sess.get("state_changes") or [])
         result = {
-            "mode": mode, "vcan": r.path, "uml_boot_s": r.boot_s, "wall_s": r.wall_s, "rate_hz": rate,
+            "mode": mode, "vcan": r.path, "uml_boot_s": r.boot_s, "uml_cpu": r.cpu, "wall_s": r.wall_s, "rate_hz": rate,
             "n_ticks": n_ticks, "fault_spec": fault, "node_period_us": node_period_us,
             "watchdog_s": WATCHDOG_TICKS * node_period_us * 1e-6, "bus": "CAN FD" if fd else "classic CAN",
             "structure": ci.structure, "plant": {**ps.to_dict(), "spec": plant or "", "nominal": ps.nominal},

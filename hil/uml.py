@@ -46,6 +46,7 @@ class RunResult:
     wall_s: float                # host wall time of the whole run
     boot_s: float | None = None  # UML: guest uptime when the workload started
     console: str = field(default="", repr=False)
+    cpu: int | None = None       # UML: the host CPU the guest was pinned to (None: not pinned)
 
     def check(self) -> "RunResult":
         if self.returncode != 0:
@@ -107,6 +108,73 @@ def fpfix_library() -> Path:
     return _build_cached("ivc_uml_fpfix.c", "ivc_uml_fpfix.so", ["-shared", "-fPIC", "-ldl"])
 
 
+CPU_ENV = "INVCTL_UML_CPU"
+
+
+def _cpu_busy(cpus: set[int]) -> dict[int, int]:
+    """Busy jiffies per CPU from /proc/stat (all but idle and iowait)."""
+    busy: dict[int, int] = {}
+    with open("/proc/stat") as f:
+        for line in f:
+            name, *vals = line.split()
+            if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in cpus:
+                v = [int(x) for x in vals]
+                busy[int(name[3:])] = sum(v) - v[3] - (v[4] if len(v) > 4 else 0)
+    return busy
+
+
+def least_busy_cpu(allowed: set[int], before: Mapping[int, int], after: Mapping[int, int]) -> int:
+    """The CPU of ``allowed`` with the fewest busy jiffies between two /proc/stat readings; ties go
+    to the highest number (CPU 0 takes more of the host's interrupts)."""
+    return min(sorted(allowed, reverse=True), key=lambda c: after.get(c, 0) - before.get(c, 0))
+
+
+def guest_cpu(sample_s: float = 0.05) -> int | None:
+    """The host CPU to pin the guest to, or None for no pinning.
+
+    UML runs its kernel and every guest process as separate host processes that hand the one
+    virtual CPU to each other through ptrace; when the host scheduler spreads them over CPUs,
+    every hand-over is a cross-CPU wake-up (an IPI, and in a VM a VM exit).  Pinned to one CPU
+    the guest loses no parallelism (it is uniprocessor), and on the 2-core VM the realtime HIL's
+    p99 latency went from 0.7-1.3 ms to 0.15-0.19 ms and lock-step from 1.2-1.3x to 3.1-3.4x
+    real time (README, "invctl hil").  ``INVCTL_UML_CPU``: a CPU number, or ``off``; by default
+    the least busy allowed CPU over ``sample_s``, so two guests started side by side (the
+    parallel tests) tend to take different CPUs."""
+    allowed = set(os.sched_getaffinity(0))
+    want = os.environ.get(CPU_ENV, "").strip()
+    if want.lower() == "off":
+        return None
+    if want:
+        if not want.isdigit() or int(want) not in allowed:
+            raise VcanUnavailable(f"{CPU_ENV}={want!r}: must be 'off' or one of this process's CPUs "
+                                  f"{sorted(allowed)}")
+        return int(want)
+    if len(allowed) == 1:
+        return next(iter(allowed))
+    try:
+        before = _cpu_busy(allowed)
+        time.sleep(sample_s)
+        after = _cpu_busy(allowed)
+    except (OSError, ValueError, IndexError):
+        return max(allowed)
+    return least_busy_cpu(allowed, before, after)
+
+
+def spawn_pinned(cmd: Sequence[str], cpu: int | None, **popen_kw) -> subprocess.Popen:
+    """``subprocess.Popen(cmd, **popen_kw)`` with the child (and all it forks) on host CPU ``cpu``.
+
+    A child inherits the affinity of the thread that forks it, so this thread's is set for the
+    fork only and restored (other threads and the caller keep theirs)."""
+    if cpu is None:
+        return subprocess.Popen(list(cmd), **popen_kw)
+    own = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {cpu})
+    try:
+        return subprocess.Popen(list(cmd), **popen_kw)
+    finally:
+        os.sched_setaffinity(0, own)
+
+
 def _init_script(run_dir: Path, argv: Sequence[str], cwd: str, env: Mapping[str, str], channel: str,
                  fd: bool, helper: Path, mods: Path, timeout: float) -> str:
     q = shlex.quote
@@ -136,6 +204,7 @@ def _init_script(run_dir: Path, argv: Sequence[str], cwd: str, env: Mapping[str,
 def run_in_uml(argv: Sequence[str], cwd: str | Path | None = None, env: Mapping[str, str] | None = None,
                timeout: float = 300.0, channel: str = "vcan0", fd: bool = True, mem: str = "1G") -> RunResult:
     """Boot UML with `channel` up and run argv in it; returns when the guest has powered off."""
+    cpu = guest_cpu()   # first: a bad INVCTL_UML_CPU is refused before anything is written
     exe = _uml_binary()
     mods = modules_dir(_uml_version(exe))
     helper = helper_binary()
@@ -154,8 +223,8 @@ def run_in_uml(argv: Sequence[str], cwd: str | Path | None = None, env: Mapping[
     t0 = time.monotonic()
     with open(run_dir / "console.log", "wb") as con:
         # own process group: UML forks one host process per guest process; a timeout kills them all
-        p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=con, stderr=subprocess.STDOUT,
-                             start_new_session=True, env=uml_env)
+        p = spawn_pinned(cmd, cpu, stdin=subprocess.DEVNULL, stdout=con, stderr=subprocess.STDOUT,
+                         start_new_session=True, env=uml_env)
         try:
             p.wait(timeout=timeout + 30)
         except subprocess.TimeoutExpired:
@@ -181,7 +250,7 @@ def run_in_uml(argv: Sequence[str], cwd: str | Path | None = None, env: Mapping[
     if rc == 124:
         raise WorkloadTimeout(f"workload {argv} timed out after {timeout:.0f} s inside UML; stderr:\n{rd('stderr')}")
     boot = float(rd("boot_s").strip()) if rd("boot_s").strip() else None
-    result = RunResult(rc, rd("stdout"), rd("stderr"), "User-Mode Linux", wall, boot, console)
+    result = RunResult(rc, rd("stdout"), rd("stderr"), "User-Mode Linux", wall, boot, console, cpu)
     shutil.rmtree(run_dir, ignore_errors=True)
     return result
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import pytest
 
@@ -35,6 +36,8 @@ def test_nominal_lockstep(nominal, design_dir):
     # each harness receiver starts with one INITIAL frame (E2E: counter adopted, see hil/e2e.py)
     assert fr["rx_class"]["OK"] + fr["rx_class"]["INITIAL"] == fr["received"] > 0
     assert fr["rx_class"]["INITIAL"] <= 4
+    # the guest's host CPU is recorded: one this process may use inside UML, none natively
+    assert (r["uml_cpu"] in os.sched_getaffinity(0)) if r["vcan"] == "User-Mode Linux" else r["uml_cpu"] is None
     st = r["node_status"]
     for k in ("rej_crc", "rej_sequence", "rej_repeated", "rej_dlc", "rej_unknown_id", "rx_some_lost", "wd_trips"):
         assert st[k] == 0, k

@@ -6,6 +6,7 @@ These tests must run: if no vcan can be obtained they FAIL with the fix in the m
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -34,9 +35,17 @@ def hil(tmp_path_factory):
                      "--out", str(out), "--workdir", str(d)], cwd=str(ROOT), timeout=240)
     assert r.returncode == 0, f"scenario run failed ({r.path}):\n{r.stdout}\n{r.stderr}"
     res = json.loads(out.read_text())
-    res["_run"] = {"path": r.path, "boot_s": r.boot_s, "wall_s": r.wall_s}
+    res["_run"] = {"path": r.path, "boot_s": r.boot_s, "wall_s": r.wall_s, "cpu": r.cpu}
     print(f"\nHIL via {r.path}: boot {r.boot_s} s, total {r.wall_s:.1f} s")
     return res
+
+
+def test_uml_guest_pinned_to_one_allowed_cpu(hil):
+    run = hil["_run"]
+    if run["path"] == "User-Mode Linux":   # a native vcan runs the workload as it is
+        assert run["cpu"] in os.sched_getaffinity(0)
+    else:
+        assert run["cpu"] is None
 
 
 def _status(res):

@@ -1,0 +1,80 @@
+"""The User-Mode Linux guest runs pinned to one host CPU (hil.uml.guest_cpu, spawn_pinned).
+
+UML hands its one virtual CPU between host processes through ptrace; spread over host CPUs every
+hand-over is a cross-CPU wake-up.  The effect is a measurement (README, "invctl hil";
+benchmarks/bench_hil_realtime.py); these tests hold the mechanism: which CPU is taken, that the
+child really runs there, that the caller's affinity comes back, and that a bad setting is refused
+before anything is written."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+
+import pytest
+
+from hil import uml
+from hil.uml import CPU_ENV, VcanUnavailable, guest_cpu, least_busy_cpu, spawn_pinned
+
+ALLOWED = sorted(os.sched_getaffinity(0))
+
+
+@pytest.mark.parametrize("before,after,want", [
+    ({0: 100, 1: 100}, {0: 150, 1: 101}, 1),     # CPU 0 busy in the window
+    ({0: 100, 1: 100}, {0: 101, 1: 160}, 0),     # CPU 1 busy
+    ({0: 5, 1: 7}, {0: 5, 1: 7}, 1),             # a tie: the highest number
+    ({0: 0, 1: 0, 2: 0, 3: 0}, {0: 9, 1: 3, 2: 3, 3: 8}, 2),
+])
+def test_least_busy_cpu(before, after, want):
+    assert least_busy_cpu(set(before), before, after) == want
+
+
+def test_only_allowed_cpus_are_candidates():
+    assert least_busy_cpu({1, 3}, {0: 0, 1: 0, 3: 0}, {0: 0, 1: 50, 3: 40}) == 3
+
+
+def test_setting_off_and_explicit(monkeypatch):
+    monkeypatch.setenv(CPU_ENV, "off")
+    assert guest_cpu() is None
+    for c in ALLOWED:
+        monkeypatch.setenv(CPU_ENV, str(c))
+        assert guest_cpu() == c
+    monkeypatch.delenv(CPU_ENV)
+    assert guest_cpu(sample_s=0.01) in ALLOWED
+
+
+@pytest.mark.parametrize("bad", ["x", "-1", "1.5", str(max(ALLOWED) + 1)])
+def test_bad_setting_named(monkeypatch, bad):
+    monkeypatch.setenv(CPU_ENV, bad)
+    with pytest.raises(VcanUnavailable, match=rf"{CPU_ENV}='{bad}'.*'off' or one of this process's CPUs"):
+        guest_cpu()
+
+
+def test_bad_setting_refused_before_anything_is_written(monkeypatch, tmp_path):
+    monkeypatch.setenv(CPU_ENV, "nope")
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    with pytest.raises(VcanUnavailable, match=CPU_ENV):
+        uml.run_in_uml(["true"])
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("cpu", ALLOWED)
+def test_child_runs_on_the_cpu_and_the_caller_keeps_its_own(cpu):
+    own = os.sched_getaffinity(0)
+    # the child forks a grandchild: the whole tree is pinned, as UML's guest processes are
+    code = ("import os, subprocess, sys; print(sorted(os.sched_getaffinity(0)));"
+            "print(subprocess.run([sys.executable, '-c', 'import os; print(sorted(os.sched_getaffinity(0)))'],"
+            " capture_output=True, text=True).stdout.strip())")
+    p = spawn_pinned([sys.executable, "-c", code], cpu, stdout=subprocess.PIPE, text=True)
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 0
+    assert out.split() == [f"[{cpu}]", f"[{cpu}]"]
+    assert os.sched_getaffinity(0) == own
+
+
+def test_unpinned_child_keeps_the_callers_affinity():
+    p = spawn_pinned([sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"], None,
+                     stdout=subprocess.PIPE, text=True)
+    out, _ = p.communicate(timeout=60)
+    assert out.strip() == str(sorted(os.sched_getaffinity(0)))
