@@ -147,6 +147,10 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
                       "iterations": opt.iterations, "initial_residual": opt.initial_residual_norm,
                       "final_residual": opt.residual_norm, "history": opt.history},
     }
+    if problem.servo is not None:
+        # what the residual figures mean against the sensing: one count of the base joint's encoder moves
+        # the controlled point by the arc's radius times the LSB
+        evaluation["encoder_count_at_tip_m"] = problem.arc.radius * 2 * math.pi / cfg.sensors.encoder_counts_per_rev
     if rob is not None:
         t = time.perf_counter()
         say("robust: verifying on the screening grid at the design step")

@@ -264,10 +264,11 @@ many ticks of delay, decays at least half as fast as each plant's own modes with
 payload estimate (gain {sv.get('payload_transfer_gain', 0.0):.3g} kg/(N m)² per tick, bound ±{sv.get('payload_limit_kg', 0.0):.3g} kg) whose torque
 m·Y follows the pose, so a wrong payload does not leave the integrator lagging the changing gravity torque along the
 move. Under this servo the first oscillatory mode is {s['natural_frequency_hz']['eigen']:.4g} Hz (linearized closed loop), the
-frequency the natural motion's PSD should find. The residual figures include the encoders' quantization:
-each count the joint crosses steps the torque by Kp·LSB; that sets the residual left after arrival and scales
-with the LSB, while the peak right at arrival is the same with exact sensing (benchmarks/bench_encoder_floor.py
-measures both).
+frequency the natural motion's PSD should find. The residual figures include the encoders' quantization: the
+velocity from differenced counts steps the torque by Kd·LSB/T whenever a joint crosses a count ({_d_over_p(s):.0f} times
+the P term's Kp·LSB at this rate); that sets the residual left after arrival and scales with the LSB, while the
+peak right at arrival is the same with exact sensing (benchmarks/bench_encoder_floor.py measures both).
+{_counts_line(s)}
 
 Alternatives measured and rejected (preset, robust loop): a first-order filter on the encoder velocity (cut-off
 down to 0.1 of the rate) and an integrator dead band of 1–3 counts did not lower the residual (measured with
@@ -280,6 +281,25 @@ optimizer's cut (optimizer.rcond, 1e-2 for this structure); strain-rate damping 
 ([sensors] strain, benchmarks/bench_strain_damping.py): the gain the 2-tick delay margin allows (20 N m per strain/s)
 costs 2.5 dB, larger ones diverge with the delay or lose the attenuation to the gauges' noise.
 {_strain_line(ctl)}"""
+
+
+def _d_over_p(s: dict) -> float:
+    """Kd·LSB/T over Kp·LSB at joint 1: how much larger the D term's step per count is than the P term's."""
+    sv, rate = s["control"]["servo"], s["control"]["rate_hz"]
+    return sv["kd"][0] * rate / sv["kp"][0]
+
+
+def _counts_line(s: dict) -> str:
+    """The nominal residuals in counts of the base encoder at the controlled point."""
+    lsb_m = s.get("encoder_count_at_tip_m")
+    if not lsb_m:
+        return ""
+    ct = s["residual"]["computed_torque"]["peak_beam_deflection_m"]
+    inv = s["residual"]["invariant"]["peak_beam_deflection_m"]
+    return (f"One count of the base joint's encoder moves the controlled point by {lsb_m:.3g} m (path radius x LSB). On the "
+            f"nominal plant computed torque's peak residual deflection is {ct / lsb_m:.2f} of those counts, the invariant "
+            f"harmonics' {inv / lsb_m:.2f}: a dB figure below computed torque in this loop is a fraction of what the "
+            f"joint encoders resolve at the tip, not of a visible vibration.")
 
 
 def _strain_line(ctl: dict) -> str:
