@@ -160,17 +160,21 @@ def guest_cpu(sample_s: float = 0.05) -> int | None:
     return least_busy_cpu(allowed, before, after)
 
 
-def spawn_pinned(cmd: Sequence[str], cpu: int | None, **popen_kw) -> subprocess.Popen:
-    """``subprocess.Popen(cmd, **popen_kw)`` with the child (and all it forks) on host CPU ``cpu``.
+def spawn_pinned(cmd: Sequence[str], cpu: int | None, **popen_kw) -> tuple[subprocess.Popen, int | None]:
+    """``(subprocess.Popen(cmd, **popen_kw), cpu)`` with the child (and all it forks) on host CPU ``cpu``;
+    the CPU returned is None when the host refused the affinity (the child then runs unpinned).
 
     A child inherits the affinity of the thread that forks it, so this thread's is set for the
     fork only and restored (other threads and the caller keep theirs)."""
     if cpu is None:
-        return subprocess.Popen(list(cmd), **popen_kw)
+        return subprocess.Popen(list(cmd), **popen_kw), None
     own = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {cpu})
     try:
-        return subprocess.Popen(list(cmd), **popen_kw)
+        os.sched_setaffinity(0, {cpu})
+    except OSError:
+        return subprocess.Popen(list(cmd), **popen_kw), None
+    try:
+        return subprocess.Popen(list(cmd), **popen_kw), cpu
     finally:
         os.sched_setaffinity(0, own)
 
@@ -223,8 +227,8 @@ def run_in_uml(argv: Sequence[str], cwd: str | Path | None = None, env: Mapping[
     t0 = time.monotonic()
     with open(run_dir / "console.log", "wb") as con:
         # own process group: UML forks one host process per guest process; a timeout kills them all
-        p = spawn_pinned(cmd, cpu, stdin=subprocess.DEVNULL, stdout=con, stderr=subprocess.STDOUT,
-                         start_new_session=True, env=uml_env)
+        p, cpu = spawn_pinned(cmd, cpu, stdin=subprocess.DEVNULL, stdout=con, stderr=subprocess.STDOUT,
+                              start_new_session=True, env=uml_env)
         try:
             p.wait(timeout=timeout + 30)
         except subprocess.TimeoutExpired:

@@ -66,15 +66,25 @@ def test_child_runs_on_the_cpu_and_the_caller_keeps_its_own(cpu):
     code = ("import os, subprocess, sys; print(sorted(os.sched_getaffinity(0)));"
             "print(subprocess.run([sys.executable, '-c', 'import os; print(sorted(os.sched_getaffinity(0)))'],"
             " capture_output=True, text=True).stdout.strip())")
-    p = spawn_pinned([sys.executable, "-c", code], cpu, stdout=subprocess.PIPE, text=True)
+    p, got = spawn_pinned([sys.executable, "-c", code], cpu, stdout=subprocess.PIPE, text=True)
     out, _ = p.communicate(timeout=60)
-    assert p.returncode == 0
+    assert p.returncode == 0 and got == cpu
     assert out.split() == [f"[{cpu}]", f"[{cpu}]"]
     assert os.sched_getaffinity(0) == own
 
 
 def test_unpinned_child_keeps_the_callers_affinity():
-    p = spawn_pinned([sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"], None,
-                     stdout=subprocess.PIPE, text=True)
+    p, got = spawn_pinned([sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"], None,
+                          stdout=subprocess.PIPE, text=True)
     out, _ = p.communicate(timeout=60)
-    assert out.strip() == str(sorted(os.sched_getaffinity(0)))
+    assert got is None and out.strip() == str(sorted(os.sched_getaffinity(0)))
+
+
+def test_refused_affinity_runs_unpinned(monkeypatch):
+    """A host that refuses the affinity (a CPU gone offline, a restrictive container) still runs the guest."""
+    def refuse(pid, cpus):
+        raise OSError(22, "Invalid argument")
+    monkeypatch.setattr(os, "sched_setaffinity", refuse)
+    p, got = spawn_pinned([sys.executable, "-c", "print('ran')"], ALLOWED[0], stdout=subprocess.PIPE, text=True)
+    out, _ = p.communicate(timeout=60)
+    assert got is None and out.strip() == "ran"
