@@ -20,7 +20,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 from codegen.common.resources import firmware_dir
 
@@ -123,14 +123,42 @@ def _cpu_busy(cpus: set[int]) -> dict[int, int]:
     return busy
 
 
-def least_busy_cpu(allowed: set[int], before: Mapping[int, int], after: Mapping[int, int]) -> int:
-    """The CPU of ``allowed`` with the fewest busy jiffies between two /proc/stat readings; ties go
+def cpu_preference(allowed: set[int], before: Mapping[int, int], after: Mapping[int, int]) -> list[int]:
+    """``allowed`` from the fewest busy jiffies between two /proc/stat readings to the most; ties go
     to the highest number (CPU 0 takes more of the host's interrupts)."""
-    return min(sorted(allowed, reverse=True), key=lambda c: after.get(c, 0) - before.get(c, 0))
+    return sorted(sorted(allowed, reverse=True), key=lambda c: after.get(c, 0) - before.get(c, 0))
 
 
-def guest_cpu(sample_s: float = 0.05) -> int | None:
-    """The host CPU to pin the guest to, or None for no pinning.
+def least_busy_cpu(allowed: set[int], before: Mapping[int, int], after: Mapping[int, int]) -> int:
+    """The first of :func:`cpu_preference`."""
+    return cpu_preference(allowed, before, after)[0]
+
+
+def _lock_dir() -> Path:
+    d = Path(tempfile.gettempdir()) / f"invctl-hil-{os.getuid()}"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def claim_cpu(order: Sequence[int]) -> tuple[int, Callable[[], None]]:
+    """The first CPU of ``order`` no other guest of this user holds (an flock on a file per CPU, held
+    until the returned release is called, or the process ends), and that release; when every CPU is
+    held, the first of ``order``, shared, with nothing to release.  Two guests started within the
+    busy-sampling window see the same idle CPU; the claim sends the second one to the next."""
+    import fcntl
+    for c in order:
+        fd = os.open(_lock_dir() / f"uml-cpu{c}.lock", os.O_CREAT | os.O_RDWR, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        return c, lambda fd=fd: os.close(fd)   # closing the descriptor drops its lock
+    return order[0], lambda: None
+
+
+def guest_cpu(sample_s: float = 0.05) -> tuple[int | None, Callable[[], None]]:
+    """The host CPU to pin the guest to (None: no pinning), and the function that releases its claim.
 
     UML runs its kernel and every guest process as separate host processes that hand the one
     virtual CPU to each other through ptrace; when the host scheduler spreads them over CPUs,
@@ -138,26 +166,30 @@ def guest_cpu(sample_s: float = 0.05) -> int | None:
     the guest loses no parallelism (it is uniprocessor), and on the 2-core VM the realtime HIL's
     p99 latency went from 0.7-1.3 ms to 0.15-0.19 ms and lock-step from 1.2-1.3x to 3.1-3.4x
     real time (README, "invctl hil").  ``INVCTL_UML_CPU``: a CPU number, or ``off``; by default
-    the least busy allowed CPU over ``sample_s``, so two guests started side by side (the
-    parallel tests) tend to take different CPUs."""
+    the least busy allowed CPU over ``sample_s`` that no other guest holds (:func:`claim_cpu`),
+    so guests started side by side (the parallel tests) take different CPUs."""
     allowed = set(os.sched_getaffinity(0))
     want = os.environ.get(CPU_ENV, "").strip()
     if want.lower() == "off":
-        return None
+        return None, lambda: None
     if want:
         if not want.isdigit() or int(want) not in allowed:
             raise VcanUnavailable(f"{CPU_ENV}={want!r}: must be 'off' or one of this process's CPUs "
                                   f"{sorted(allowed)}")
-        return int(want)
+        return int(want), lambda: None
     if len(allowed) == 1:
-        return next(iter(allowed))
+        return next(iter(allowed)), lambda: None
     try:
         before = _cpu_busy(allowed)
         time.sleep(sample_s)
         after = _cpu_busy(allowed)
+        order = cpu_preference(allowed, before, after)
     except (OSError, ValueError, IndexError):
-        return max(allowed)
-    return least_busy_cpu(allowed, before, after)
+        order = sorted(allowed, reverse=True)
+    try:
+        return claim_cpu(order)
+    except OSError:            # no writable temporary directory: pin without a claim
+        return order[0], lambda: None
 
 
 def spawn_pinned(cmd: Sequence[str], cpu: int | None, **popen_kw) -> tuple[subprocess.Popen, int | None]:
@@ -208,7 +240,15 @@ def _init_script(run_dir: Path, argv: Sequence[str], cwd: str, env: Mapping[str,
 def run_in_uml(argv: Sequence[str], cwd: str | Path | None = None, env: Mapping[str, str] | None = None,
                timeout: float = 300.0, channel: str = "vcan0", fd: bool = True, mem: str = "1G") -> RunResult:
     """Boot UML with `channel` up and run argv in it; returns when the guest has powered off."""
-    cpu = guest_cpu()   # first: a bad INVCTL_UML_CPU is refused before anything is written
+    cpu, release = guest_cpu()   # first: a bad INVCTL_UML_CPU is refused before anything is written
+    try:
+        return _run_in_uml(argv, cwd, env, timeout, channel, fd, mem, cpu)
+    finally:
+        release()
+
+
+def _run_in_uml(argv: Sequence[str], cwd: str | Path | None, env: Mapping[str, str] | None, timeout: float,
+                channel: str, fd: bool, mem: str, cpu: int | None) -> RunResult:
     exe = _uml_binary()
     mods = modules_dir(_uml_version(exe))
     helper = helper_binary()

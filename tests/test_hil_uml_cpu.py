@@ -11,11 +11,12 @@ import os
 import subprocess
 import sys
 import tempfile
+from pathlib import Path
 
 import pytest
 
 from hil import uml
-from hil.uml import CPU_ENV, VcanUnavailable, guest_cpu, least_busy_cpu, spawn_pinned
+from hil.uml import CPU_ENV, VcanUnavailable, claim_cpu, cpu_preference, guest_cpu, least_busy_cpu, spawn_pinned
 
 ALLOWED = sorted(os.sched_getaffinity(0))
 
@@ -34,14 +35,52 @@ def test_only_allowed_cpus_are_candidates():
     assert least_busy_cpu({1, 3}, {0: 0, 1: 0, 3: 0}, {0: 0, 1: 50, 3: 40}) == 3
 
 
-def test_setting_off_and_explicit(monkeypatch):
+def test_preference_orders_every_allowed_cpu():
+    assert cpu_preference({0, 1, 2}, {0: 0, 1: 0, 2: 0}, {0: 5, 1: 9, 2: 5}) == [2, 0, 1]
+
+
+def test_setting_off_and_explicit(monkeypatch, tmp_path):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     monkeypatch.setenv(CPU_ENV, "off")
-    assert guest_cpu() is None
+    assert guest_cpu()[0] is None
     for c in ALLOWED:
         monkeypatch.setenv(CPU_ENV, str(c))
-        assert guest_cpu() == c
+        assert guest_cpu()[0] == c
     monkeypatch.delenv(CPU_ENV)
-    assert guest_cpu(sample_s=0.01) in ALLOWED
+    cpu, release = guest_cpu(sample_s=0.01)
+    assert cpu in ALLOWED
+    release()
+
+
+def test_claims_spread_guests_and_release(monkeypatch, tmp_path):
+    """Guests started together take different CPUs while there are free ones; then they share the
+    first choice; a released CPU is free again."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    order = [3, 1, 2]
+    a, rel_a = claim_cpu(order)
+    b, rel_b = claim_cpu(order)
+    c, rel_c = claim_cpu(order)
+    d, rel_d = claim_cpu(order)
+    assert (a, b, c, d) == (3, 1, 2, 3)            # the fourth shares the first choice
+    rel_b()
+    e, rel_e = claim_cpu(order)
+    assert e == 1
+    for r in (rel_a, rel_c, rel_d, rel_e):
+        r()
+    assert claim_cpu(order)[0] == 3
+
+
+def test_a_claim_is_held_across_processes(monkeypatch, tmp_path):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    cpu, release = claim_cpu([ALLOWED[-1], ALLOWED[0]])
+    code = ("import sys, tempfile; tempfile.tempdir = sys.argv[1]; from hil.uml import claim_cpu; "
+            f"print(claim_cpu([{ALLOWED[-1]}, {ALLOWED[0]}])[0])")
+    other = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True,
+                           cwd=str(Path(__file__).resolve().parent.parent), timeout=60)
+    release()
+    want = ALLOWED[0] if len(ALLOWED) > 1 else ALLOWED[-1]
+    assert other.returncode == 0, other.stderr
+    assert int(other.stdout) == want
 
 
 @pytest.mark.parametrize("bad", ["x", "-1", "1.5", str(max(ALLOWED) + 1)])
