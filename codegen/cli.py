@@ -27,11 +27,37 @@ def _load_cfg(args):
     return load_config(args.config) if args.config else load_preset(args.preset or "neusser2022")
 
 
+def _import_in_background(name: str):
+    """Start importing module ``name`` on a thread; returns a function that waits for it and gives the
+    module (or raises what the import raised).  For the design report's matplotlib: the design's
+    simulations release the GIL, so the import runs beside them (``invctl design`` on the preset,
+    eight interleaved pairs: 4.59-4.81 s against 4.88-4.96 s importing it first)."""
+    import importlib
+    import threading
+    box: dict = {}
+
+    def run() -> None:
+        try:
+            box["module"] = importlib.import_module(name)
+        except BaseException as e:   # noqa: BLE001 - handed to the caller, who raises it
+            box["error"] = e
+
+    th = threading.Thread(target=run, name=f"import {name}", daemon=True)
+    th.start()
+
+    def get():
+        th.join()
+        if "error" in box:
+            raise box["error"]
+        return box["module"]
+    return get
+
+
 def cmd_design(args) -> int:
     from codegen.common.atomic import atomic_directory
     from codegen.design.pipeline import design
-    from codegen.report.design_report import write_design
     from codegen.common.tasks import TaskPool, WorkersError
+    report = _import_in_background("codegen.report.design_report")
     pool = TaskPool(args.workers, args.scheduler)     # checks the values; a cluster starts on entry
     cfg = _load_cfg(args)
     if getattr(args, "robust", False):
@@ -44,6 +70,7 @@ def cmd_design(args) -> int:
     with pool:                                        # one cluster for all of the design's batches
         res = design(cfg, say, pool)
     say(f"writing {args.out}")
+    write_design = report().write_design
     with atomic_directory(Path(args.out)) as tmp:
         write_design(res, tmp)
     s = res.summary
