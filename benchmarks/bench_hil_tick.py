@@ -10,7 +10,9 @@ python-can's ``SocketcanBus.send``
 against :class:`hil.socketcan_lean.LeanSocketcanBus`, a frame round trip between two processes with
 each bus, and the plant's one-tick step (a kernel batch of one, outside OpenMP, and a batch of two,
 inside its parallel region). ``invctl hil`` itself reports the
-whole loop (hil.json ``real_time_factor``).
+whole loop (hil.json ``real_time_factor``).  In UML the guest is pinned to one host CPU
+(:func:`hil.uml.guest_cpu`); ``INVCTL_UML_CPU=off python benchmarks/bench_hil_tick.py`` measures it
+unpinned (on the 2-core VM a system call 14.9 us pinned, 51.4 us not).
 """
 from __future__ import annotations
 
@@ -110,7 +112,8 @@ def main() -> None:
         return
     from hil.vcan import run_in_vcan
     r = run_in_vcan([sys.executable, str(Path(__file__).resolve()), "--inside"], timeout=600)
-    print(f"vcan: {r.path}")
+    print(f"vcan: {r.path}" + (f", guest pinned to host CPU {r.cpu} (INVCTL_UML_CPU=off: not pinned)"
+                                if r.cpu is not None else ""))
     sys.stdout.write(r.stdout)
     if r.returncode != 0 and r.returncode is not None:
         sys.stderr.write(r.stderr[-4000:])
