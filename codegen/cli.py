@@ -31,7 +31,7 @@ def _import_in_background(name: str):
     """Start importing module ``name`` on a thread; returns a function that waits for it and gives the
     module (or raises what the import raised).  For the design report's matplotlib: the design's
     simulations release the GIL, so the import runs beside them (``invctl design`` on the preset,
-    eight interleaved pairs: 4.59-4.81 s against 4.88-4.96 s importing it first)."""
+    eight interleaved pairs: 4.59-4.81 s, mean 4.66 s, against 4.58-5.24 s, mean 4.89 s, importing it first)."""
     import importlib
     import threading
     box: dict = {}

@@ -79,13 +79,18 @@ def modules_dir(version: str) -> Path:
     return d
 
 
+def _hil_tmp_dir() -> Path:
+    """This user's directory for the HIL's helper builds and the guests' CPU claims."""
+    d = Path(tempfile.gettempdir()) / f"invctl-hil-{os.getuid()}"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
 def _build_cached(src_name: str, out_stem: str, flags: Sequence[str]) -> Path:
     """Compile a firmware_c helper once per source version into a per-user cache dir."""
     src = firmware_dir("uml") / src_name
     digest = hashlib.sha256(src.read_bytes()).hexdigest()[:12]
-    cache = Path(tempfile.gettempdir()) / f"invctl-hil-{os.getuid()}"
-    cache.mkdir(parents=True, exist_ok=True)
-    out = cache / f"{out_stem}-{digest}"
+    out = _hil_tmp_dir() / f"{out_stem}-{digest}"
     if not out.exists():
         cc = shutil.which("gcc") or shutil.which("cc")
         if not cc:
@@ -129,17 +134,6 @@ def cpu_preference(allowed: set[int], before: Mapping[int, int], after: Mapping[
     return sorted(sorted(allowed, reverse=True), key=lambda c: after.get(c, 0) - before.get(c, 0))
 
 
-def least_busy_cpu(allowed: set[int], before: Mapping[int, int], after: Mapping[int, int]) -> int:
-    """The first of :func:`cpu_preference`."""
-    return cpu_preference(allowed, before, after)[0]
-
-
-def _lock_dir() -> Path:
-    d = Path(tempfile.gettempdir()) / f"invctl-hil-{os.getuid()}"
-    d.mkdir(parents=True, exist_ok=True)
-    return d
-
-
 def claim_cpu(order: Sequence[int]) -> tuple[int, Callable[[], None]]:
     """The first CPU of ``order`` no other guest of this user holds (an flock on a file per CPU, held
     until the returned release is called, or the process ends), and that release; when every CPU is
@@ -147,7 +141,7 @@ def claim_cpu(order: Sequence[int]) -> tuple[int, Callable[[], None]]:
     busy-sampling window see the same idle CPU; the claim sends the second one to the next."""
     import fcntl
     for c in order:
-        fd = os.open(_lock_dir() / f"uml-cpu{c}.lock", os.O_CREAT | os.O_RDWR, 0o600)
+        fd = os.open(_hil_tmp_dir() / f"uml-cpu{c}.lock", os.O_CREAT | os.O_RDWR, 0o600)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:

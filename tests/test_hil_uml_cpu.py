@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from hil import uml
-from hil.uml import CPU_ENV, VcanUnavailable, claim_cpu, cpu_preference, guest_cpu, least_busy_cpu, spawn_pinned
+from hil.uml import CPU_ENV, VcanUnavailable, claim_cpu, cpu_preference, guest_cpu, spawn_pinned
 
 ALLOWED = sorted(os.sched_getaffinity(0))
 
@@ -27,12 +27,12 @@ ALLOWED = sorted(os.sched_getaffinity(0))
     ({0: 5, 1: 7}, {0: 5, 1: 7}, 1),             # a tie: the highest number
     ({0: 0, 1: 0, 2: 0, 3: 0}, {0: 9, 1: 3, 2: 3, 3: 8}, 2),
 ])
-def test_least_busy_cpu(before, after, want):
-    assert least_busy_cpu(set(before), before, after) == want
+def test_least_busy_cpu_first(before, after, want):
+    assert cpu_preference(set(before), before, after)[0] == want
 
 
 def test_only_allowed_cpus_are_candidates():
-    assert least_busy_cpu({1, 3}, {0: 0, 1: 0, 3: 0}, {0: 0, 1: 50, 3: 40}) == 3
+    assert cpu_preference({1, 3}, {0: 0, 1: 0, 3: 0}, {0: 0, 1: 50, 3: 40}) == [3, 1]
 
 
 def test_preference_orders_every_allowed_cpu():

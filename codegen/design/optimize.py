@@ -106,7 +106,7 @@ def backward_sensitivity(evaluate: Callable[[list[np.ndarray]], np.ndarray], cou
         r = R[0]
         if G is None:
             G = np.zeros((R.shape[1], n_amp))
-        G[:, idx] = (R[1:] - R[0]).T / step
+        G[:, idx] = difference_columns(R, step, n_amp)
         active[idx] = True
         peak = max(peak, float(np.max(np.linalg.norm(G[:, idx], axis=0))))
         nxt = {}

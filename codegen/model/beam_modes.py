@@ -14,7 +14,7 @@ from functools import lru_cache
 import numpy as np
 
 
-#: the first roots as :func:`_beta_roots` finds them, to the bit (tests/test_beam_modes.py compares):
+#: the first roots as :func:`_beta_roots` finds them, to the bit (tests/test_model.py compares):
 #: importing scipy.optimize for them cost every design 0.13 s
 BETA_TABLE = tuple(float.fromhex(h) for h in (
     "0x1.e006d1fbb6e39p+0", "0x1.2c6bfd372454bp+2", "0x1.f6b4588acf920p+2", "0x1.5fdb783e4407bp+3",
