@@ -170,11 +170,12 @@ def render_all(c: Controller) -> dict[str, str]:
     ]
     internal = [
         _macro("IVC_REF_N_TERMS", len(tab.terms)),
+        _macro("IVC_REF_N_BASE", len(tab.base), "quintics of the base w_A (ivc_ref_base)"),
         _macro("IVC_REF_Q_P", tab.q_p, "p format"), _macro("IVC_REF_Q_PD", tab.q_pd, "pdot format"),
         _macro("IVC_REF_Q_PDD", tab.q_pdd, "pddot format"),
         _macro("IVC_REF_SPAN", tab.span, f"quintic end {s.path.length:.12g} rad in Q{tab.q_p}"),
-        _macro("IVC_REF_C_PD", tab.c_pd, "30 span / T"), _macro("IVC_REF_Q_CPD", tab.q_cpd),
-        _macro("IVC_REF_C_PDD", tab.c_pdd, "60 span / T^2"), _macro("IVC_REF_Q_CPDD", tab.q_cpdd),
+        _macro("IVC_REF_Q_CPD", tab.q_cpd, "format of 30 span_i / T_q"),
+        _macro("IVC_REF_Q_CPDD", tab.q_cpdd, "format of 60 span_i / T_q^2"),
         _macro("IVC_REF_S_INC", f"UINT64_C({tab.s_inc})", "s increment per half tick, Q46"),
         _macro("IVC_REF_S_FRAC", 16),
     ]
@@ -213,7 +214,7 @@ def render_all(c: Controller) -> dict[str, str]:
     manifest_fields = sensor_layout(c.structure, n)
     io_notes = [f"input  {nm}: {d}" for nm, d in printed.inputs] + [f"output {nm}: {d}" for nm, d in printed.outputs]
     ctx = {**common, "macros": macros, "internal_macros": internal, "shift_q": sq[:n], "shift_qd": sq[n:],
-           "terms": [t.__dict__ for t in tab.terms], "table_notes": tab.describe(), "safe_u": safe,
+           "terms": [t.__dict__ for t in tab.terms], "base": [b.__dict__ for b in tab.base], "table_notes": tab.describe(), "safe_u": safe,
            "safe_torque_note": safe_note, "kp": f"{c.gains[0]:.9g}", "kd": f"{c.gains[1]:.9g}",
            "op_summary": printed.op_count_summary(), "n_samples": c.formats.n_samples,
            "io_notes": [x.replace("*/", "* /") for x in io_notes], "body": printed.lines, "prologue": prologue, "epilogue": epilogue,

@@ -162,7 +162,7 @@ def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) 
     gains = spec.gains
     tab = build_tables(spec.reference, opts.rate_hz)
     check_hold_reference(tab)
-    say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz (mid-tick), {len(tab.terms)} harmonic table terms")
+    say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz (mid-tick), {len(tab.terms)} harmonic table terms, base w_A of {len(tab.base)} quintic(s)")
     say("law: lowering the sampled eq. (28) into the IR (cached after the first run)")
     lp = build_law(*spec.n_modes, spec.params, spec.path, gains, opts.rate_hz)
     prog = lp.program
@@ -208,7 +208,7 @@ def build_robust_controller(spec: DesignSpec, opts: Options, say=lambda s: None)
     from codegen.ctrlgen import robust
     tab = build_tables(spec.reference, opts.rate_hz)
     check_hold_reference(tab)
-    say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz (mid-tick), {len(tab.terms)} harmonic table terms")
+    say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz (mid-tick), {len(tab.terms)} harmonic table terms, base w_A of {len(tab.base)} quintic(s)")
     say("law: lowering the robust structure (feedforward + joint PID) into the IR (cached after the first run)")
     prog, ids = robust.build_robust_law(*spec.n_modes, spec.params, spec.servo, spec.encoder_counts_per_rev,
                                         opts.rate_hz)

@@ -51,7 +51,8 @@ class DesignSpec:
 
     @property
     def reference(self) -> Reference:
-        return Reference(Quintic(self.path.length, self.duration), self.harmonics)
+        mv = self.artifact.move
+        return Reference(Quintic(self.path.length, mv.quintic_s), self.harmonics, mv.base)
 
     @property
     def arm(self) -> ArmParams:

@@ -29,7 +29,7 @@ from codegen.design.schema import DESIGN_SCHEMA_VERSION
 from codegen.model.names import param_names
 from codegen.model.params import ArmParams, LinkParams
 from codegen.motion.path import ArcPath
-from codegen.motion.trajectory import BASES, Harmonic
+from codegen.motion.trajectory import BASE_SHAPES, BASES, Harmonic, Shaper
 
 STRUCTURES = ("exact", "robust")
 # the keys of design.json the typed fields own; every other top-level key is evaluation record
@@ -50,6 +50,12 @@ class MoveRecord:
     dt_s: float                     # the design's integration step
     steps: int                      # integration steps over the move
     static_sag_compensated: bool
+    base: Shaper | None = None      # w_A's shaper ([harmonics] base); None: the quintic over the whole move
+
+    @property
+    def quintic_s(self) -> float:
+        """The quintic's own duration: the move less the base shaper's length."""
+        return self.duration_s - (self.base.duration if self.base is not None else 0.0)
 
 
 @dataclass(frozen=True)
@@ -131,7 +137,7 @@ class DesignArtifact:
             "move": {"duration_s": mv.duration_s, "arc_rad": p.span_rad, "radius_m": p.radius,
                      "start_angle_rad": p.start_rad, "dt_s": mv.dt_s, "steps": mv.steps,
                      "path_coefficients": [float(v) for v in p.coefficients()],
-                     "static_sag_compensated": mv.static_sag_compensated},
+                     "static_sag_compensated": mv.static_sag_compensated, "base": _base_json(mv.base)},
             "control": {"structure": ctl.structure,
                         "servo": ctl.servo.to_dict() if ctl.servo is not None else None,
                         "encoder_counts_per_rev": ctl.encoder_counts_per_rev, "strain": ctl.strain,
@@ -319,8 +325,36 @@ def _move(mv: Any) -> MoveRecord:
     sag = _get(mv, "static_sag_compensated", at="move")
     if not isinstance(sag, bool):
         raise ArtifactError(f"design.json: move.static_sag_compensated must be true or false, got {sag!r}")
-    return MoveRecord(arc, _num(_get(mv, "duration_s", at="move"), "move.duration_s", positive=True),
-                      _num(_get(mv, "dt_s", at="move"), "move.dt_s", positive=True), _int(_get(mv, "steps", at="move"), "move.steps"), sag)
+    duration = _num(_get(mv, "duration_s", at="move"), "move.duration_s", positive=True)
+    return MoveRecord(arc, duration, _num(_get(mv, "dt_s", at="move"), "move.dt_s", positive=True),
+                      _int(_get(mv, "steps", at="move"), "move.steps"), sag, _base(mv.get("base"), duration))
+
+
+def _base_json(sh: Shaper | None) -> dict:
+    if sh is None:
+        return {"name": "quintic", "amplitudes": [1.0], "times_s": [0.0]}
+    return {"name": sh.name, "amplitudes": [float(a) for a in sh.amplitudes], "times_s": [float(t) for t in sh.times]}
+
+
+def _base(v: Any, duration: float) -> Shaper | None:
+    """move.base (absent in designs written before it: the quintic)."""
+    if v is None:
+        return None
+    name = _get(v, "name", at="move.base")
+    if name not in BASE_SHAPES:
+        raise ArtifactError(f"design.json: move.base.name must be one of {', '.join(BASE_SHAPES)}, got {name!r}")
+    a = _floats(_get(v, "amplitudes", at="move.base"), "move.base.amplitudes")
+    t = _floats(_get(v, "times_s", at="move.base"), "move.base.times_s", len(a))
+    if name == "quintic":
+        if a.tolist() != [1.0] or t.tolist() != [0.0]:
+            raise ArtifactError("design.json: move.base of the quintic must be amplitudes [1.0] at times_s [0.0]")
+        return None
+    if len(a) < 2 or not np.all(a > 0) or abs(float(np.sum(a)) - 1.0) > 1e-12:
+        raise ArtifactError(f"design.json: move.base.amplitudes must be two or more positive numbers summing to 1, got {a.tolist()}")
+    if t[0] != 0.0 or not np.all(np.diff(t) > 0) or not t[-1] <= duration / 2:
+        raise ArtifactError("design.json: move.base.times_s must start at 0, increase, and end within half of "
+                            f"move.duration_s ({duration:g} s), got {t.tolist()}")
+    return Shaper(name, tuple(float(x) for x in a), tuple(float(x) for x in t))
 
 
 def _control(ctl: Any) -> ControlRecord:

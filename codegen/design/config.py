@@ -20,7 +20,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from codegen.model.params import ArmParams, LinkParams
-from codegen.motion.trajectory import BASES
+from codegen.motion.trajectory import BASE_SHAPES, BASES
 
 
 class ConfigError(ValueError):
@@ -75,6 +75,7 @@ class HarmonicsConfig:
     k: tuple[float, ...] = (1.0, 0.5, 2.5)
     phase_rad: float = -math.pi / 2
     basis: str = "paper"
+    base: str = "quintic"          # w_A: "quintic" (the paper's) or a ZV/ZVD/EI-shaped quintic (BASE_SHAPES)
 
 
 @dataclass(frozen=True)
@@ -289,6 +290,8 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be +-pi/2: only then is each period's integral and double integral zero (eq. 16)")
     if key == "basis" and v not in BASES:
         bad(f"must be one of {', '.join(BASES)}")
+    if key == "base" and v not in BASE_SHAPES:
+        bad(f"must be one of {', '.join(BASE_SHAPES)}")
     if key == "objective" and v not in ("lsq", "l1"):
         bad("must be 'lsq' or 'l1'")
     if key == "l1_weights" and (len(v) != 4 or any(not x >= 0 for x in v)):

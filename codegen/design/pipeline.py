@@ -104,7 +104,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
 
     # invariance: p(T), pdot(T) with and without w_I
     pT = ref_inv.eval(np.array([problem.duration]))
-    pA = Reference(problem.quintic()).eval(np.array([problem.duration]))
+    pA = problem.base().eval(np.array([problem.duration]))
     inv_err = {"p_end": float(abs(pT[0][0] - pA[0][0])), "pdot_end": float(abs(pT[1][0] - pA[1][0]))}
     errs = {name: path_errors(problem, r, stride=4) for name, r in nominal.items()}
     robustness = [
@@ -162,7 +162,8 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
         param_vector=tuple(float(v) for v in problem.params),
         q_start=tuple(float(v) for v in problem.nominal.q_start), q_end=tuple(float(v) for v in problem.nominal.q_end),
         u_end_nm=(float(problem.nominal.u_end[0]), float(problem.nominal.u_end[1])),
-        move=MoveRecord(problem.path, problem.duration, problem.dt, problem.n_move, cfg.path.compensate_static_sag),
+        move=MoveRecord(problem.path, problem.duration, problem.dt, problem.n_move, cfg.path.compensate_static_sag,
+                        problem.base().shaper),
         control=ControlRecord(problem.structure, servo, cfg.sensors.encoder_counts_per_rev if servo is not None else None,
                               strain_record(problem), problem.gains[0], problem.gains[1], cfg.move.control_rate_hz,
                               problem.ctrl_substeps),

@@ -22,10 +22,14 @@ from codegen.motion.path import ArcPath, radius_from_elbow, rigid_ik
 from codegen.control.joint_servo import JointServo, ServoError, build_servo, loop_frequencies, strain_rows
 from codegen.control.sim import MODE_JOINT, Run, SimResult, simulate
 from codegen.model.statics import static_equilibrium
-from codegen.motion.trajectory import Harmonic, Quintic, Reference, periods_in_move, shaper_ei, shaper_zv, shaper_zvd
+from codegen.motion.trajectory import (Harmonic, Quintic, Reference, base_shaper, periods_in_move, shaper_ei, shaper_zv,
+                                      shaper_zvd)
 from codegen.model.zero_dynamics import UnstableZeroDynamics, ZeroDynamics, check_stable, linearize
 
 Progress = Callable[[str], None]
+
+#: the robust structure's residual samples the tip deflections over the hold this often [s]
+RESIDUAL_SAMPLE_S = 5e-3
 
 
 class DesignError(ValueError):
@@ -73,6 +77,14 @@ class Problem:
     @property
     def structure(self) -> str:
         return "robust" if self.servo is not None else "exact"
+
+    def base(self, harmonics: tuple[Harmonic, ...] = ()) -> Reference:
+        """w_A of ``[harmonics] base`` with ``harmonics`` on it: the quintic over the move, or the
+        quintic shortened by the shaper's length and shaped at f_N, so that either ends at T."""
+        sh = base_shaper(self.config.harmonics.base, self.f_n, self.zeta_n)
+        if sh is None:
+            return Reference(self.quintic(), tuple(harmonics))
+        return Reference(self.quintic(self.duration - sh.duration), tuple(harmonics), sh)
 
     def simulate(self, runs: list[Run], n_steps: int, decimate: int) -> SimResult:
         return simulate(self.model, runs, self.dt, n_steps, decimate, self.ctrl_substeps)
@@ -157,7 +169,7 @@ class Problem:
             res = self.simulate(runs, self.n_move, decimate=self.n_move)
             return np.stack([end_residual(self, res.x_final[i], pl, objective, residual_weights(self, pl))
                              for i, (_, pl) in enumerate(pairs)])
-        dec = max(1, int(round(5e-3 / self.dt)))
+        dec = max(1, int(round(RESIDUAL_SAMPLE_S / self.dt)))
         step = dec * self.ctrl_substeps // math.gcd(dec, self.ctrl_substeps)
         n_hold = int(math.ceil(self.config.move.hold_s / self.dt / step)) * step
         n_move = int(math.ceil(self.n_move / step)) * step
@@ -284,8 +296,10 @@ def metrics(problem: Problem, r: MethodRun, hold_s: float) -> dict:
     settle = r.t >= T + min(1.0, hold_s) - 1e-12
     y_end = problem.path.eval(problem.path.length)[0]
     y = problem.model.output_many(q[settle][:: max(1, int(settle.sum() // 50))], problem.params)
-    pa = Reference(r.reference.quintic).eval(r.t)[0]
-    dp = r.reference.eval(r.t)[0] - pa
+    # dp: the harmonics' share over their base w_A; a shaper baseline's departure from its quintic
+    ref = r.reference
+    pa = Reference(ref.quintic, (), ref.shaper if ref.harmonics else None).eval(r.t)[0]
+    dp = ref.eval(r.t)[0] - pa
     return {
         "peak_beam_deflection_m": peak_defl,
         "peak_torque_ripple_nm": ripple,
@@ -398,6 +412,11 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
                           "the move.natural_motion_* settings or the arm are not giving a usable vibration")
 
     duration = cfg.move.periods / f_n
+    sh = base_shaper(cfg.harmonics.base, f_n, zeta)
+    if sh is not None and not sh.duration <= duration / 2:
+        raise DesignError(f"harmonics.base = {cfg.harmonics.base!r}: the shaper lasts {sh.duration:.4g} s at f_N = {f_n:.4g} Hz, "
+                          f"more than half the {duration:.4g} s move (move.periods = {cfg.move.periods}); "
+                          "use more periods or base = \"quintic\"")
     counts = _period_counts(cfg.harmonics.k, "harmonics.k", cfg, f_n, duration)
     lcm = 1
     for c in counts + _robust_extra_counts(cfg, f_n, duration):
@@ -543,7 +562,7 @@ def invariant_reference(problem: Problem, amplitudes: np.ndarray | None = None) 
         a = np.zeros(n) if amplitudes is None else amplitudes[k0 : k0 + n]
         hs.append(Harmonic(k, problem.f_n, tuple(float(v) for v in a), cfg.phase_rad, cfg.basis))
         k0 += n
-    return Reference(problem.quintic(), tuple(hs))
+    return problem.base(tuple(hs))
 
 
 def residual_weights(problem: Problem, plant: Plant | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -626,8 +645,9 @@ def computed_torque_reference(problem: Problem, family: Reference | None = None)
     with every amplitude zero. That sums to the quintic's numbers to the bit, and a batch then runs
     ``family``'s references on the same plant as forks of it from their first nonzero period
     (:func:`codegen.control.sim.fork_plan`) instead of from rest: under the robust structure the
-    optimizer leaves the move's first periods at zero (optimize.backward_sensitivity)."""
-    if family is None or problem.servo is None:
+    optimizer leaves the move's first periods at zero (optimize.backward_sensitivity). A family on a
+    shaped base (``[harmonics] base``) is not computed torque with its amplitudes zero: the plain quintic."""
+    if family is None or problem.servo is None or family.shaper is not None:
         return Reference(problem.quintic())
     return family.with_amplitudes(np.zeros(len(family.amplitude_vector())))
 

@@ -71,7 +71,7 @@ def robust_base(problem, ks: list[float]) -> Reference:
     for k in ks:
         n = periods_in_move(k, problem.f_n, problem.duration)
         hs.append(Harmonic(k, problem.f_n, (0.0,) * n, cfg.phase_rad, cfg.basis))
-    return Reference(problem.quintic(), tuple(hs))
+    return problem.base(tuple(hs))
 
 
 def _aligned_steps(problem, base: Reference, dt_target: float) -> tuple[float, int]:
@@ -533,7 +533,7 @@ def robust_summary(problem, rob: RobustResult, runs: list) -> dict:
     """design.json ``robust`` without its harmonics (DesignArtifact writes those from the typed set):
     the model set, what the optimizer chose, and its verification at the design step with the full
     hold on the screening grid (computed torque vs robust)."""
-    from codegen.design.problem import Reference as _Ref, computed_torque_reference, metrics, run_methods
+    from codegen.design.problem import computed_torque_reference, metrics, run_methods
     cfg = problem.config
     rc, hold = cfg.robust, cfg.move.hold_s
     nominal = {r.name: r for r in runs if r.plant is problem.nominal}
@@ -543,7 +543,7 @@ def robust_summary(problem, rob: RobustResult, runs: list) -> dict:
     res_ct = metrics(problem, ct, hold)["peak_beam_deflection_m"]
     res_rb = metrics(problem, rb, hold)["peak_beam_deflection_m"]
     pT = rob.reference.eval(np.array([problem.duration]))
-    pA = _Ref(problem.quintic()).eval(np.array([problem.duration]))
+    pA = problem.base().eval(np.array([problem.duration]))
 
     # verification box: every screened plant, at the design dt, peak deflection over the hold
     # A box plant the evaluation already ran both methods on is taken from there: the same plant and

@@ -16,6 +16,10 @@ import numpy as np
 PAPER = "paper"     # A sin(w tau + phi), phi = +-pi/2  (eq. 19); jumps at period boundaries
 SMOOTH = "smooth"   # A (cos(w tau) - cos(2 w tau)); zero at both ends of every period
 BASES = (PAPER, SMOOTH)
+#: what w_A is (``[harmonics] base``): the paper's rest-to-rest quintic over the whole move, or that
+#: quintic, shortened by the shaper's length, convolved with a ZV/ZVD/EI shaper at f_N so that the
+#: move still ends at T; the harmonics w_I span the whole move either way
+BASE_SHAPES = ("quintic", "zv", "zvd", "ei")
 
 
 @dataclass(frozen=True)
@@ -199,3 +203,13 @@ def shaper_ei(f_hz: float, zeta: float, vtol: float = 0.05) -> Shaper:
     a2 = 1 - a1 - a3
     t2 = (0.49990 + 0.46159 * vtol * zeta + 4.26169 * vtol * zeta**2 + 1.75601 * vtol * zeta**3 + 8.57843 * vtol**2 * zeta - 108.644 * vtol**2 * zeta**2 + 336.989 * vtol**2 * zeta**3) * Td
     return Shaper("ei", (a1, a2, a3), (0.0, t2, Td))
+
+
+def base_shaper(name: str, f_hz: float, zeta: float) -> Shaper | None:
+    """The shaper of ``[harmonics] base`` ``name`` at ``f_hz`` (None for the plain quintic)."""
+    if name == "quintic":
+        return None
+    try:
+        return {"zv": shaper_zv, "zvd": shaper_zvd, "ei": shaper_ei}[name](f_hz, zeta)
+    except KeyError:
+        raise ValueError(f"unknown base {name!r}; allowed: {', '.join(BASE_SHAPES)}") from None

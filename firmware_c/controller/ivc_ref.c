@@ -2,8 +2,9 @@
  * (the design's sampled law; integer only; the Python model codegen/ctrlgen/reference.py:eval_ref
  * is bit-exact with this code).  Time counts half ticks h = 2 k + 1 (uint64, wraps only for
  * k far beyond the move).
- * Quintic: s = min(1, h / (2 N_T)) in Q30; p_A = span s^3 (6 s^2 - 15 s + 10) is exact at s = 1,
- * where pd_A = pdd_A = 0 exactly.
+ * Base w_A: one quintic per impulse of the base shaper (the plain quintic: one, at 0), each with
+ * s_i = clamp((h s_inc - off_i) / 2^46, 0, 1) in Q30; p_A = sum span_i s_i^3 (6 s_i^2 - 15 s_i + 10) is
+ * exact at s_i = 1 (the span_i sum to IVC_REF_SPAN), where pd_A = pdd_A = 0 exactly.
  * Harmonics: phase Phi = h * inc (2^48 = one turn), period index Phi >> 48, binary angle
  * (Phi >> 16) mod 2^32; each term vanishes exactly at theta = 0 (period boundaries). */
 #include "ivc_internal.h"
@@ -14,19 +15,25 @@ void ivc_ref_eval(uint32_t k, int32_t *p, int32_t *pd, int32_t *pdd, uint32_t *f
 {
     const int64_t one = (int64_t)1 << 30;
     const uint64_t hk = 2u * (uint64_t)k + 1u;
-    const uint64_t su = (hk * IVC_REF_S_INC + ((uint64_t)1 << (IVC_REF_S_FRAC - 1))) >> IVC_REF_S_FRAC;
-    const int32_t s = (int32_t)((su > (uint64_t)one) ? one : (int64_t)su);
-    const int32_t s2 = ivc_mul_q(s, 30, s, 30, 30, flags);
-    const int32_t s3 = ivc_mul_q(s2, 30, s, 30, 30, flags);
-    const int64_t poly = ivc_rshr64(6 * (int64_t)s2 - 15 * (int64_t)s + 10 * one, 1); /* Q29, [1, 10] */
-    const int32_t h = ivc_narrow64((int64_t)s3 * poly, 29, flags);                    /* s3 * poly < 2^63 */
-    const int32_t g = ivc_mul_q(s, 30, (int32_t)(one - s), 30, 30, flags);
-    const int32_t g2 = ivc_mul_q(g, 30, g, 30, 30, flags);
-    const int32_t gg = ivc_mul_q(g, 30, (int32_t)(one - 2 * (int64_t)s), 30, 30, flags);
-    int64_t ap = ivc_mul_q(IVC_REF_SPAN, IVC_REF_Q_P, h, 30, IVC_REF_Q_P, flags);
-    int64_t apd = ivc_mul_q(IVC_REF_C_PD, IVC_REF_Q_CPD, g2, 30, IVC_REF_Q_PD, flags);
-    int64_t apdd = ivc_mul_q(IVC_REF_C_PDD, IVC_REF_Q_CPDD, gg, 30, IVC_REF_Q_PDD, flags);
+    const uint64_t x = hk * IVC_REF_S_INC;
+    int64_t ap = 0, apd = 0, apdd = 0;
     int i;
+    for (i = 0; i < IVC_REF_N_BASE; ++i) {
+        const ivc_ref_impulse_t *b = &ivc_ref_base[i];
+        const uint64_t xs = (x >= b->s_off) ? x - b->s_off : 0u;
+        const uint64_t su = (xs + ((uint64_t)1 << (IVC_REF_S_FRAC - 1))) >> IVC_REF_S_FRAC;
+        const int32_t s = (int32_t)((su > (uint64_t)one) ? one : (int64_t)su);
+        const int32_t s2 = ivc_mul_q(s, 30, s, 30, 30, flags);
+        const int32_t s3 = ivc_mul_q(s2, 30, s, 30, 30, flags);
+        const int64_t poly = ivc_rshr64(6 * (int64_t)s2 - 15 * (int64_t)s + 10 * one, 1); /* Q29, [1, 10] */
+        const int32_t h = ivc_narrow64((int64_t)s3 * poly, 29, flags);                    /* s3 * poly < 2^63 */
+        const int32_t g = ivc_mul_q(s, 30, (int32_t)(one - s), 30, 30, flags);
+        const int32_t g2 = ivc_mul_q(g, 30, g, 30, 30, flags);
+        const int32_t gg = ivc_mul_q(g, 30, (int32_t)(one - 2 * (int64_t)s), 30, 30, flags);
+        ap += ivc_mul_q(b->span, IVC_REF_Q_P, h, 30, IVC_REF_Q_P, flags);
+        apd += ivc_mul_q(b->c_pd, IVC_REF_Q_CPD, g2, 30, IVC_REF_Q_PD, flags);
+        apdd += ivc_mul_q(b->c_pdd, IVC_REF_Q_CPDD, gg, 30, IVC_REF_Q_PDD, flags);
+    }
     for (i = 0; i < IVC_REF_N_TERMS; ++i) {
         const ivc_ref_term_t *t = &ivc_ref_terms[i];
         const uint64_t phi = hk * t->inc;

@@ -1,0 +1,142 @@
+"""``[harmonics] base``: the invariant harmonics on a ZV/ZVD/EI-shaped quintic (w_A) that still ends at T.
+
+What must hold: the harmonics stay invariant on any base (the endpoint arrives exactly, in floats and
+in the generated integers), computed torque stays the plain quintic over the move (so the dB figures
+keep their meaning), the integer reference of the plain quintic is today's to the bit, the generated
+C of a shaped design is bit-exact with its Python model and tracks the design, and bad bases are
+refused naming the field.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from codegen.cli import main
+from codegen.ctrlgen.reference import build_tables, eval_ref
+from codegen.design.artifact import ArtifactError, DesignArtifact
+from codegen.design.config import ConfigError, config_from_dict
+from codegen.motion.trajectory import BASE_SHAPES, Harmonic, Quintic, Reference, base_shaper
+
+from .fixture_designs import FIXTURES
+
+
+def _reference(base: str, basis: str, rng: np.random.Generator, f_n: float, periods: int, span: float) -> Reference:
+    T = periods / f_n
+    sh = base_shaper(base, f_n, float(rng.uniform(0.0, 0.3)))
+    hs = tuple(Harmonic(k, f_n, tuple(rng.normal(0.0, 0.05, int(round(k * periods)))), -math.pi / 2, basis)
+               for k in (1.0, 0.5, 2.5))
+    return Reference(Quintic(span, T - (sh.duration if sh else 0.0)), hs, sh)
+
+
+CASES = [(base, basis, seed) for base in BASE_SHAPES for basis in ("paper", "smooth") for seed in range(2)]
+
+
+@pytest.mark.parametrize("base,basis,seed", CASES)
+def test_harmonics_on_any_base_arrive_exactly(base, basis, seed):
+    rng = np.random.default_rng(seed)
+    # periods even: k = 0.5 and 2.5 must fit whole periods
+    f_n, periods, span = float(rng.uniform(0.8, 3.0)), 2 * int(rng.integers(3, 9)), float(rng.uniform(0.4, 2.3))
+    ref = _reference(base, basis, rng, f_n, periods, span)
+    assert ref.duration == pytest.approx(periods / f_n, rel=1e-12)
+    p, pd, pdd = ref.eval(np.array([ref.duration, ref.duration + 0.5]))
+    assert np.allclose(p, span, rtol=0, atol=1e-12 * span) and np.allclose(pd, 0, atol=1e-12)
+    assert np.allclose(pdd, 0, atol=1e-9)
+    # the integer reference ends exactly at the span (what HOLD commands), and follows the float one
+    rate = float(rng.choice([500.0, 1000.0, 2000.0]))
+    tab = build_tables(ref, rate)
+    assert tab.move_ticks == math.ceil(ref.duration * rate - 1e-9)
+    assert len(tab.base) == (1 if base == "quintic" else len(ref.shaper.amplitudes))
+    assert sum(b.span for b in tab.base) == tab.span
+    pe, pde, pdde, fl = eval_ref(tab, np.array([tab.move_ticks, tab.move_ticks + 7]))
+    assert pe.tolist() == [tab.span] * 2 and pde.tolist() == [0, 0] and pdde.tolist() == [0, 0] and not fl.any()
+    k = np.arange(tab.move_ticks)
+    pi, pdi, _, fl = eval_ref(tab, k)
+    pf, pdf, _ = ref.eval((k + 0.5) / rate)
+    assert not fl.any()
+    assert np.max(np.abs(pi * 2.0 ** -tab.q_p - pf)) < 1e-6 * max(1.0, span)
+    assert np.max(np.abs(pdi * 2.0 ** -tab.q_pd - pdf)) < 1e-5 * max(1.0, np.max(np.abs(pdf)))
+
+
+def test_plain_quintic_tables_unchanged():
+    """One impulse at 0 of the whole span: the constants of the single-quintic generator before the base."""
+    ref = Reference(Quintic(1.2, 7.0))
+    tab = build_tables(ref, 1000.0)
+    (b,) = tab.base
+    assert b.s_off == 0 and b.span == tab.span
+    assert b.c_pd == math.floor(30 * 1.2 / 7.0 * 2.0 ** tab.q_cpd + 0.5)
+    assert b.c_pdd == math.floor(60 * 1.2 / 49.0 * 2.0 ** tab.q_cpdd + 0.5)
+
+
+def test_bad_base_is_refused_naming_the_field():
+    with pytest.raises(ConfigError, match=r"harmonics\.base.*quintic, zv, zvd, ei"):
+        config_from_dict({"harmonics": {"base": "zvdd"}})
+
+
+def test_base_longer_than_half_the_move_is_refused(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text((FIXTURES / "design_small" / "config.toml").read_text().replace("periods = 4", "periods = 1")
+                   + '\n[harmonics]\nk = [1.0]\nbase = "zvd"\n')
+    out = tmp_path / "out"
+    assert main(["design", "--config", str(cfg), "--out", str(out), "--quiet"]) == 2
+    assert not out.exists()
+
+
+def test_artifact_base_round_trip_and_refusals():
+    d = json.loads((FIXTURES / "design_small" / "design.json").read_text())
+    art = DesignArtifact.from_json(d)
+    assert art.move.base is None and art.move.quintic_s == art.move.duration_s
+    d["move"]["base"] = {"name": "zvd", "amplitudes": [0.25, 0.5, 0.25], "times_s": [0.0, 0.5, 1.0]}
+    art = DesignArtifact.from_json(d)
+    assert art.move.base.name == "zvd" and art.move.quintic_s == pytest.approx(art.move.duration_s - 1.0)
+    assert DesignArtifact.from_json(art.to_json()).move.base == art.move.base
+    for bad, msg in ((dict(name="zz"), "move.base.name"), (dict(amplitudes=[0.3, 0.5, 0.25]), "summing to 1"),
+                     (dict(times_s=[0.0, 1.0, 0.5]), "move.base.times_s"), (dict(times_s=[0.0, 0.5]), "move.base.times_s")):
+        e = json.loads(json.dumps(d))
+        e["move"]["base"].update(bad)
+        with pytest.raises(ArtifactError, match=msg):
+            DesignArtifact.from_json(e)
+    del d["move"]["base"]      # written before the base: the quintic
+    assert DesignArtifact.from_json(d).move.base is None
+
+
+@pytest.fixture(scope="module")
+def shaped(tmp_path_factory):
+    """design_small's config on a ZVD base and on the quintic: designed, generated, verified."""
+    base = tmp_path_factory.mktemp("shaped")
+    out = {}
+    for name in ("quintic", "zvd"):
+        cfg = base / f"{name}.toml"
+        cfg.write_text((FIXTURES / "design_small" / "config.toml").read_text() + f'\n[harmonics]\nbase = "{name}"\n')
+        d = base / name
+        assert main(["design", "--config", str(cfg), "--out", str(d), "--quiet"]) == 0
+        out[name] = d
+    d = out["zvd"]
+    assert main(["generate", str(d), "--quiet"]) == 0
+    main(["verify", str(d), "--no-mismatch", "--quiet"])
+    return out
+
+
+def test_shaped_design_keeps_computed_torque_and_records_its_base(shaped):
+    q = json.loads((shaped["quintic"] / "design.json").read_text())
+    z = json.loads((shaped["zvd"] / "design.json").read_text())
+    assert z["config"]["harmonics"]["base"] == "zvd" and z["move"]["base"]["name"] == "zvd"
+    assert sum(z["move"]["base"]["amplitudes"]) == pytest.approx(1.0, abs=1e-12)
+    assert z["move"]["duration_s"] == q["move"]["duration_s"]
+    # computed torque is the plain quintic over the same move in both designs: the same run
+    assert z["residual"]["computed_torque"] == q["residual"]["computed_torque"]
+    assert z["invariance_error"] == {"p_end": 0.0, "pdot_end": 0.0}
+    assert z["residual"]["invariant"] != q["residual"]["invariant"]
+
+
+def test_shaped_design_generates_bit_exact_c_that_tracks_it(shaped):
+    d = shaped["zvd"]
+    tables = (d / "c" / "ivc_tables.c").read_text()
+    assert tables.count("UINT64_C(") >= 3 and "ivc_ref_base[IVC_REF_N_BASE]" in tables
+    assert "#define IVC_REF_N_BASE 3" in (d / "c" / "ivc_internal.h").read_text()
+    res = json.loads((d / "verify.json").read_text())
+    assert res["checks"]["bit_exact"], res["checks"]
+    assert res["checks"]["closed_loop_deflection_within_3db_of_design"], res["checks"]
+    assert res["checks"]["torque_error_below_1e-4_of_range"], res["checks"]
