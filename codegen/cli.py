@@ -126,6 +126,9 @@ def cmd_verify(args) -> int:
               f"{', saturation flag' if r['saturation_flag'] else ''}{', diverged' if r['diverged'] else ''}; "
               f"final position error {r['final_position_error_m']:.3g} m (bound 1e-4 m, from 1 s after arrival); "
               f"peak residual deflection {r['peak_beam_deflection_m']:.3g} m; max path error {r['max_path_error_m']:.3g} m")
+        if r.get("below_computed_torque_db") is not None:
+            print(f"  computed torque on this plant and loop: {r['computed_torque_peak_beam_deflection_m']:.3g} m; "
+                  f"the controller {r['below_computed_torque_db']:.1f} dB below it")
         print(f"  {'ok  ' if res['ok'] else 'FAIL'} plant")
         return 0 if res["ok"] else 1
     if args.target is not None:

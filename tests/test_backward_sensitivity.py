@@ -115,11 +115,15 @@ def test_on_the_real_loop_the_design_is_the_one_of_every_period(cfgB):
 
 def test_computed_torque_as_the_zero_amplitude_family_is_computed_torque_to_the_bit(cfgB):
     """The evaluation writes computed torque as the invariant reference with every amplitude zero, so
-    the invariant runs fork from it (codegen.control.sim.fork_plan): same numbers as the plain quintic."""
+    the invariant runs fork from it (codegen.control.sim.fork_plan): same numbers as the plain quintic.
+    On a shaped base (cfgB's, the preset's ZVD) that family is not computed torque: the plain quintic is."""
     from codegen.control.sim import fork_plan, reference_terms
     from codegen.design.problem import (Reference, computed_torque_reference, invariant_reference, prepare,
                                         run_methods, shaped_reference)
-    problem = prepare(cfgB)[0]
+    assert cfgB.harmonics.base == "zvd"
+    shaped = prepare(cfgB)[0]
+    assert computed_torque_reference(shaped, invariant_reference(shaped)) == Reference(shaped.quintic())
+    problem = prepare(replace(cfgB, harmonics=replace(cfgB.harmonics, base="quintic")))[0]
     base = invariant_reference(problem)
     A = np.zeros(len(base.amplitude_vector()))
     A[-4:] = [1e-3, -2e-3, 5e-4, 1e-3]

@@ -5,6 +5,7 @@ torques against the kernel's feedforward + PID, the closed loop against the desi
 from __future__ import annotations
 
 import json
+import math
 from fractions import Fraction
 
 import numpy as np
@@ -91,6 +92,16 @@ def test_verify_plant_passes_through_cli(design_dir, generated, capsys):
     assert rc == 0, out
     assert not r["faulted"] and not r["saturation_flag"] and r["final_position_error_m"] <= 1e-4
     assert (r["stiffness_scale"], r["payload_scale"], r["damping_scale"], r["delay_ticks"]) == (1.2, 0.5, 2.0, 2)
+    # computed torque on the same plant and loop, and the controller's dB below it: the mismatch grid's
+    # row for this plant carries the same computed-torque figure
+    ct = r["computed_torque_peak_beam_deflection_m"]
+    assert r["below_computed_torque_db"] == pytest.approx(20 * math.log10(ct / r["peak_beam_deflection_m"]))
+    assert f"{r['below_computed_torque_db']:.1f} dB below it" in out
+    from codegen.ctrlgen.generate import Options, build_controller
+    from codegen.ctrlgen.plants import parse_plant
+    from codegen.ctrlgen.verify_robust import computed_torque_peaks
+    c = build_controller(design_dir, Options())
+    assert computed_torque_peaks(c, [parse_plant("stiffness_scale=1.2,payload_scale=0.5,damping_scale=2,delay_ticks=2")]) == [ct]
 
 
 def test_verify_plant_heavy_payload_arrives(design_dir, generated, capsys):

@@ -59,9 +59,11 @@ def test_strain_rows_are_the_root_curvature_times_the_gauge_offset(seed):
 
 @pytest.fixture(scope="module")
 def strained():
-    """The preset (robust) with root strain gauges and the automatic strain-rate gain."""
+    """The preset (robust) with root strain gauges and the automatic strain-rate gain, on the 20-bit encoder
+    the gauge figures were measured with: an unstable gain grows from the encoders' quantization, which
+    the preset's 16x finer encoder seeds 16x smaller (it then takes longer than the short run to blow up)."""
     cfg = load_preset("neusser2022")
-    cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(cfg.sensors, strain=True))
+    cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(cfg.sensors, strain=True, encoder_counts_per_rev=52428800))
     return cfg, prepare(cfg)[0]
 
 

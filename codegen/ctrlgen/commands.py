@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict
 from pathlib import Path
 
@@ -114,6 +115,13 @@ def verify_plant(design_dir: str, c_dir: str | None, plant: str, say) -> dict:
     say(f"closed loop on the plant {plant!r} ({c.structure} structure)")
     res = {"structure": c.structure, "numeric": c.opts.numeric, "design_sha256": c.spec.design_hash,
            "plant": vr.plant_result(c, v.build(files), ps)}
+    # computed torque on the same plant and loop (robust structure; the kernel's float loop, as the
+    # mismatch grid's rows): what the C's residual there is measured against
+    ct = vr.computed_torque_peaks(c, [ps])[0]
+    if ct is not None:
+        pk = res["plant"]["peak_beam_deflection_m"]
+        res["plant"]["computed_torque_peak_beam_deflection_m"] = ct
+        res["plant"]["below_computed_torque_db"] = 20 * math.log10(ct / pk) if pk > 0 else None
     res["ok"] = res["plant"]["ok"]
     _write_json(Path(design_dir) / "verify_plant.json", res)
     return res

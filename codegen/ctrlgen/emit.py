@@ -200,6 +200,8 @@ def render_all(c: Controller) -> dict[str, str]:
         internal += [_macro("IVC_BUMP_SHIFT", bump, f"ENABLE's torque offset decays by 2^-{bump} per tick "
                             f"(time constant {2 ** bump / o.rate_hz * 1e3:.3g} ms; servo {sv.bandwidth_hz:g} Hz)")]
         internal += [_macro("IVC_POSE_N", len(pt.p), "entries of ivc_poses (path points, both ends)")]
+        internal += [_macro("IVC_POSE_DIV", f"INT64_C({2 ** pt.shift})", "ivc_pose_locate projects on counts / "
+                            "IVC_POSE_DIV (int64 bounds checked at generation)")]
         internal += [_macro(f"IVC_POSE_TOL_{j}", pt.tol_counts[j], f"joint {j + 1}: counts a pose may be off the "
                             "path for ENABLE (half the envelope margin)") for j in range(2)]
     if o.safe_torque == "zero":

@@ -331,10 +331,15 @@ class PoseTable:
     enc: tuple[tuple[int, int], ...]
     u_hold: tuple[tuple[float, float], ...]
     tol_counts: tuple[int, int]
+    shift: int = 0          # ivc_pose_locate projects on counts / 2^shift (fine encoders keep int64)
 
     def describe(self) -> str:
         return (f"{len(self.p)} path points; ENABLE tolerance {self.tol_counts[0]}, {self.tol_counts[1]} "
-                f"counts off the path")
+                f"counts off the path; projection on counts / 2^{self.shift}")
+
+
+#: largest right shift of the counts in the pose projection (2^12 counts is far below ENABLE's tolerance)
+POSE_MAX_SHIFT = 12
 
 
 def pose_table(spec: DesignSpec, tab: RefTables) -> PoseTable:
@@ -353,18 +358,30 @@ def pose_table(spec: DesignSpec, tab: RefTables) -> PoseTable:
         u.append((float(uh[0]), float(uh[1])))
     q_margin, _ = joint_margins(spec)
     tol = tuple(max(1, int(POSE_TOLERANCE_OF_MARGIN * q_margin[j] / lsb)) for j in range(2))
-    # ivc_pose_locate: sum of (d_enc)^2 over a segment times d_enc or d_p must stay below 2^62
+    # ivc_pose_locate projects on the segment in counts / 2^shift (C division, toward zero): the sum of
+    # its squared steps (den) times a step in counts or in p must stay below 2^62 (num is clamped to
+    # [0, den]), and each step below 2^28 (the unclamped num of any int32 pose). The smallest shift
+    # that holds everywhere: 0 for the 20-bit preset, a few bits for finer encoders.
+    segs = []
     for i in range(n - 1):
         d = [enc[i + 1][j] - enc[i][j] for j in range(2)]
-        den = d[0] ** 2 + d[1] ** 2
-        if den == 0:
+        if d == [0, 0]:
             raise GenerateError(f"pose table: entries {i} and {i + 1} have the same encoder counts; the "
                                 f"path moves the joints too little for {spec.encoder_counts_per_rev} counts/rev")
-        big = max(abs(d[0]), abs(d[1]), p_raw[i + 1] - p_raw[i], max(tol) + max(abs(d[0]), abs(d[1])))
-        if den * big >= 2 ** 62 or den >= 2 ** 40:
-            raise GenerateError(f"pose table: segment {i} spans {d} counts, too many for the C's int64 "
-                                f"projection; use fewer encoder counts per revolution")
-    return PoseTable(tuple(p_raw), tuple(enc), tuple(u), tol)
+        segs.append((d, max(abs(d[0]), abs(d[1]), p_raw[i + 1] - p_raw[i], max(tol) + max(abs(d[0]), abs(d[1])))))
+
+    def fits(shift: int) -> bool:
+        for d, big in segs:
+            ds = [int(v / 2 ** shift) for v in d]
+            den = ds[0] ** 2 + ds[1] ** 2
+            if den == 0 or den * big >= 2 ** 62 or den >= 2 ** 40 or max(abs(v) for v in ds) >= 2 ** 28:
+                return False
+        return True
+    shift = next((sh for sh in range(POSE_MAX_SHIFT + 1) if fits(sh)), None)
+    if shift is None:
+        raise GenerateError(f"pose table: no projection shift up to {POSE_MAX_SHIFT} bits keeps the C's int64 "
+                            f"arithmetic for {spec.encoder_counts_per_rev} counts/rev; use fewer counts per revolution")
+    return PoseTable(tuple(p_raw), tuple(enc), tuple(u), tol, shift)
 
 
 @dataclass(frozen=True)

@@ -396,8 +396,8 @@ def _servo(ctl: dict) -> tuple[JointServo, int]:
         raise ArtifactError(f"design.json: control.servo.ik_polynomial must be 2 lists of {DEGREE + 1} finite numbers")
     bw = _num(_get(sv, "bandwidth_hz", at="control.servo"), "control.servo.bandwidth_hz", positive=True)
     cpr = _get(ctl, "encoder_counts_per_rev", at="control")
-    if isinstance(cpr, bool) or not isinstance(cpr, int) or not 16 <= cpr <= 2**28:
-        raise ArtifactError(f"design.json: control.encoder_counts_per_rev must be an integer in [16, 2^28], got {cpr!r}")
+    if isinstance(cpr, bool) or not isinstance(cpr, int) or not 16 <= cpr <= 2**30:
+        raise ArtifactError(f"design.json: control.encoder_counts_per_rev must be an integer in [16, 2^30], got {cpr!r}")
     gain = _num(_get(sv, "payload_transfer_gain", at="control.servo"), "control.servo.payload_transfer_gain")
     m_lim = _num(_get(sv, "payload_limit_kg", at="control.servo"), "control.servo.payload_limit_kg")
     if gain < 0 or m_lim < 0 or (gain > 0) != (m_lim > 0):

@@ -72,9 +72,10 @@ static int ivc_pose_locate(const int32_t *enc, const int32_t *tol, int32_t *p)
                                                                                                 : &ivc_poses[i];
     }
     b = a + 1;
+    /* the projection in counts / IVC_POSE_DIV (division toward zero) keeps int64 for fine encoders */
     for (j = 0; j < 2; ++j) {
-        const int64_t d = (int64_t)b->enc[j] - a->enc[j];
-        num += ((int64_t)enc[j] - a->enc[j]) * d;
+        const int64_t d = ((int64_t)b->enc[j] - a->enc[j]) / IVC_POSE_DIV;
+        num += (((int64_t)enc[j] - a->enc[j]) / IVC_POSE_DIV) * d;
         den += d * d;
     }
     num = (num < 0) ? 0 : ((num > den) ? den : num);

@@ -33,6 +33,7 @@
 #define IVC_PLAUS_STEP_1 12460 /* joint 2: counts per tick beyond which a measurement is IMPLAUSIBLE (nominal rate + envelope margin) */
 #define IVC_BUMP_SHIFT 7 /* ENABLE's torque offset decays by 2^-7 per tick (time constant 128 ms; servo 1.5 Hz) */
 #define IVC_POSE_N 33 /* entries of ivc_poses (path points, both ends) */
+#define IVC_POSE_DIV INT64_C(1) /* ivc_pose_locate projects on counts / IVC_POSE_DIV (int64 bounds checked at generation) */
 #define IVC_POSE_TOL_0 284016 /* joint 1: counts a pose may be off the path for ENABLE (half the envelope margin) */
 #define IVC_POSE_TOL_1 659314 /* joint 2: counts a pose may be off the path for ENABLE (half the envelope margin) */
 
