@@ -17,7 +17,7 @@ import pytest
 from codegen.cli import main
 from codegen.ctrlgen.reference import build_tables, eval_ref
 from codegen.design.artifact import ArtifactError, DesignArtifact
-from codegen.design.config import ConfigError, config_from_dict
+from codegen.design.config import ConfigError, config_from_dict, load_config
 from codegen.motion.trajectory import BASE_SHAPES, Harmonic, Quintic, Reference, base_shaper
 
 from .fixture_designs import FIXTURES
@@ -129,6 +129,8 @@ def test_shaped_design_keeps_computed_torque_and_records_its_base(shaped):
     assert z["residual"]["computed_torque"] == q["residual"]["computed_torque"]
     assert z["invariance_error"] == {"p_end": 0.0, "pdot_end": 0.0}
     assert z["residual"]["invariant"] != q["residual"]["invariant"]
+    assert "shaped by ZVD at f_N" in (shaped["zvd"] / "report.md").read_text()
+    assert "the paper's rest-to-rest quintic over the whole move" in (shaped["quintic"] / "report.md").read_text()
 
 
 def test_shaped_design_generates_bit_exact_c_that_tracks_it(shaped):
@@ -140,3 +142,35 @@ def test_shaped_design_generates_bit_exact_c_that_tracks_it(shaped):
     assert res["checks"]["bit_exact"], res["checks"]
     assert res["checks"]["closed_loop_deflection_within_3db_of_design"], res["checks"]
     assert res["checks"]["torque_error_below_1e-4_of_range"], res["checks"]
+
+
+def test_robust_design_on_a_shaped_base_screens_against_computed_torque(tmp_path):
+    """On a shaped base the family with every amplitude zero is the base, not computed torque: the
+    robust design's screening (its exchange rule and messages: "dB below computed torque") is against
+    the plain quintic on each screening plant, and a grid without the nominal point still polishes."""
+    from dataclasses import replace
+
+    from codegen.design.problem import prepare
+    from codegen.design.robust import _model_plant, local_residuals, robust_design, sensitivity_grid
+    cfg = load_small("zvd", tmp_path)
+    rc = replace(cfg.robust, enabled=True, stiffness_scales=(0.9, 1.0, 1.1), payload_scales=(1.0,), exchange_rounds=0,
+                 screen_stiffness_step=0.2, screen_payload_step=0.2)
+    problem = prepare(replace(cfg, robust=rc))[0]
+    rob = robust_design(problem, rc)
+    coarse = sensitivity_grid(problem, rc)
+    sub = coarse.ctrl_substeps if coarse is not problem else 0
+    for row in rob.screening:
+        pl = [_model_plant(problem, (row["stiffness_scale"], row["payload_scale"]))]
+        ct = np.linalg.norm(local_residuals(problem, Reference(problem.quintic()), problem.dt, problem.n_move, pl,
+                                            [np.zeros(0)], sub)[0, 0])
+        r = np.linalg.norm(local_residuals(problem, rob.reference.with_amplitudes(np.zeros(len(
+            rob.reference.amplitude_vector()))), problem.dt, problem.n_move, pl, [rob.reference.amplitude_vector()],
+            sub)[0, 0])
+        assert row["relative_residual_db"] == pytest.approx(20 * math.log10(ct / r), abs=1e-6)
+    assert any(h.get("round") == "nominal polish" for h in rob.history)
+
+
+def load_small(base: str, tmp_path):
+    cfg = tmp_path / f"{base}.toml"
+    cfg.write_text((FIXTURES / "design_small" / "config.toml").read_text() + f'\n[harmonics]\nbase = "{base}"\n')
+    return load_config(cfg)

@@ -276,6 +276,10 @@ LAZY_ROUNDS = 50
 #: `invctl design --robust` sat in HiGHS on it for more than 20 min; the rounds' LPs take a few
 #: seconds each with the cutting planes (benchmarks/bench_robust_lp.py)
 POLISH_TIME_LIMIT_S = 30.0
+#: HiGHS time limit of the polish's first question, the nominal rows alone [s]: a second or so when
+#: the bound is out of reach; on a shaped base ([harmonics] base) the nominal rows can nearly reach it,
+#: and that LP then sat the whole 30 s in every 16-period frontier point (49.5 s against 20.4 s)
+NOMINAL_CHECK_TIME_LIMIT_S = 5.0
 
 
 def _linprog_cutting(c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, bounds, n_lazy: int,
@@ -367,7 +371,7 @@ def _nominal_bounded(keys, r0, G, w, D, u_max, rc, nominal_bound: float) -> np.n
     lim = 0.8 * rc.max_torque_change
     i = keys.index((1.0, 1.0))
     best = nominal_best(r0[i], G[i], w[i], D, u_max, lim, stop_above=nominal_bound * (1 + 1e-6),
-                        time_limit=POLISH_TIME_LIMIT_S)
+                        time_limit=NOMINAL_CHECK_TIME_LIMIT_S)
     if best > nominal_bound * (1 + 1e-6):
         raise RuntimeError(f"infeasible: within the torque bound the nominal plant's residual stays at least "
                            f"{20 * math.log10(best / nominal_bound):.1f} dB above its bound "
@@ -443,7 +447,12 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     ms_grid = grid((min(rc.payload_scales), max(rc.payload_scales)), rc.screen_payload_step)
     cand = list(itertools.product(ks_grid, ms_grid))
     cand_plants = [_model_plant(problem, c) for c in cand]
-    ct_norm = np.linalg.norm(M.residuals(cand_plants, [np.zeros(M.n_amp)], sens_sub)[:, 0], axis=-1)
+    if base.shaper is None:        # computed torque is the family with every amplitude zero
+        ct_norm = np.linalg.norm(M.residuals(cand_plants, [np.zeros(M.n_amp)], sens_sub)[:, 0], axis=-1)
+    else:                          # on a shaped base it is not: the plain quintic (problem.computed_torque_reference)
+        ct_ref = Reference(problem.quintic())
+        ct_norm = np.linalg.norm(local_residuals(problem, ct_ref, dt, n_steps, cand_plants, [np.zeros(0)], sens_sub)[:, 0],
+                                 axis=-1)
     grid_note = f"{coarse.dt:.3g} s ({sens_sub} per tick; offsets and rounds at {dt:.3g} s)" if sens_sub else f"{dt:.3g} s"
     fresh = [k for k in initial if k not in known]
     reused = " (the nominal model's from the optimizer)" if len(fresh) < len(initial) else ""
@@ -456,6 +465,7 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     M.simulations += n_sim
     Don = D if M.active is None else D[:, on]
     floor = rc.weight_floor * float(np.median(ct_norm))
+    ct_of = dict(zip(cand, ct_norm))
     added: list[tuple[float, float]] = []
     hist: list[dict] = []
     A = np.zeros(M.n_amp)
@@ -503,6 +513,15 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
         Rm = M.residuals([_model_plant(problem, k) for k in M.keys], [A])[:, 0]
         r_off = [r - g @ A for r, g in zip(Rm, M.G)]
         i = M.keys.index((1.0, 1.0))
+        if base.shaper is not None:
+            # the rows are scaled by each model's base residual (measured: a better worst case than
+            # scaling by computed torque's, 33.7 against 29.5 dB on the preset); the bound is below
+            # computed torque, which on a shaped base is not the base
+            if (1.0, 1.0) not in ct_of:     # a screening grid without the nominal point
+                ct_of[(1.0, 1.0)] = float(np.linalg.norm(local_residuals(
+                    problem, Reference(problem.quintic()), dt, n_steps, [_model_plant(problem, (1.0, 1.0))],
+                    [np.zeros(0)], sens_sub)[0, 0]))
+            nominal_bound *= ct_of[(1.0, 1.0)] / max(float(np.linalg.norm(M.r0[i])), floor)
         if np.max(np.abs(w[i] * Rm[i])) > nominal_bound:
             try:
                 A2 = full(_nominal_bounded(M.keys, r_off, reduced(M.G), w, Don, u_max, rc, nominal_bound))

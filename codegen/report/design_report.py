@@ -45,6 +45,17 @@ def _fig_natural(res: DesignResult, path: Path) -> None:
     _save(fig, path)
 
 
+def base_markdown(mv: dict) -> str:
+    """What w_A is (design.json move.base; absent in designs written before it: the quintic)."""
+    b = mv.get("base") or {"name": "quintic"}
+    if b["name"] == "quintic":
+        return "`w_A`: the paper's rest-to-rest quintic over the whole move (`[harmonics] base = \"quintic\"`)."
+    imp = ", ".join(f"{a:.4f} at {t:.4f} s" for a, t in zip(b["amplitudes"], b["times_s"]))
+    return (f"`w_A`: the quintic over T - {b['times_s'][-1]:.4f} s shaped by {b['name'].upper()} at f_N (impulses {imp}), so that it "
+            "still ends at T (`[harmonics] base`); the harmonics `w_I` span the whole move, and computed torque, the baseline "
+            "of every dB figure, is the plain quintic over T.")
+
+
 def _fig_parameter(res: DesignResult, path: Path) -> None:
     pr = res.problem
     t = np.linspace(0, pr.duration, 4000)
@@ -55,7 +66,8 @@ def _fig_parameter(res: DesignResult, path: Path) -> None:
         a.plot(t, v)
         a.set_ylabel(lab)
         a.grid(alpha=0.3)
-    ax[0].set_title("Parameter p: quintic w_A plus invariant harmonics w_I (paper Figs. 3, 5)")
+    base = "quintic" if res.reference.shaper is None else f"{res.reference.shaper.name.upper()}-shaped quintic"
+    ax[0].set_title(f"Parameter p: {base} w_A plus invariant harmonics w_I (paper Figs. 3, 5)")
     ax[-1].set_xlabel("t [s]")
     _save(fig, path)
 
@@ -387,6 +399,7 @@ shifts the controlled path so that the true endpoint rests on the arc at both en
 ## Move and invariant control
 Arc of {math.degrees(mv['arc_rad']):.1f} deg at radius {mv['radius_m']:.4f} m, move time T = {mv['duration_s']:.5f} s
 (= {s['config']['move']['periods']}/f_N), integration step {mv['dt_s']:.3e} s aligned with every harmonic period boundary.
+{base_markdown(mv)}
 
 {harm}
 
