@@ -169,8 +169,12 @@ class Problem:
             res = self.simulate(runs, self.n_move, decimate=self.n_move)
             return np.stack([end_residual(self, res.x_final[i], pl, objective, residual_weights(self, pl))
                              for i, (_, pl) in enumerate(pairs)])
-        dec = max(1, int(round(RESIDUAL_SAMPLE_S / self.dt)))
-        step = dec * self.ctrl_substeps // math.gcd(dec, self.ctrl_substeps)
+        # samples a whole number of control ticks apart, so that the design's grid and the coarser one
+        # of the sensitivities (Problem.coarse) sample the same instants: at 1.5 kHz 5 ms is 7.5 ticks,
+        # and rounding it in integration steps gave the two grids residuals of different lengths
+        cs = max(1, self.ctrl_substeps)
+        dec = max(1, int(round(RESIDUAL_SAMPLE_S / (self.dt * cs)))) * cs
+        step = dec
         n_hold = int(math.ceil(self.config.move.hold_s / self.dt / step)) * step
         n_move = int(math.ceil(self.n_move / step)) * step
         res = self.simulate(runs, n_move + n_hold, decimate=dec)
