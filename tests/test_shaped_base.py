@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -108,8 +109,7 @@ def shaped(tmp_path_factory):
     base = tmp_path_factory.mktemp("shaped")
     out = {}
     for name in ("quintic", "zvd"):
-        cfg = base / f"{name}.toml"
-        cfg.write_text((FIXTURES / "design_small" / "config.toml").read_text() + f'\n[harmonics]\nbase = "{name}"\n')
+        cfg = small_config(name, base)
         d = base / name
         assert main(["design", "--config", str(cfg), "--out", str(d), "--quiet"]) == 0
         out[name] = d
@@ -152,7 +152,7 @@ def test_robust_design_on_a_shaped_base_screens_against_computed_torque(tmp_path
 
     from codegen.design.problem import prepare
     from codegen.design.robust import _model_plant, local_residuals, robust_design, sensitivity_grid
-    cfg = load_small("zvd", tmp_path)
+    cfg = load_config(small_config("zvd", tmp_path))
     rc = replace(cfg.robust, enabled=True, stiffness_scales=(0.9, 1.0, 1.1), payload_scales=(1.0,), exchange_rounds=0,
                  screen_stiffness_step=0.2, screen_payload_step=0.2)
     problem = prepare(replace(cfg, robust=rc))[0]
@@ -170,7 +170,8 @@ def test_robust_design_on_a_shaped_base_screens_against_computed_torque(tmp_path
     assert any(h.get("round") == "nominal polish" for h in rob.history)
 
 
-def load_small(base: str, tmp_path):
-    cfg = tmp_path / f"{base}.toml"
+def small_config(base: str, directory: Path) -> Path:
+    """design_small's config on ``base``, written to DIRECTORY/BASE.toml."""
+    cfg = directory / f"{base}.toml"
     cfg.write_text((FIXTURES / "design_small" / "config.toml").read_text() + f'\n[harmonics]\nbase = "{base}"\n')
-    return load_config(cfg)
+    return cfg

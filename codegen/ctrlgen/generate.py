@@ -151,6 +151,15 @@ def check_hold_reference(tab: RefTables) -> None:
                             f"not the end ({tab.span}, 0, 0)")
 
 
+def reference_tables(spec: DesignSpec, opts: Options, say) -> RefTables:
+    """The integer reference of ``spec`` at the controller's rate, checked to end where HOLD starts."""
+    tab = build_tables(spec.reference, opts.rate_hz)
+    check_hold_reference(tab)
+    say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz (mid-tick), {len(tab.terms)} harmonic table terms, "
+        f"base w_A of {len(tab.base)} quintic(s)")
+    return tab
+
+
 def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) -> Controller:
     opts.check()
     spec = load_spec(design_dir, opts.harmonics)
@@ -160,9 +169,7 @@ def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) 
     if spec.structure == "robust":
         return build_robust_controller(spec, opts, say)
     gains = spec.gains
-    tab = build_tables(spec.reference, opts.rate_hz)
-    check_hold_reference(tab)
-    say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz (mid-tick), {len(tab.terms)} harmonic table terms, base w_A of {len(tab.base)} quintic(s)")
+    tab = reference_tables(spec, opts, say)
     say("law: lowering the sampled eq. (28) into the IR (cached after the first run)")
     lp = build_law(*spec.n_modes, spec.params, spec.path, gains, opts.rate_hz)
     prog = lp.program
@@ -206,9 +213,7 @@ def build_controller(design_dir: str | Path, opts: Options, say=lambda s: None) 
 def build_robust_controller(spec: DesignSpec, opts: Options, say=lambda s: None) -> Controller:
     """control.structure = "robust": feedforward + joint PID on encoder counts (robust.py)."""
     from codegen.ctrlgen import robust
-    tab = build_tables(spec.reference, opts.rate_hz)
-    check_hold_reference(tab)
-    say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz (mid-tick), {len(tab.terms)} harmonic table terms, base w_A of {len(tab.base)} quintic(s)")
+    tab = reference_tables(spec, opts, say)
     say("law: lowering the robust structure (feedforward + joint PID) into the IR (cached after the first run)")
     prog, ids = robust.build_robust_law(*spec.n_modes, spec.params, spec.servo, spec.encoder_counts_per_rev,
                                         opts.rate_hz)

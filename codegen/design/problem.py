@@ -22,8 +22,7 @@ from codegen.motion.path import ArcPath, radius_from_elbow, rigid_ik
 from codegen.control.joint_servo import JointServo, ServoError, build_servo, loop_frequencies, strain_rows
 from codegen.control.sim import MODE_JOINT, Run, SimResult, simulate
 from codegen.model.statics import static_equilibrium
-from codegen.motion.trajectory import (Harmonic, Quintic, Reference, base_shaper, periods_in_move, shaper_ei, shaper_zv,
-                                      shaper_zvd)
+from codegen.motion.trajectory import Harmonic, Quintic, Reference, base_shaper, periods_in_move
 from codegen.model.zero_dynamics import UnstableZeroDynamics, ZeroDynamics, check_stable, linearize
 
 Progress = Callable[[str], None]
@@ -174,9 +173,8 @@ class Problem:
         # and rounding it in integration steps gave the two grids residuals of different lengths
         cs = max(1, self.ctrl_substeps)
         dec = max(1, int(round(RESIDUAL_SAMPLE_S / (self.dt * cs)))) * cs
-        step = dec
-        n_hold = int(math.ceil(self.config.move.hold_s / self.dt / step)) * step
-        n_move = int(math.ceil(self.n_move / step)) * step
+        n_hold = int(math.ceil(self.config.move.hold_s / self.dt / dec)) * dec
+        n_move = int(math.ceil(self.n_move / dec)) * dec
         res = self.simulate(runs, n_move + n_hold, decimate=dec)
         after = res.t >= self.duration - 1e-12
         d = self.model.tip_deflections_m(res.x[:, after, : self.model.n], self.params)
@@ -657,9 +655,7 @@ def computed_torque_reference(problem: Problem, family: Reference | None = None)
 
 
 def shaped_reference(problem: Problem, name: str) -> Reference:
-    f, z = problem.f_n, problem.zeta_n
-    sh = {"zv": shaper_zv, "zvd": shaper_zvd, "ei": shaper_ei}[name](f, z)
-    return Reference(problem.quintic(), (), sh)
+    return Reference(problem.quintic(), (), base_shaper(name, problem.f_n, problem.zeta_n))
 
 
 def run_methods(problem: Problem, refs: dict[str, Reference], plants: list[Plant], hold_s: float) -> list[MethodRun]:

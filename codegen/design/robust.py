@@ -164,16 +164,17 @@ class _Models:
         self.G: list[np.ndarray] = []
         self.simulations = 0
 
-    def residuals(self, plants, amps: list[np.ndarray], substeps: int = 0) -> np.ndarray:
-        """``(len(plants), len(amps), n_res)`` end residuals (``substeps``: see :func:`local_residuals`):
-        one batch here, or one task per group of plants (every simulation is independent, so the
-        split changes no number)."""
+    def residuals(self, plants, amps: list[np.ndarray], substeps: int = 0, base: Reference | None = None) -> np.ndarray:
+        """``(len(plants), len(amps), n_res)`` end residuals (``substeps``: see :func:`local_residuals`)
+        of ``base`` (None: the models' family) with each amplitude vector: one batch here, or one task
+        per group of plants (every simulation is independent, so the split changes no number)."""
+        base = self.base if base is None else base
         self.simulations += len(plants) * len(amps)
         if self.pool is None or len(plants) < 2:
-            return local_residuals(self.problem, self.base, self.dt, self.n, plants, amps, substeps)
+            return local_residuals(self.problem, base, self.dt, self.n, plants, amps, substeps)
         n_chunks = min(len(plants), 4 * max(self.pool.workers, 2))
         chunks = [c for c in np.array_split(np.arange(len(plants)), n_chunks) if len(c)]
-        parts = self.pool.map(residuals_task, [(self._config_json, self.base, self.dt, self.n, [plants[i] for i in c], amps,
+        parts = self.pool.map(residuals_task, [(self._config_json, base, self.dt, self.n, [plants[i] for i in c], amps,
                                                 substeps) for c in chunks], label="robust batch")
         return np.concatenate(parts, axis=0)
 
@@ -447,12 +448,14 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     ms_grid = grid((min(rc.payload_scales), max(rc.payload_scales)), rc.screen_payload_step)
     cand = list(itertools.product(ks_grid, ms_grid))
     cand_plants = [_model_plant(problem, c) for c in cand]
-    if base.shaper is None:        # computed torque is the family with every amplitude zero
-        ct_norm = np.linalg.norm(M.residuals(cand_plants, [np.zeros(M.n_amp)], sens_sub)[:, 0], axis=-1)
-    else:                          # on a shaped base it is not: the plain quintic (problem.computed_torque_reference)
-        ct_ref = Reference(problem.quintic())
-        ct_norm = np.linalg.norm(local_residuals(problem, ct_ref, dt, n_steps, cand_plants, [np.zeros(0)], sens_sub)[:, 0],
-                                 axis=-1)
+    # computed torque: the family with every amplitude zero, but on a shaped base the plain quintic
+    # (problem.computed_torque_reference)
+    ct_ref = base if base.shaper is None else Reference(problem.quintic())
+
+    def ct_norms(plants) -> np.ndarray:
+        zero = np.zeros(len(ct_ref.amplitude_vector()))
+        return np.linalg.norm(M.residuals(plants, [zero], sens_sub, base=ct_ref)[:, 0], axis=-1)
+    ct_norm = ct_norms(cand_plants)
     grid_note = f"{coarse.dt:.3g} s ({sens_sub} per tick; offsets and rounds at {dt:.3g} s)" if sens_sub else f"{dt:.3g} s"
     fresh = [k for k in initial if k not in known]
     reused = " (the nominal model's from the optimizer)" if len(fresh) < len(initial) else ""
@@ -518,9 +521,7 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
             # scaling by computed torque's, 33.7 against 29.5 dB on the preset); the bound is below
             # computed torque, which on a shaped base is not the base
             if (1.0, 1.0) not in ct_of:     # a screening grid without the nominal point
-                ct_of[(1.0, 1.0)] = float(np.linalg.norm(local_residuals(
-                    problem, Reference(problem.quintic()), dt, n_steps, [_model_plant(problem, (1.0, 1.0))],
-                    [np.zeros(0)], sens_sub)[0, 0]))
+                ct_of[(1.0, 1.0)] = float(ct_norms([_model_plant(problem, (1.0, 1.0))])[0])
             nominal_bound *= ct_of[(1.0, 1.0)] / max(float(np.linalg.norm(M.r0[i])), floor)
         if np.max(np.abs(w[i] * Rm[i])) > nominal_bound:
             try:
