@@ -517,7 +517,7 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
         r_off = [r - g @ A for r, g in zip(Rm, M.G)]
         i = M.keys.index((1.0, 1.0))
         if base.shaper is not None:
-            # the rows are scaled by each model's base residual (measured: a better worst case than
+            # the rows are scaled by each model's base residual (a probe with `design --robust`: a better worst case than
             # scaling by computed torque's, 33.7 against 29.5 dB on the preset); the bound is below
             # computed torque, which on a shaped base is not the base
             if (1.0, 1.0) not in ct_of:     # a screening grid without the nominal point
