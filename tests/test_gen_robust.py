@@ -116,6 +116,18 @@ def test_verify_plant_heavy_payload_arrives(design_dir, generated, capsys):
     assert rc == 0
 
 
+def test_verify_corner_plant_matches_the_designs_servo_check(design_dir, generated):
+    """The design chose its servo bandwidth on design.json's servo_check corners (the design's loop in
+    Python); the C on one of them, in verify's loop, ends where that check said (within 20 % and 0.2 %
+    of the bound for the C's own rounding)."""
+    d = json.loads((design_dir / "design.json").read_text())["servo_check"]
+    row = next(c for c in d["corners"] if (c["stiffness_scale"], c["payload_scale"]) == (0.8, 1.5))
+    spec = f"stiffness_scale=0.8,payload_scale=1.5,damping_scale={row['damping_scale']:g},delay_ticks={row['delay_ticks']}"
+    assert main(["verify", str(design_dir), "--plant", spec, "--quiet"]) == 0
+    r = json.loads((design_dir / "verify_plant.json").read_text())["plant"]
+    assert r["final_position_error_m"] == pytest.approx(row["final_position_error_m"], rel=0.2, abs=2e-7)
+
+
 @pytest.mark.parametrize("text, key", [("stiffness=1.1", "stiffness"), ("payload_scale=abc", "payload_scale"),
                                        ("delay_ticks=1.5", "delay_ticks"), ("delay_ticks=99", "delay_ticks"),
                                        ("damping_scale=0", "damping_scale"), ("seed=-1", "seed"),

@@ -17,6 +17,8 @@ import numpy as np
 from codegen.model.params import ArmParams
 
 from codegen.ctrlgen.spec import DesignSpec, GenerateError
+# the --plant pass criterion, defined where the design's automatic servo bandwidth is chosen against it
+from codegen.design.problem import END_ERROR_BOUND_M, SETTLE_S  # noqa: F401
 
 KEYS = ("stiffness_scale", "payload_scale", "damping_scale", "delay_ticks", "encoder_counts_per_rev", "seed")
 MAX_DELAY = 16
@@ -24,9 +26,6 @@ GRID = {"stiffness_scale": (0.8, 0.9, 1.0, 1.1, 1.2), "payload_scale": (0.5, 1.0
         "damping_scale": (0.5, 1.0, 2.0), "delay_ticks": (0, 1, 2)}
 CORNERS = {"stiffness_scale": (0.8, 1.2), "payload_scale": (0.5, 1.5), "damping_scale": (0.5, 2.0),
            "delay_ticks": (0, 2)}
-#: the --plant pass criterion: rigid-endpoint error after settling, and the settling window
-END_ERROR_BOUND_M = 1e-4
-SETTLE_S = 1.0
 
 
 @dataclass(frozen=True)

@@ -155,7 +155,10 @@ class ControlConfig:
     # (codegen.control.joint_servo), what invctl emits by default; "exact": eq. (28) on all 16 states, the paper's
     # law, kept for the comparison (stable only on an exact twin of its model)
     structure: str = "robust"
-    joint_bandwidth_hz: float = 2.0           # each joint's PID on its locked-mode inertia (codegen.control.joint_servo)
+    # each joint's PID on its locked-mode inertia (codegen.control.joint_servo); 0: automatic, the largest of
+    # problem.JOINT_BANDWIDTHS_HZ whose servo builds and whose design leaves the controlled point within
+    # problem.END_ERROR_BOUND_M of the path's end on verify's corner plants (pipeline.design)
+    joint_bandwidth_hz: float = 0.0
     delay_margin_ticks: int = 2               # transport delay the derivative gain must tolerate
     integrator_limit_nm: float = 0.0          # anti-windup bound of each joint's integrator; 0: half the largest design torque
     # payload transfer (codegen.control.joint_servo): time constant with which the integrator's payload component
@@ -350,8 +353,8 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("each delay must be an integer in [0, 16] ticks")
     if key == "structure" and v not in STRUCTURES:
         bad(f"must be one of {', '.join(STRUCTURES)}")
-    if key == "joint_bandwidth_hz" and not 0.1 <= v <= 100:
-        bad("must be in [0.1, 100] Hz")
+    if key == "joint_bandwidth_hz" and not (v == 0 or 0.1 <= v <= 100):
+        bad("must be 0 (automatic) or in [0.1, 100] Hz")
     if key == "integrator_limit_nm" and not 0 <= v <= 1e4:
         bad("must be in [0, 10000] N m (0: half the largest design torque)")
     if key == "encoder_counts_per_rev" and not (v == 0 and path.startswith("plant")) and not 16 <= v <= 2**30:

@@ -15,8 +15,8 @@ import numpy as np
 from codegen import __version__
 from codegen.design.config import DesignConfig
 from codegen.design.optimize import OptimizerResult
-from codegen.design.problem import (MethodRun, Problem, Progress, strain_record, computed_torque_reference,
-                                    configured_plant,
+from codegen.design.problem import (END_ERROR_BOUND_M, DesignError, JOINT_BANDWIDTHS_HZ, STABILITY_CORNERS, MethodRun, Problem,
+                                    Progress, strain_record, computed_torque_reference, configured_plant,
                                     lambda_stability_limit, metrics, optimize_harmonics, optimizer_rcond, path_errors,
                                     prepare, run_methods, shaped_reference)
 from codegen.common.tasks import TaskPool
@@ -48,13 +48,48 @@ class DesignResult:
         return self.summary
 
 
-def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool | None = None) -> DesignResult:
+def corner_end_errors(problem: Problem, reference: Reference) -> list[dict]:
+    """``reference`` in the real loop on verify's corner plants (stiffness 0.8/1.2 x payload 0.5/1.5, half
+    damping, the servo's delay margin): the controlled point's largest distance from the path's end from
+    SETTLE_S after arrival on, the figure verify's mismatch grid bounds by END_ERROR_BOUND_M. One batch."""
+    d = problem.config.control.delay_margin_ticks
+    plants = [problem.plant(k, m, c, d) for k, m, c in STABILITY_CORNERS]
+    hold = problem.config.move.hold_s
+    return [{"stiffness_scale": r.plant.stiffness_scale, "payload_scale": r.plant.payload_scale,
+             "damping_scale": r.plant.damping_scale, "delay_ticks": r.plant.delay_ticks,
+             "final_position_error_m": metrics(problem, r, hold)["final_position_error_m"]}
+            for r in run_methods(problem, {"invariant": reference}, plants, hold)]
+
+
+def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool | None = None,
+           _tried: tuple[dict, ...] = (), _only_hz: float | None = None) -> DesignResult:
     """Run the whole offline design on ``cfg``; ``pool``: an open TaskPool the robust design's plant
-    batches run on (None: here)."""
+    batches run on (None: here).
+
+    Robust structure: the nominal harmonics run on verify's corner plants (:func:`corner_end_errors`)
+    before anything else uses them. With ``control.joint_bandwidth_hz = 0`` a bandwidth whose corners
+    end farther than END_ERROR_BOUND_M from the path is dropped and the design starts again at the
+    next lower one of JOINT_BANDWIDTHS_HZ (``_tried``: the dropped ones); where none is within the bound
+    it ends on the one that came closest (``_only_hz``), with a warning. An explicit bandwidth is kept
+    and its excess reported. design.json ``servo_check`` records the choice."""
     say = progress or (lambda s: None)
     timings = {}
     t = time.perf_counter()
-    problem, diag = prepare(cfg, say)
+    auto = cfg.control.joint_bandwidth_hz == 0
+    if _only_hz is not None:
+        candidates = (_only_hz,)
+    else:
+        below = _tried[-1]["bandwidth_hz"] if _tried else math.inf
+        candidates = tuple(b for b in JOINT_BANDWIDTHS_HZ if b < below)
+    try:
+        problem, diag = prepare(cfg, say, candidates)
+    except DesignError:
+        checked = [d for d in _tried if "corner_end_error_m" in d]
+        if not (auto and checked and _only_hz is None):
+            raise
+        # no lower bandwidth builds: end on the closest one tried
+        best = min(checked, key=lambda d: d["corner_end_error_m"])
+        return design(cfg, progress, pool, _tried, best["bandwidth_hz"])
     configured = configured_plant(problem)     # before any long work: a bad [plant] fails fast
     timings["model_and_natural_motion_s"] = time.perf_counter() - t
 
@@ -62,6 +97,26 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
     say(f"invariant control: optimizing {sum(diag['period_counts'])} amplitudes ({cfg.optimizer.objective})")
     ref_inv, opt = optimize_harmonics(problem, say)
     timings["optimizer_s"] = time.perf_counter() - t
+
+    servo_check = None
+    if problem.servo is not None:
+        t = time.perf_counter()
+        bw = problem.servo.bandwidth_hz
+        corners = corner_end_errors(problem, ref_inv)
+        worst = max(c["final_position_error_m"] for c in corners)
+        timings["servo_check_s"] = time.perf_counter() - t
+        tried = tuple(d for d in _tried if d["bandwidth_hz"] != bw) + tuple(diag["bandwidth_trials"])
+        if worst > END_ERROR_BOUND_M:
+            msg = (f"control.joint_bandwidth_hz = {bw:g} Hz: on verify's corner plants the controlled point is still "
+                   f"{worst:.3g} m from the path's end 1 s after arrival (bound {END_ERROR_BOUND_M:g} m)")
+            if auto and _only_hz is None:
+                say(msg + "; trying a lower bandwidth")
+                return design(cfg, progress, pool, tried + ({"bandwidth_hz": bw, "corner_end_error_m": worst},))
+            say("warning: " + msg + ("; no automatic bandwidth is within it, this one came closest" if auto else "")
+                + "; invctl verify's end-error check will fail" + ("" if auto else " (0 chooses the bandwidth)"))
+        servo_check = {"bandwidth_hz": bw, "automatic": auto, "dropped": sorted(tried, key=lambda d: -d["bandwidth_hz"]),
+                       "corners": corners, "worst_final_position_error_m": worst,
+                       "end_error_bound_m": END_ERROR_BOUND_M, "within_bound": worst <= END_ERROR_BOUND_M}
 
     rob = None
     if cfg.robust.enabled:
@@ -147,6 +202,8 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
                       "iterations": opt.iterations, "initial_residual": opt.initial_residual_norm,
                       "final_residual": opt.residual_norm, "history": opt.history},
     }
+    if servo_check is not None:
+        evaluation["servo_check"] = servo_check
     if problem.servo is not None:
         # what the residual figures mean against the sensing: one count of the base joint's encoder moves
         # the controlled point by the arc's radius times the LSB

@@ -29,6 +29,12 @@ Progress = Callable[[str], None]
 
 #: the robust structure's residual samples the tip deflections over the hold this often [s]
 RESIDUAL_SAMPLE_S = 5e-3
+#: what verify's mismatch grid and --plant pass on: the controlled point within this of the path's end
+#: [m] from SETTLE_S after arrival on
+END_ERROR_BOUND_M = 1e-4
+SETTLE_S = 1.0
+#: control.joint_bandwidth_hz = 0: the bandwidths tried, highest first (pipeline.design)
+JOINT_BANDWIDTHS_HZ = (2.0, 1.75, 1.5, 1.25, 1.0, 0.75, 0.5)
 
 
 class DesignError(ValueError):
@@ -295,7 +301,7 @@ def metrics(problem: Problem, r: MethodRun, hold_s: float) -> dict:
     residual = problem.model.residual_deflection_m(q, r.plant.q_end, problem.params)
     peak_defl = float(np.max(residual[after]))
     ripple = float(np.max(np.abs(r.u[after] - r.plant.u_end)))
-    settle = r.t >= T + min(1.0, hold_s) - 1e-12
+    settle = r.t >= T + min(SETTLE_S, hold_s) - 1e-12
     y_end = problem.path.eval(problem.path.length)[0]
     y = problem.model.output_many(q[settle][:: max(1, int(settle.sum() // 50))], problem.params)
     # dp: the harmonics' share over their base w_A; a shaper baseline's departure from its quintic
@@ -333,8 +339,13 @@ def path_errors(problem: Problem, r: MethodRun, stride: int = 1) -> dict:
 
 
 # --- pipeline ------------------------------------------------------------------------------
-def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Problem, dict]:
-    """Model, path, stability checks and the natural motion; returns the problem and diagnostics."""
+def prepare(cfg: DesignConfig, progress: Progress | None = None,
+            bandwidths_hz: tuple[float, ...] = JOINT_BANDWIDTHS_HZ) -> tuple[Problem, dict]:
+    """Model, path, stability checks and the natural motion; returns the problem and diagnostics.
+
+    ``control.joint_bandwidth_hz = 0`` takes the first of ``bandwidths_hz`` whose servo builds; the
+    problem's config then names it, so every later step (the robust design's workers included) builds
+    the same servo. ``diag["bandwidth_trials"]`` lists the refused ones."""
     say = progress or (lambda s: None)
     arm = cfg.arm_params()
     say(f"model: {arm.n_modes[0]}+{arm.n_modes[1]} assumed modes (derivation and C kernel cached)")
@@ -377,7 +388,7 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
         cs, dt_grid = 0, cfg.move.dt_s
     u_start = static_equilibrium(model, p, path.eval(0.0)[0], q_start)[1]
     u_end = static_equilibrium(model, p, path.eval(path.length)[0], q_end)[1]
-    servo, lsb = _servo(cfg, model, p, path, q_start, u_start, q_end, u_end)
+    servo, lsb, cfg, trials = _servo(cfg, model, p, path, q_start, u_start, q_end, u_end, bandwidths_hz)
     if servo is not None:
         # the arm's first mode under the joint servo, not with the output held (zero dynamics)
         f_loop, z_loop = loop_frequencies(model, p, q_end, servo)
@@ -436,20 +447,22 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None) -> tuple[Proble
     diag = {
         "f_psd": f_n, "f_eigen": f_eig, "zeta": zeta, "spectrum": spec, "natural": nat,
         "natural_move_s": Tn, "zero_dynamics_path": [(s, z.max_real) for s, z, _ in zd_path],
-        "zero_dynamics_end": zd_end, "period_counts": counts,
+        "zero_dynamics_end": zd_end, "period_counts": counts, "bandwidth_trials": trials,
     }
     return problem, diag
 
 
-def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_start, u_start, q_end, u_end
-           ) -> tuple[JointServo | None, float]:
-    """The robust structure's joint servo and the encoder LSB [rad]; (None, 0) for the exact law."""
+def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_start, u_start, q_end, u_end,
+           candidates: tuple[float, ...] = JOINT_BANDWIDTHS_HZ) -> tuple[JointServo | None, float, DesignConfig, list[dict]]:
+    """The robust structure's joint servo, the encoder LSB [rad], ``cfg`` with the bandwidth that servo
+    has and the automatic bandwidths refused on the way ({bandwidth_hz, refused}); (None, 0, cfg, [])
+    for the exact law."""
     ctl = cfg.control
     if ctl.structure == "exact":
         if cfg.sensors.strain:
             raise DesignError("sensors.strain = true needs control.structure = \"robust\": the exact structure "
                               "measures every modal coordinate already and has no strain-rate term")
-        return None, 0.0
+        return None, 0.0, cfg, []
     if cfg.move.control_rate_hz <= 0:
         raise DesignError("control.structure = \"robust\" is a digital controller: move.control_rate_hz must be > 0 "
                           "(or use control.structure = \"exact\" for the continuous-time law)")
@@ -458,15 +471,31 @@ def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_s
                           f"path, so the controlled point must be the rigid endpoint: model.output_lambda must be 0 "
                           f"(got {cfg.model.output_lambda:g}); use control.structure = \"exact\" for lambda > 0")
     m = cfg.model
-    try:
-        servo = build_servo(model, p, path, m.link1.length_m, m.link2.length_m, cfg.path.elbow_sign, q_start,
-                            u_start, q_end, ctl.joint_bandwidth_hz, cfg.move.control_rate_hz,
-                            ctl.integrator_limit_nm, float(max(np.max(np.abs(u_start)), np.max(np.abs(u_end)))),
-                            ctl.delay_margin_ticks, ctl.payload_transfer_s, ctl.payload_limit_kg,
-                            _stability_plants(cfg, model, path, q_end), _strain(cfg))
-    except ServoError as e:
-        raise DesignError(str(e)) from None
-    return servo, 2 * math.pi / cfg.sensors.encoder_counts_per_rev
+    plants = _stability_plants(cfg, model, path, q_end)
+    u_scale = float(max(np.max(np.abs(u_start)), np.max(np.abs(u_end))))
+
+    def build(bw: float) -> JointServo:
+        return build_servo(model, p, path, m.link1.length_m, m.link2.length_m, cfg.path.elbow_sign, q_start,
+                           u_start, q_end, bw, cfg.move.control_rate_hz, ctl.integrator_limit_nm, u_scale,
+                           ctl.delay_margin_ticks, ctl.payload_transfer_s, ctl.payload_limit_kg, plants, _strain(cfg))
+
+    lsb = 2 * math.pi / cfg.sensors.encoder_counts_per_rev
+    if ctl.joint_bandwidth_hz > 0:
+        try:
+            return build(ctl.joint_bandwidth_hz), lsb, cfg, []
+        except ServoError as e:
+            raise DesignError(str(e)) from None
+    trials = []
+    for bw in candidates:
+        try:
+            servo = build(bw)
+        except ServoError as e:
+            trials.append({"bandwidth_hz": bw, "refused": str(e)})
+            continue
+        return servo, lsb, replace(cfg, control=replace(ctl, joint_bandwidth_hz=bw)), trials
+    why = "; ".join(f"{t['bandwidth_hz']:g} Hz: {t['refused']}" for t in trials) or "none is left to try"
+    raise DesignError(f"control.joint_bandwidth_hz = 0 (automatic): no bandwidth of {list(candidates)} Hz gives a "
+                      f"usable servo ({why})")
 
 
 def strain_record(problem: Problem) -> dict | None:

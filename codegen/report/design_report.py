@@ -268,7 +268,7 @@ cannot destabilize it. The harmonics are optimized on this loop (residual: tip d
 | 1 | {sv['inertia_kgm2'][0]:.4g} | {sv['kp'][0]:.4g} | {sv['kd'][0]:.4g} | {sv['ki'][0]:.4g} | {sv['integrator_limit_nm'][0]:.4g} |
 | 2 | {sv['inertia_kgm2'][1]:.4g} | {sv['kp'][1]:.4g} | {sv['kd'][1]:.4g} | {sv['ki'][1]:.4g} | {sv['integrator_limit_nm'][1]:.4g} |
 
-Bandwidth {sv['bandwidth_hz']:g} Hz; Kd is capped so that {s['config']['control']['delay_margin_ticks']} ticks of command
+Bandwidth {sv['bandwidth_hz']:g} Hz{_bandwidth_choice(s)}; Kd is capped so that {s['config']['control']['delay_margin_ticks']} ticks of command
 delay cost at most {sv.get('phase_budget_rad', 0.0):g} rad at the crossover of the joints' fast (modes-free) inertia, which is what limits low
 control rates: the largest budget of 0.75, 0.6, 0.5, 0.4, 0.3 rad for which the sampled loop (ZOH plant, tick law, delay
 FIFO), linearized at rest on verify's corner plants (stiffness 0.8/1.2 x payload 0.5/1.5, half damping) with 0 and that
@@ -447,3 +447,18 @@ def write_design(res: DesignResult, out: Path) -> None:
     if "robust" in res.summary:
         text += robust_markdown(res)
     (out / "report.md").write_text(text)
+
+
+def _bandwidth_choice(s: dict) -> str:
+    """How the servo's bandwidth was chosen (design.json servo_check), as a clause of the report."""
+    sc = s.get("servo_check")
+    if not sc:
+        return ""
+    dropped = [f"{d['bandwidth_hz']:g} Hz ({d['corner_end_error_m']:.2g} m)" if "corner_end_error_m" in d
+               else f"{d['bandwidth_hz']:g} Hz (servo refused)" for d in sc["dropped"]]
+    how = "chosen by the design" if sc["automatic"] else "as configured"
+    verdict = "within" if sc["within_bound"] else "OUTSIDE"
+    text = (f" ({how}: on verify's corner plants, stiffness 0.8/1.2 x payload 0.5/1.5 with half damping and the delay "
+            f"margin, the nominal harmonics leave the controlled point {sc['worst_final_position_error_m']:.2g} m from "
+            f"the path's end from 1 s after arrival on, {verdict} verify's {sc['end_error_bound_m']:g} m")
+    return text + (f"; dropped: {', '.join(dropped)})" if dropped else ")")
