@@ -19,28 +19,31 @@ from codegen.cli import main
 from codegen.ctrlgen.reference import build_tables, eval_ref
 from codegen.design.artifact import ArtifactError, DesignArtifact
 from codegen.design.config import ConfigError, config_from_dict, load_config
-from codegen.motion.trajectory import BASE_SHAPES, Harmonic, Quintic, Reference, base_shaper
+from codegen.motion.trajectory import BASE_SHAPES, Harmonic, Quintic, Reference, Septic, base_shaper, rest_to_rest
 
 from .fixture_designs import FIXTURES
 
 
-def _reference(base: str, basis: str, rng: np.random.Generator, f_n: float, periods: int, span: float) -> Reference:
+def _reference(base: str, basis: str, rng: np.random.Generator, f_n: float, periods: int, span: float,
+               degree: int = 5) -> Reference:
     T = periods / f_n
     sh = base_shaper(base, f_n, float(rng.uniform(0.0, 0.3)))
     hs = tuple(Harmonic(k, f_n, tuple(rng.normal(0.0, 0.05, int(round(k * periods)))), -math.pi / 2, basis)
                for k in (1.0, 0.5, 2.5))
-    return Reference(Quintic(span, T - (sh.duration if sh else 0.0)), hs, sh)
+    return Reference(rest_to_rest(degree, span, T - (sh.duration if sh else 0.0)), hs, sh)
 
 
-CASES = [(base, basis, seed) for base in BASE_SHAPES for basis in ("paper", "smooth") for seed in range(2)]
+CASES = [(base, basis, seed, degree) for base in BASE_SHAPES for basis in ("paper", "smooth") for seed in range(2)
+         for degree in (5, 7)]
 
 
-@pytest.mark.parametrize("base,basis,seed", CASES)
-def test_harmonics_on_any_base_arrive_exactly(base, basis, seed):
+@pytest.mark.parametrize("base,basis,seed,degree", CASES)
+def test_harmonics_on_any_base_arrive_exactly(base, basis, seed, degree):
     rng = np.random.default_rng(seed)
     # periods even: k = 0.5 and 2.5 must fit whole periods
     f_n, periods, span = float(rng.uniform(0.8, 3.0)), 2 * int(rng.integers(3, 9)), float(rng.uniform(0.4, 2.3))
-    ref = _reference(base, basis, rng, f_n, periods, span)
+    ref = _reference(base, basis, rng, f_n, periods, span, degree)
+    assert ref.quintic.degree == degree
     assert ref.duration == pytest.approx(periods / f_n, rel=1e-12)
     p, pd, pdd = ref.eval(np.array([ref.duration, ref.duration + 0.5]))
     assert np.allclose(p, span, rtol=0, atol=1e-12 * span) and np.allclose(pd, 0, atol=1e-12)
@@ -48,6 +51,7 @@ def test_harmonics_on_any_base_arrive_exactly(base, basis, seed):
     # the integer reference ends exactly at the span (what HOLD commands), and follows the float one
     rate = float(rng.choice([500.0, 1000.0, 2000.0]))
     tab = build_tables(ref, rate)
+    assert tab.degree == degree
     assert tab.move_ticks == math.ceil(ref.duration * rate - 1e-9)
     assert len(tab.base) == (1 if base == "quintic" else len(ref.shaper.amplitudes))
     assert sum(b.span for b in tab.base) == tab.span
@@ -59,6 +63,39 @@ def test_harmonics_on_any_base_arrive_exactly(base, basis, seed):
     assert not fl.any()
     assert np.max(np.abs(pi * 2.0 ** -tab.q_p - pf)) < 1e-6 * max(1.0, span)
     assert np.max(np.abs(pdi * 2.0 ** -tab.q_pd - pdf)) < 1e-5 * max(1.0, np.max(np.abs(pdf)))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_septic_is_rest_to_rest_with_continuous_jerk(seed):
+    """The septic's closed forms: p from 0 to span, pdot and pddot their derivatives, and velocity,
+    acceleration and jerk zero at both ends (the quintic's jerk steps to 60 span/T^3 there)."""
+    rng = np.random.default_rng(seed)
+    span, T = float(rng.uniform(0.3, 2.5)), float(rng.uniform(2.0, 20.0))
+    sp, qu = Septic(span, T), Quintic(span, T)
+    assert sp.degree == 7 and qu.degree == 5 and sp != qu
+    t = np.linspace(0.0, T, 20001)
+    p, pd, pdd = sp.eval(t)
+    assert p[0] == 0.0 and p[-1] == pytest.approx(span, rel=1e-14) and pd[0] == pd[-1] == 0.0 and pdd[-1] == 0.0
+    assert np.all(np.diff(p) >= -1e-13 * span)          # monotone, to the rounding of the expanded form
+    dt = t[1] - t[0]
+    assert np.max(np.abs(np.gradient(p, dt) - pd)) < 1e-6 * np.max(pd)
+    assert np.max(np.abs(np.gradient(pd, dt) - pdd)) < 1e-5 * np.max(np.abs(pdd))
+    h = 1e-4 * T
+    jerk = lambda x, e: (e.eval(np.array([x + h]))[2][0] - e.eval(np.array([x]))[2][0]) / h  # noqa: E731
+    for x in (0.0, T - h):
+        assert abs(jerk(x, sp)) < 1e-3 * 60 * span / T**3 < abs(jerk(x, qu))
+    assert rest_to_rest(7, span, T) == sp and rest_to_rest(5, span, T) == qu
+    with pytest.raises(ValueError, match="base degree"):
+        rest_to_rest(6, span, T)
+
+
+def test_septic_tables_constants():
+    """One impulse: 140 span / T and 420 span / T^2, and the C macro that selects the septic."""
+    tab = build_tables(Reference(Septic(1.2, 7.0)), 1000.0)
+    (b,) = tab.base
+    assert tab.degree == 7 and b.span == tab.span
+    assert b.c_pd == math.floor(140 * 1.2 / 7.0 * 2.0 ** tab.q_cpd + 0.5)
+    assert b.c_pdd == math.floor(420 * 1.2 / 49.0 * 2.0 ** tab.q_cpdd + 0.5)
 
 
 def test_plain_quintic_tables_unchanged():
@@ -74,6 +111,9 @@ def test_plain_quintic_tables_unchanged():
 def test_bad_base_is_refused_naming_the_field():
     with pytest.raises(ConfigError, match=r"harmonics\.base.*quintic, zv, zvd, ei"):
         config_from_dict({"harmonics": {"base": "zvdd"}})
+    for bad in (6, 3, 9):
+        with pytest.raises(ConfigError, match=r"harmonics\.base_degree.*5, 7"):
+            config_from_dict({"harmonics": {"base_degree": bad}})
 
 
 def test_base_longer_than_half_the_move_is_refused(tmp_path):
@@ -99,6 +139,17 @@ def test_artifact_base_round_trip_and_refusals():
         e["move"]["base"].update(bad)
         with pytest.raises(ArtifactError, match=msg):
             DesignArtifact.from_json(e)
+    d["move"]["base"]["degree"] = 7
+    art = DesignArtifact.from_json(d)
+    assert art.move.base_degree == 7 and isinstance(art.move.polynomial, Septic)
+    assert DesignArtifact.from_json(art.to_json()).move.base_degree == 7
+    for bad in (6, "7", True):
+        e = json.loads(json.dumps(d))
+        e["move"]["base"]["degree"] = bad
+        with pytest.raises(ArtifactError, match="move.base.degree"):
+            DesignArtifact.from_json(e)
+    del d["move"]["base"]["degree"]   # written before the septic: the quintic
+    assert DesignArtifact.from_json(d).move.base_degree == 5
     del d["move"]["base"]      # written before the base: the quintic
     assert DesignArtifact.from_json(d).move.base is None
 
@@ -108,14 +159,14 @@ def shaped(tmp_path_factory):
     """design_small's config on a ZVD base and on the quintic: designed, generated, verified."""
     base = tmp_path_factory.mktemp("shaped")
     out = {}
-    for name in ("quintic", "zvd"):
-        cfg = small_config(name, base)
+    for name in ("quintic", "zvd", "septic"):
+        cfg = small_config("zvd" if name == "septic" else name, base, degree=7 if name == "septic" else 5)
         d = base / name
         assert main(["design", "--config", str(cfg), "--out", str(d), "--quiet"]) == 0
         out[name] = d
-    d = out["zvd"]
-    assert main(["generate", str(d), "--quiet"]) == 0
-    main(["verify", str(d), "--no-mismatch", "--quiet"])
+    for name in ("zvd", "septic"):
+        assert main(["generate", str(out[name]), "--quiet"]) == 0
+        main(["verify", str(out[name]), "--no-mismatch", "--quiet"])
     return out
 
 
@@ -131,13 +182,23 @@ def test_shaped_design_keeps_computed_torque_and_records_its_base(shaped):
     assert z["residual"]["invariant"] != q["residual"]["invariant"]
     assert "shaped by ZVD at f_N" in (shaped["zvd"] / "report.md").read_text()
     assert "the paper's rest-to-rest quintic over the whole move" in (shaped["quintic"] / "report.md").read_text()
+    # the septic base: the same move and computed torque (the paper's quintic), its own w_A recorded
+    sp = json.loads((shaped["septic"] / "design.json").read_text())
+    assert sp["move"]["base"]["degree"] == 7 and "degree" not in z["move"]["base"]
+    assert sp["move"]["duration_s"] == z["move"]["duration_s"]
+    assert sp["residual"]["computed_torque"] == q["residual"]["computed_torque"]
+    assert sp["invariance_error"] == {"p_end": 0.0, "pdot_end": 0.0}
+    assert "septic (jerk continuous" in (shaped["septic"] / "report.md").read_text()
 
 
-def test_shaped_design_generates_bit_exact_c_that_tracks_it(shaped):
-    d = shaped["zvd"]
+@pytest.mark.parametrize("name", ["zvd", "septic"])
+def test_shaped_design_generates_bit_exact_c_that_tracks_it(shaped, name):
+    d = shaped[name]
     tables = (d / "c" / "ivc_tables.c").read_text()
     assert tables.count("UINT64_C(") >= 3 and "ivc_ref_base[IVC_REF_N_BASE]" in tables
-    assert "#define IVC_REF_N_BASE 3" in (d / "c" / "ivc_internal.h").read_text()
+    internal = (d / "c" / "ivc_internal.h").read_text()
+    assert "#define IVC_REF_N_BASE 3" in internal
+    assert f"#define IVC_REF_DEGREE {7 if name == 'septic' else 5}" in internal
     res = json.loads((d / "verify.json").read_text())
     assert res["checks"]["bit_exact"], res["checks"]
     assert res["checks"]["closed_loop_deflection_within_3db_of_design"], res["checks"]
@@ -170,8 +231,9 @@ def test_robust_design_on_a_shaped_base_screens_against_computed_torque(tmp_path
     assert any(h.get("round") == "nominal polish" for h in rob.history)
 
 
-def small_config(base: str, directory: Path) -> Path:
-    """design_small's config on ``base``, written to DIRECTORY/BASE.toml."""
-    cfg = directory / f"{base}.toml"
-    cfg.write_text((FIXTURES / "design_small" / "config.toml").read_text() + f'\n[harmonics]\nbase = "{base}"\n')
+def small_config(base: str, directory: Path, degree: int = 5) -> Path:
+    """design_small's config on ``base`` (and ``degree``), written to DIRECTORY/BASE[-DEGREE].toml."""
+    cfg = directory / (f"{base}.toml" if degree == 5 else f"{base}-{degree}.toml")
+    cfg.write_text((FIXTURES / "design_small" / "config.toml").read_text()
+                   + f'\n[harmonics]\nbase = "{base}"\nbase_degree = {degree}\n')
     return cfg

@@ -156,7 +156,7 @@ def reference_tables(spec: DesignSpec, opts: Options, say) -> RefTables:
     tab = build_tables(spec.reference, opts.rate_hz)
     check_hold_reference(tab)
     say(f"reference: {tab.move_ticks} ticks at {opts.rate_hz:g} Hz (mid-tick), {len(tab.terms)} harmonic table terms, "
-        f"base w_A of {len(tab.base)} quintic(s)")
+        f"base w_A of {len(tab.base)} {tab.polynomial}(s)")
     return tab
 
 

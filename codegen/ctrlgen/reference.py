@@ -3,14 +3,18 @@
 Mid-tick (the design's sampled law): the value for tick k is the reference at time (k + 1/2) T,
 T = 1/rate, so every time base below counts half ticks, h = 2 k + 1 (uint64).
 
-Base w_A: a sum of quintics, one per impulse i of the base shaper ([harmonics] base; the plain quintic
-is one impulse at 0 of weight 1): s_i = clamp((h * s_inc - off_i) / 2^46, 0, 1) in Q30 from a Q46
-increment per half tick, s_i = min(2^30, (max(0, h * s_inc - off_i) + 2^15) >> 16), off_i = the
-impulse's time in half ticks times s_inc; p_A += span_i s^3 (6 s^2 - 15 s + 10) (poly in Q29 held in
-int64), pd_A += (30 span_i / T_q) (s (1 - s))^2, pdd_A += (60 span_i / T_q^2) s (1 - s)(1 - 2 s), T_q the
-quintic's duration. The span_i are the impulse weights times span, rounded, the last taking the rest,
-so they sum to span_int exactly; at s_i = 1 every product is exact, so p_A == span_int and
-pd_A == pdd_A == 0 in integers once (k + 1/2) T >= T_move (every impulse's quintic over).
+Base w_A: a sum of rest-to-rest polynomials, one per impulse i of the base shaper ([harmonics] base;
+the plain one is one impulse at 0 of weight 1): s_i = clamp((h * s_inc - off_i) / 2^46, 0, 1) in Q30 from
+a Q46 increment per half tick, s_i = min(2^30, (max(0, h * s_inc - off_i) + 2^15) >> 16), off_i = the
+impulse's time in half ticks times s_inc; with g = s (1 - s), T_q the polynomial's duration:
+  quintic (IVC_REF_DEGREE 5): p_A += span_i s^3 (6 s^2 - 15 s + 10), pd_A += (30 span_i / T_q) g^2,
+      pdd_A += (60 span_i / T_q^2) g (1 - 2 s);
+  septic (IVC_REF_DEGREE 7): p_A += span_i s^4 (35 - 84 s + 70 s^2 - 20 s^3), pd_A += (140 span_i / T_q) g^3,
+      pdd_A += (420 span_i / T_q^2) g^2 (1 - 2 s);
+the bracket in Q29 held in int64 (its product with s^3 or s^4 is p_A / span_i * 2^59 at most). The span_i
+are the impulse weights times span, rounded, the last taking the rest, so they sum to span_int exactly;
+at s_i = 1 every product is exact, so p_A == span_int and pd_A == pdd_A == 0 in integers once
+(k + 1/2) T >= T_move (every impulse's polynomial over).
 
 Harmonics w_I: a phase accumulator per harmonic, Phi(k) = h * inc with inc = round(k_h f_N / (2 rate)
 * 2^48) per half tick (2^48 = one turn): the period index is Phi >> 48, the binary angle (Phi >> 16) mod 2^32.
@@ -61,14 +65,18 @@ class Term:
     tp: tuple[int, ...]       # p amplitude per period, Q qp
 
 
+#: per degree of w_A's polynomial: pdot's and pddot's constants over span / T_q and span / T_q^2
+RATE_FACTORS = {5: (30, 60), 7: (140, 420)}
+
+
 @dataclass(frozen=True)
 class Impulse:
-    """One quintic of the base w_A: where it starts and its share of span and of the rate constants."""
+    """One polynomial of the base w_A: where it starts and its share of span and of the rate constants."""
 
     s_off: int                # its start, in the Q(30 + S_FRAC) units of h * s_inc (uint64)
     span: int                 # Q q_p; the impulses' spans sum to RefTables.span exactly
-    c_pd: int                 # 30 span_i / T_q, Q q_cpd
-    c_pdd: int                # 60 span_i / T_q^2, Q q_cpdd
+    c_pd: int                 # RATE_FACTORS[degree][0] span_i / T_q, Q q_cpd
+    c_pdd: int                # RATE_FACTORS[degree][1] span_i / T_q^2, Q q_cpdd
 
 
 @dataclass(frozen=True)
@@ -80,20 +88,27 @@ class RefTables:
     q_pd: int
     q_pdd: int
     span: int                 # Q q_p
-    q_cpd: int                # 30 span / T_q
-    q_cpdd: int               # 60 span / T_q^2
+    q_cpd: int                # c_pd's format
+    q_cpdd: int               # c_pdd's format
     base: tuple[Impulse, ...]
     terms: tuple[Term, ...]
+    degree: int = 5           # w_A's polynomial: 5 quintic, 7 septic (IVC_REF_DEGREE)
+
+    @property
+    def polynomial(self) -> str:
+        return {5: "quintic", 7: "septic"}[self.degree]
 
     def describe(self) -> list[str]:
+        fd, fdd = RATE_FACTORS[self.degree]
         out = [f"p: Q{31 - self.q_p}.{self.q_p} rad, pd: Q{31 - self.q_pd}.{self.q_pd} rad/s, "
                f"pdd: Q{31 - self.q_pdd}.{self.q_pdd} rad/s^2",
                f"span = {self.span} (Q{self.q_p}); s increment {self.s_inc} (Q{30 + S_FRAC}) per half tick; "
-               f"base w_A: {len(self.base)} quintic(s), 30 span_i/T_q in Q{self.q_cpd}, 60 span_i/T_q^2 in Q{self.q_cpdd}",
+               f"base w_A: {len(self.base)} {self.polynomial}(s), {fd} span_i/T_q in Q{self.q_cpd}, "
+               f"{fdd} span_i/T_q^2 in Q{self.q_cpdd}",
                "values at mid-tick: time (k + 1/2) / rate, half-tick count h = 2 k + 1"]
         for i, b in enumerate(self.base):
-            out.append(f"base quintic {i}: starts at h * s_inc = {b.s_off}, span {b.span}, "
-                       f"30 span/T_q = {b.c_pd}, 60 span/T_q^2 = {b.c_pdd}")
+            out.append(f"base {self.polynomial} {i}: starts at h * s_inc = {b.s_off}, span {b.span}, "
+                       f"{fd} span/T_q = {b.c_pd}, {fdd} span/T_q^2 = {b.c_pdd}")
         for t in self.terms:
             out.append(f"harmonic {t.harmonic} x{t.mult}: {t.n_periods} periods, phase inc {t.inc}/2^48 turn per half tick, "
                        f"tables Q{t.qa} (pdd) Q{t.qv} (pd) Q{t.qp} (p)")
@@ -144,8 +159,12 @@ def build_tables(ref: Reference, rate_hz: float, headroom: float = 2.0) -> RefTa
     q_p = qformat_for(max(float(np.max(np.abs(p))), span), headroom)
     q_pd = qformat_for(float(np.max(np.abs(pd))), headroom)
     q_pdd = qformat_for(float(np.max(np.abs(pdd))), headroom)
-    q_cpd = const_format(30 * span / T)[0]
-    q_cpdd = const_format(60 * span / T**2)[0]
+    degree = ref.quintic.degree
+    if degree not in RATE_FACTORS:
+        raise GenerateError(f"w_A of degree {degree}: the C reference has the quintic and the septic only")
+    fd, fdd = RATE_FACTORS[degree]
+    q_cpd = const_format(fd * span / T)[0]
+    q_cpdd = const_format(fdd * span / T**2)[0]
     s_inc = int(round(2.0 ** (30 + S_FRAC) / (2 * n_t)))
     span_int = int(math.floor(span * 2.0**q_p + 0.5))
     weights, times = (ref.shaper.amplitudes, ref.shaper.times) if ref.shaper is not None else ((1.0,), (0.0,))
@@ -153,9 +172,10 @@ def build_tables(ref: Reference, rate_hz: float, headroom: float = 2.0) -> RefTa
     for i, (a, ti) in enumerate(zip(weights, times)):
         sp = rest if i == len(weights) - 1 else int(math.floor(a * span_int + 0.5))
         rest -= sp
-        base.append(Impulse(int(round(ti * 2 * rate_hz * s_inc)), sp, int(math.floor(a * 30 * span / T * 2.0**q_cpd + 0.5)),
-                            int(math.floor(a * 60 * span / T**2 * 2.0**q_cpdd + 0.5))))
-    return RefTables(rate_hz, move_ticks, s_inc, q_p, q_pd, q_pdd, span_int, q_cpd, q_cpdd, tuple(base), tuple(terms))
+        base.append(Impulse(int(round(ti * 2 * rate_hz * s_inc)), sp, int(math.floor(a * fd * span / T * 2.0**q_cpd + 0.5)),
+                            int(math.floor(a * fdd * span / T**2 * 2.0**q_cpdd + 0.5))))
+    return RefTables(rate_hz, move_ticks, s_inc, q_p, q_pd, q_pdd, span_int, q_cpd, q_cpdd, tuple(base), tuple(terms),
+                     degree)
 
 
 def eval_ref(tab: RefTables, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -175,14 +195,22 @@ def eval_ref(tab: RefTables, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
         s = np.minimum((xs + np.uint64(1 << (S_FRAC - 1))) >> np.uint64(S_FRAC), np.uint64(one)).astype(np.int64)
         s2 = fm.np_mul_q(s, 30, s, 30, 30, flags)
         s3 = fm.np_mul_q(s2, 30, s, 30, 30, flags)
-        poly = fm.np_rshr64(6 * s2 - 15 * s + 10 * one, 1)          # Q29 in int64, in [1, 10]
-        h = fm.np_narrow64(s3 * poly, 29, flags)                      # s3 * poly < 2^63
         g = fm.np_mul_q(s, 30, one - s, 30, 30, flags)              # s (1 - s)
         g2 = fm.np_mul_q(g, 30, g, 30, 30, flags)
-        gg = fm.np_mul_q(g, 30, one - 2 * s, 30, 30, flags)
+        if tab.degree == 7:
+            s4 = fm.np_mul_q(s3, 30, s, 30, 30, flags)
+            poly = fm.np_rshr64(35 * one - 84 * s + 70 * s2 - 20 * s3, 1)   # Q29 in int64, in [1, 35]
+            h = fm.np_narrow64(s4 * poly, 29, flags)                          # s4 * poly <= 2^59
+            dv = fm.np_mul_q(g2, 30, g, 30, 30, flags)                       # g^3
+            da = fm.np_mul_q(g2, 30, one - 2 * s, 30, 30, flags)             # g^2 (1 - 2 s)
+        else:
+            poly = fm.np_rshr64(6 * s2 - 15 * s + 10 * one, 1)              # Q29 in int64, in [1, 10]
+            h = fm.np_narrow64(s3 * poly, 29, flags)                          # s3 * poly <= 2^59
+            dv = g2
+            da = fm.np_mul_q(g, 30, one - 2 * s, 30, 30, flags)
         p = p + fm.np_mul_q(np.full(n, b.span, np.int64), tab.q_p, h, 30, tab.q_p, flags)
-        pd = pd + fm.np_mul_q(np.full(n, b.c_pd, np.int64), tab.q_cpd, g2, 30, tab.q_pd, flags)
-        pdd = pdd + fm.np_mul_q(np.full(n, b.c_pdd, np.int64), tab.q_cpdd, gg, 30, tab.q_pdd, flags)
+        pd = pd + fm.np_mul_q(np.full(n, b.c_pd, np.int64), tab.q_cpd, dv, 30, tab.q_pd, flags)
+        pdd = pdd + fm.np_mul_q(np.full(n, b.c_pdd, np.int64), tab.q_cpdd, da, 30, tab.q_pdd, flags)
     for t in tab.terms:
         phi = hk * np.uint64(t.inc)
         j = (phi >> np.uint64(PHASE_BITS)).astype(np.int64)

@@ -16,7 +16,7 @@ from codegen.control.joint_servo import JointServo
 from codegen.design.artifact import ArtifactError, DesignArtifact
 from codegen.model.params import ArmParams
 from codegen.motion.path import ArcPath
-from codegen.motion.trajectory import Harmonic, Quintic, Reference
+from codegen.motion.trajectory import Harmonic, Reference
 
 
 class GenerateError(ValueError):
@@ -52,7 +52,7 @@ class DesignSpec:
     @property
     def reference(self) -> Reference:
         mv = self.artifact.move
-        return Reference(Quintic(self.path.length, mv.quintic_s), self.harmonics, mv.base)
+        return Reference(mv.polynomial, self.harmonics, mv.base)
 
     @property
     def arm(self) -> ArmParams:

@@ -29,7 +29,7 @@ from codegen.design.schema import DESIGN_SCHEMA_VERSION
 from codegen.model.names import param_names
 from codegen.model.params import ArmParams, LinkParams
 from codegen.motion.path import ArcPath
-from codegen.motion.trajectory import BASE_SHAPES, BASES, Harmonic, Shaper
+from codegen.motion.trajectory import BASE_DEGREES, BASE_SHAPES, BASES, Harmonic, Quintic, Shaper, rest_to_rest
 
 STRUCTURES = ("exact", "robust")
 # the keys of design.json the typed fields own; every other top-level key is evaluation record
@@ -50,12 +50,18 @@ class MoveRecord:
     dt_s: float                     # the design's integration step
     steps: int                      # integration steps over the move
     static_sag_compensated: bool
-    base: Shaper | None = None      # w_A's shaper ([harmonics] base); None: the quintic over the whole move
+    base: Shaper | None = None      # w_A's shaper ([harmonics] base); None: the polynomial over the whole move
+    base_degree: int = 5            # w_A's rest-to-rest polynomial ([harmonics] base_degree): 5 quintic, 7 septic
 
     @property
     def quintic_s(self) -> float:
-        """The quintic's own duration: the move less the base shaper's length."""
+        """The polynomial's own duration: the move less the base shaper's length."""
         return self.duration_s - (self.base.duration if self.base is not None else 0.0)
+
+    @property
+    def polynomial(self) -> Quintic:
+        """w_A's rest-to-rest polynomial over :attr:`quintic_s` (before the shaper)."""
+        return rest_to_rest(self.base_degree, self.path.length, self.quintic_s)
 
 
 @dataclass(frozen=True)
@@ -137,7 +143,7 @@ class DesignArtifact:
             "move": {"duration_s": mv.duration_s, "arc_rad": p.span_rad, "radius_m": p.radius,
                      "start_angle_rad": p.start_rad, "dt_s": mv.dt_s, "steps": mv.steps,
                      "path_coefficients": [float(v) for v in p.coefficients()],
-                     "static_sag_compensated": mv.static_sag_compensated, "base": _base_json(mv.base)},
+                     "static_sag_compensated": mv.static_sag_compensated, "base": _base_json(mv.base, mv.base_degree)},
             "control": {"structure": ctl.structure,
                         "servo": ctl.servo.to_dict() if ctl.servo is not None else None,
                         "encoder_counts_per_rev": ctl.encoder_counts_per_rev, "strain": ctl.strain,
@@ -327,13 +333,26 @@ def _move(mv: Any) -> MoveRecord:
         raise ArtifactError(f"design.json: move.static_sag_compensated must be true or false, got {sag!r}")
     duration = _num(_get(mv, "duration_s", at="move"), "move.duration_s", positive=True)
     return MoveRecord(arc, duration, _num(_get(mv, "dt_s", at="move"), "move.dt_s", positive=True),
-                      _int(_get(mv, "steps", at="move"), "move.steps"), sag, _base(mv.get("base"), duration))
+                      _int(_get(mv, "steps", at="move"), "move.steps"), sag, _base(mv.get("base"), duration),
+                      _base_degree(mv.get("base")))
 
 
-def _base_json(sh: Shaper | None) -> dict:
-    if sh is None:
-        return {"name": "quintic", "amplitudes": [1.0], "times_s": [0.0]}
-    return {"name": sh.name, "amplitudes": [float(a) for a in sh.amplitudes], "times_s": [float(t) for t in sh.times]}
+def _base_json(sh: Shaper | None, degree: int = 5) -> dict:
+    out = ({"name": "quintic", "amplitudes": [1.0], "times_s": [0.0]} if sh is None else
+           {"name": sh.name, "amplitudes": [float(a) for a in sh.amplitudes], "times_s": [float(t) for t in sh.times]})
+    if degree != 5:     # absent: the paper's quintic (designs written before the septic)
+        out["degree"] = degree
+    return out
+
+
+def _base_degree(v: Any) -> int:
+    """move.base.degree (absent: 5, the quintic)."""
+    if v is None or "degree" not in v:
+        return 5
+    d = v["degree"]
+    if isinstance(d, bool) or d not in BASE_DEGREES:
+        raise ArtifactError(f"design.json: move.base.degree must be one of {', '.join(map(str, BASE_DEGREES))}, got {d!r}")
+    return int(d)
 
 
 def _base(v: Any, duration: float) -> Shaper | None:

@@ -20,7 +20,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from codegen.model.params import ArmParams, LinkParams
-from codegen.motion.trajectory import BASE_SHAPES, BASES
+from codegen.motion.trajectory import BASE_DEGREES, BASE_SHAPES, BASES
 
 
 class ConfigError(ValueError):
@@ -76,6 +76,7 @@ class HarmonicsConfig:
     phase_rad: float = -math.pi / 2
     basis: str = "paper"
     base: str = "quintic"          # w_A: "quintic" (the paper's) or a ZV/ZVD/EI-shaped quintic (BASE_SHAPES)
+    base_degree: int = 5           # w_A's rest-to-rest polynomial: 5 the paper's quintic, 7 the septic (BASE_DEGREES)
 
 
 @dataclass(frozen=True)
@@ -295,6 +296,8 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad(f"must be one of {', '.join(BASES)}")
     if key == "base" and v not in BASE_SHAPES:
         bad(f"must be one of {', '.join(BASE_SHAPES)}")
+    if key == "base_degree" and v not in BASE_DEGREES:
+        bad(f"must be one of {', '.join(map(str, BASE_DEGREES))} (the quintic or the septic)")
     if key == "objective" and v not in ("lsq", "l1"):
         bad("must be 'lsq' or 'l1'")
     if key == "l1_weights" and (len(v) != 4 or any(not x >= 0 for x in v)):

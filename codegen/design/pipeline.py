@@ -220,7 +220,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
         q_start=tuple(float(v) for v in problem.nominal.q_start), q_end=tuple(float(v) for v in problem.nominal.q_end),
         u_end_nm=(float(problem.nominal.u_end[0]), float(problem.nominal.u_end[1])),
         move=MoveRecord(problem.path, problem.duration, problem.dt, problem.n_move, cfg.path.compensate_static_sag,
-                        problem.base().shaper),
+                        problem.base().shaper, cfg.harmonics.base_degree),
         control=ControlRecord(problem.structure, servo, cfg.sensors.encoder_counts_per_rev if servo is not None else None,
                               strain_record(problem), problem.gains[0], problem.gains[1], cfg.move.control_rate_hz,
                               problem.ctrl_substeps),

@@ -22,7 +22,7 @@ from codegen.motion.path import ArcPath, radius_from_elbow, rigid_ik
 from codegen.control.joint_servo import JointServo, ServoError, build_servo, loop_frequencies, strain_rows
 from codegen.control.sim import MODE_JOINT, Run, SimResult, simulate
 from codegen.model.statics import static_equilibrium
-from codegen.motion.trajectory import Harmonic, Quintic, Reference, base_shaper, periods_in_move
+from codegen.motion.trajectory import Harmonic, Quintic, Reference, base_shaper, periods_in_move, rest_to_rest
 from codegen.model.zero_dynamics import UnstableZeroDynamics, ZeroDynamics, check_stable, linearize
 
 Progress = Callable[[str], None]
@@ -84,12 +84,12 @@ class Problem:
         return "robust" if self.servo is not None else "exact"
 
     def base(self, harmonics: tuple[Harmonic, ...] = ()) -> Reference:
-        """w_A of ``[harmonics] base`` with ``harmonics`` on it: the quintic over the move, or the
-        quintic shortened by the shaper's length and shaped at f_N, so that either ends at T."""
-        sh = base_shaper(self.config.harmonics.base, self.f_n, self.zeta_n)
-        if sh is None:
-            return Reference(self.quintic(), tuple(harmonics))
-        return Reference(self.quintic(self.duration - sh.duration), tuple(harmonics), sh)
+        """w_A of ``[harmonics] base`` and ``base_degree`` with ``harmonics`` on it: the polynomial over the
+        move, or shortened by the shaper's length and shaped at f_N, so that either ends at T."""
+        hc = self.config.harmonics
+        sh = base_shaper(hc.base, self.f_n, self.zeta_n)
+        poly = rest_to_rest(hc.base_degree, self.path.length, self.duration - (sh.duration if sh else 0.0))
+        return Reference(poly, tuple(harmonics), sh)
 
     def simulate(self, runs: list[Run], n_steps: int, decimate: int) -> SimResult:
         return simulate(self.model, runs, self.dt, n_steps, decimate, self.ctrl_substeps)
@@ -677,8 +677,9 @@ def computed_torque_reference(problem: Problem, family: Reference | None = None)
     ``family``'s references on the same plant as forks of it from their first nonzero period
     (:func:`codegen.control.sim.fork_plan`) instead of from rest: under the robust structure the
     optimizer leaves the move's first periods at zero (optimize.backward_sensitivity). A family on a
-    shaped base (``[harmonics] base``) is not computed torque with its amplitudes zero: the plain quintic."""
-    if family is None or problem.servo is None or family.shaper is not None:
+    shaped or septic base (``[harmonics] base``, ``base_degree``) is not computed torque with its amplitudes
+    zero: the plain quintic."""
+    if family is None or problem.servo is None or not family.on_plain_quintic:
         return Reference(problem.quintic())
     return family.with_amplitudes(np.zeros(len(family.amplitude_vector())))
 

@@ -450,7 +450,7 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
     cand_plants = [_model_plant(problem, c) for c in cand]
     # computed torque: the family with every amplitude zero, but on a shaped base the plain quintic
     # (problem.computed_torque_reference)
-    ct_ref = base if base.shaper is None else Reference(problem.quintic())
+    ct_ref = base if base.on_plain_quintic else Reference(problem.quintic())
 
     def ct_norms(plants) -> np.ndarray:
         zero = np.zeros(len(ct_ref.amplitude_vector()))
@@ -516,10 +516,10 @@ def robust_design(problem, rc, progress: Progress | None = None, pool: TaskPool 
         Rm = M.residuals([_model_plant(problem, k) for k in M.keys], [A])[:, 0]
         r_off = [r - g @ A for r, g in zip(Rm, M.G)]
         i = M.keys.index((1.0, 1.0))
-        if base.shaper is not None:
+        if not base.on_plain_quintic:
             # the rows are scaled by each model's base residual (a probe with `design --robust`: a better worst case than
             # scaling by computed torque's, 33.7 against 29.5 dB on the preset); the bound is below
-            # computed torque, which on a shaped base is not the base
+            # computed torque, which on a shaped or septic base is not the base
             if (1.0, 1.0) not in ct_of:     # a screening grid without the nominal point
                 ct_of[(1.0, 1.0)] = float(ct_norms([_model_plant(problem, (1.0, 1.0))])[0])
             nominal_bound *= ct_of[(1.0, 1.0)] / max(float(np.linalg.norm(M.r0[i])), floor)

@@ -1,4 +1,5 @@
-"""Parameter trajectories p(t): the rest-to-rest quintic ``w_A`` and the invariant harmonics ``w_I``.
+"""Parameter trajectories p(t): the rest-to-rest polynomial ``w_A`` (the paper's quintic, or the septic)
+and the invariant harmonics ``w_I``.
 
 Every harmonic is a sum of single-period pulses, one amplitude per full period.
 Each pulse has zero integral and zero first moment over its period, so its
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -20,6 +22,10 @@ BASES = (PAPER, SMOOTH)
 #: quintic, shortened by the shaper's length, convolved with a ZV/ZVD/EI shaper at f_N so that the
 #: move still ends at T; the harmonics w_I span the whole move either way
 BASE_SHAPES = ("quintic", "zv", "zvd", "ei")
+#: the degree of w_A's rest-to-rest polynomial ([harmonics] base_degree): 5, the paper's quintic (jerk
+#: steps at both ends), or 7, the septic (jerk continuous: under the joint servo the quintic's end
+#: jerk rings the arm's fast modes at arrival, README "The septic base")
+BASE_DEGREES = (5, 7)
 
 
 @dataclass(frozen=True)
@@ -28,6 +34,7 @@ class Quintic:
 
     span: float
     duration: float
+    degree: ClassVar[int] = 5
 
     def eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         T = self.duration
@@ -36,6 +43,31 @@ class Quintic:
         pd = self.span / T * (30 * s**2 - 60 * s**3 + 30 * s**4)
         pdd = self.span / T**2 * (60 * s - 180 * s**2 + 120 * s**3)
         return p, pd, pdd
+
+
+@dataclass(frozen=True)
+class Septic(Quintic):
+    """``p(t) = span * (35 s^4 - 84 s^5 + 70 s^6 - 20 s^7)``: rest to rest with the jerk zero at both ends
+    too; ``pdot = 140 span/T (s (1 - s))^3``, ``pddot = 420 span/T^2 (s (1 - s))^2 (1 - 2 s)``."""
+
+    degree: ClassVar[int] = 7
+
+    def eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        T = self.duration
+        s = np.clip(np.asarray(t, float) / T, 0.0, 1.0)
+        g = s * (1 - s)
+        p = self.span * s**4 * (35 - 84 * s + 70 * s**2 - 20 * s**3)
+        pd = self.span / T * 140 * g**3
+        pdd = self.span / T**2 * 420 * g**2 * (1 - 2 * s)
+        return p, pd, pdd
+
+
+def rest_to_rest(degree: int, span: float, duration: float) -> Quintic:
+    """w_A's polynomial of ``degree`` (BASE_DEGREES) over ``duration``."""
+    try:
+        return {5: Quintic, 7: Septic}[degree](span, duration)
+    except KeyError:
+        raise ValueError(f"unknown base degree {degree!r}; allowed: {', '.join(map(str, BASE_DEGREES))}") from None
 
 
 @dataclass(frozen=True)
@@ -169,6 +201,12 @@ class Reference:
 
     def amplitude_vector(self) -> np.ndarray:
         return np.array([a for h in self.harmonics for a in h.amplitudes], float)
+
+    @property
+    def on_plain_quintic(self) -> bool:
+        """w_A is the paper's quintic over the whole move (no shaper, degree 5): the family whose every
+        amplitude zero is computed torque."""
+        return self.shaper is None and self.quintic.degree == 5
 
 
 def periods_in_move(k: float, f_n: float, duration: float) -> int:

@@ -48,10 +48,15 @@ def _fig_natural(res: DesignResult, path: Path) -> None:
 def base_markdown(mv: dict) -> str:
     """What w_A is (design.json move.base; absent in designs written before it: the quintic)."""
     b = mv.get("base") or {"name": "quintic"}
+    septic = b.get("degree", 5) == 7
+    poly = "septic (jerk continuous at both ends, `base_degree = 7`)" if septic else "quintic"
     if b["name"] == "quintic":
-        return "`w_A`: the paper's rest-to-rest quintic over the whole move (`[harmonics] base = \"quintic\"`)."
+        if not septic:
+            return "`w_A`: the paper's rest-to-rest quintic over the whole move (`[harmonics] base = \"quintic\"`)."
+        return (f"`w_A`: the rest-to-rest {poly} over the whole move; computed torque, the baseline of every dB figure, "
+                "is the paper's quintic over T.")
     imp = ", ".join(f"{a:.4f} at {t:.4f} s" for a, t in zip(b["amplitudes"], b["times_s"]))
-    return (f"`w_A`: the quintic over T - {b['times_s'][-1]:.4f} s shaped by {b['name'].upper()} at f_N (impulses {imp}), so that it "
+    return (f"`w_A`: the {poly} over T - {b['times_s'][-1]:.4f} s shaped by {b['name'].upper()} at f_N (impulses {imp}), so that it "
             "still ends at T (`[harmonics] base`); the harmonics `w_I` span the whole move, and computed torque, the baseline "
             "of every dB figure, is the plain quintic over T.")
 

@@ -2,9 +2,12 @@
  * (the design's sampled law; integer only; the Python model codegen/ctrlgen/reference.py:eval_ref
  * is bit-exact with this code).  Time counts half ticks h = 2 k + 1 (uint64, wraps only for
  * k far beyond the move).
- * Base w_A: one quintic per impulse of the base shaper (the plain quintic: one, at 0), each with
- * s_i = clamp((h s_inc - off_i) / 2^46, 0, 1) in Q30; p_A = sum span_i s_i^3 (6 s_i^2 - 15 s_i + 10) is
- * exact at s_i = 1 (the span_i sum to IVC_REF_SPAN), where pd_A = pdd_A = 0 exactly.
+ * Base w_A: one rest-to-rest polynomial per impulse of the base shaper (the plain one: one, at 0), each
+ * with s_i = clamp((h s_inc - off_i) / 2^46, 0, 1) in Q30 and g = s_i (1 - s_i): IVC_REF_DEGREE 5, the
+ * quintic p_A = sum span_i s_i^3 (6 s_i^2 - 15 s_i + 10), pd_A ~ g^2, pdd_A ~ g (1 - 2 s_i); 7, the septic
+ * (jerk continuous at both ends) p_A = sum span_i s_i^4 (35 - 84 s_i + 70 s_i^2 - 20 s_i^3), pd_A ~ g^3,
+ * pdd_A ~ g^2 (1 - 2 s_i). p_A is exact at s_i = 1 (the span_i sum to IVC_REF_SPAN), where pd_A = pdd_A = 0
+ * exactly.
  * Harmonics: phase Phi = h * inc (2^48 = one turn), period index Phi >> 48, binary angle
  * (Phi >> 16) mod 2^32; each term vanishes exactly at theta = 0 (period boundaries). */
 #include "ivc_internal.h"
@@ -25,14 +28,23 @@ void ivc_ref_eval(uint32_t k, int32_t *p, int32_t *pd, int32_t *pdd, uint32_t *f
         const int32_t s = (int32_t)((su > (uint64_t)one) ? one : (int64_t)su);
         const int32_t s2 = ivc_mul_q(s, 30, s, 30, 30, flags);
         const int32_t s3 = ivc_mul_q(s2, 30, s, 30, 30, flags);
-        const int64_t poly = ivc_rshr64(6 * (int64_t)s2 - 15 * (int64_t)s + 10 * one, 1); /* Q29, [1, 10] */
-        const int32_t h = ivc_narrow64((int64_t)s3 * poly, 29, flags);                    /* s3 * poly < 2^63 */
         const int32_t g = ivc_mul_q(s, 30, (int32_t)(one - s), 30, 30, flags);
         const int32_t g2 = ivc_mul_q(g, 30, g, 30, 30, flags);
-        const int32_t gg = ivc_mul_q(g, 30, (int32_t)(one - 2 * (int64_t)s), 30, 30, flags);
+#if IVC_REF_DEGREE == 7
+        const int32_t s4 = ivc_mul_q(s3, 30, s, 30, 30, flags);
+        const int64_t poly = ivc_rshr64(35 * one - 84 * (int64_t)s + 70 * (int64_t)s2 - 20 * (int64_t)s3, 1); /* Q29, [1, 35] */
+        const int32_t h = ivc_narrow64((int64_t)s4 * poly, 29, flags);    /* s4 * poly <= 2^59 */
+        const int32_t dv = ivc_mul_q(g2, 30, g, 30, 30, flags);           /* g^3 */
+        const int32_t da = ivc_mul_q(g2, 30, (int32_t)(one - 2 * (int64_t)s), 30, 30, flags);
+#else
+        const int64_t poly = ivc_rshr64(6 * (int64_t)s2 - 15 * (int64_t)s + 10 * one, 1); /* Q29, [1, 10] */
+        const int32_t h = ivc_narrow64((int64_t)s3 * poly, 29, flags);                    /* s3 * poly <= 2^59 */
+        const int32_t dv = g2;
+        const int32_t da = ivc_mul_q(g, 30, (int32_t)(one - 2 * (int64_t)s), 30, 30, flags);
+#endif
         ap += ivc_mul_q(b->span, IVC_REF_Q_P, h, 30, IVC_REF_Q_P, flags);
-        apd += ivc_mul_q(b->c_pd, IVC_REF_Q_CPD, g2, 30, IVC_REF_Q_PD, flags);
-        apdd += ivc_mul_q(b->c_pdd, IVC_REF_Q_CPDD, gg, 30, IVC_REF_Q_PDD, flags);
+        apd += ivc_mul_q(b->c_pd, IVC_REF_Q_CPD, dv, 30, IVC_REF_Q_PD, flags);
+        apdd += ivc_mul_q(b->c_pdd, IVC_REF_Q_CPDD, da, 30, IVC_REF_Q_PDD, flags);
     }
     for (i = 0; i < IVC_REF_N_TERMS; ++i) {
         const ivc_ref_term_t *t = &ivc_ref_terms[i];
