@@ -105,15 +105,23 @@ def test_an_explicit_bandwidth_is_kept_and_its_excess_reported(heavy_auto):
 
 
 def test_corner_check_is_the_design_loop_on_those_plants(heavy_auto):
-    """corner_end_errors is metrics' end error of the invariant reference on each corner plant."""
+    """corner_end_errors is metrics' end error of the invariant reference on each corner plant, on the
+    sensitivity grid; near the bound that is the design grid's figure to 1 %."""
     res, _ = heavy_auto
     pr = res.problem
     rows = corner_end_errors(pr, res.reference)
-    runs = D.run_methods(pr, {"invariant": res.reference}, [pr.plant(0.8, 1.5, 0.5, 2)], pr.config.move.hold_s)
-    want = D.metrics(pr, runs[0], pr.config.move.hold_s)["final_position_error_m"]
-    row = next(r for r in rows if (r["stiffness_scale"], r["payload_scale"]) == (0.8, 1.5))
-    assert row["final_position_error_m"] == want
     assert rows == res.to_json()["servo_check"]["corners"]
+    row = next(r for r in rows if (r["stiffness_scale"], r["payload_scale"]) == (0.8, 1.5))
+    hold = pr.config.move.hold_s
+    coarse = pr.coarse(pr.config.optimizer.sensitivity_dt_s)
+    assert coarse.dt > pr.dt
+    for p in (coarse, pr):
+        runs = D.run_methods(p, {"invariant": res.reference}, [pr.plant(0.8, 1.5, 0.5, 2)], hold)
+        fine = D.metrics(p, runs[0], hold)["final_position_error_m"]
+        if p is coarse:
+            assert row["final_position_error_m"] == fine
+        else:
+            assert row["final_position_error_m"] == pytest.approx(fine, rel=0.01)
 
 
 def test_no_bandwidth_within_the_bound_ends_on_the_closest_with_a_warning():
