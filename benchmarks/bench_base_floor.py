@@ -27,6 +27,7 @@ from robust_config import robust_config  # noqa: E402
 def main() -> None:
     cfg = robust_config("bench_base_floor", "the base floor")
     from codegen.design.problem import computed_torque_reference, prepare, run_methods
+    from codegen.motion.trajectory import BASE_DEGREES
 
     counts = [2**28, 2**30, 2**34, cfg.sensors.encoder_counts_per_rev, 0]
     hold = cfg.move.hold_s
@@ -34,7 +35,7 @@ def main() -> None:
           f"{cfg.sensors.encoder_counts_per_rev} counts/rev")
     print(f"{'polynomial':>10} {'encoder [counts/rev]':>22} {'base peak [m]':>14} {'dB below CT':>12} "
           f"{'peak at [ms]':>13} {'from 1 s on [m]':>16}")
-    for degree in (5, 7):
+    for degree in BASE_DEGREES:
         t = time.perf_counter()
         c = replace(cfg, harmonics=replace(cfg.harmonics, base_degree=degree))
         pr, _ = prepare(c)
@@ -49,7 +50,7 @@ def main() -> None:
             late = after & (r.t >= T + 1.0)
             peaks[(r.name, id(r.plant))] = (float(d[i]), 1e3 * (r.t[i] - T),
                                            float(np.max(d[late])) if late.any() else math.nan)
-        name = {5: "quintic", 7: "septic"}[degree]
+        name = type(pr.base().quintic).name
         for n, pl in zip(counts, plants):
             pk, at, late = peaks[("base", id(pl))]
             ct = peaks[("ct", id(pl))][0]

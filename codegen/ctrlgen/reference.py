@@ -40,7 +40,7 @@ import numpy as np
 
 from codegen.fixedpoint import fxmodel as fm
 from codegen.fixedpoint.formats import const_format, qformat_for
-from codegen.motion.trajectory import PAPER, Reference
+from codegen.motion.trajectory import BASE_POLYNOMIALS, PAPER, Reference
 
 from codegen.ctrlgen.spec import GenerateError
 
@@ -65,18 +65,14 @@ class Term:
     tp: tuple[int, ...]       # p amplitude per period, Q qp
 
 
-#: per degree of w_A's polynomial: pdot's and pddot's constants over span / T_q and span / T_q^2
-RATE_FACTORS = {5: (30, 60), 7: (140, 420)}
-
-
 @dataclass(frozen=True)
 class Impulse:
     """One polynomial of the base w_A: where it starts and its share of span and of the rate constants."""
 
     s_off: int                # its start, in the Q(30 + S_FRAC) units of h * s_inc (uint64)
     span: int                 # Q q_p; the impulses' spans sum to RefTables.span exactly
-    c_pd: int                 # RATE_FACTORS[degree][0] span_i / T_q, Q q_cpd
-    c_pdd: int                # RATE_FACTORS[degree][1] span_i / T_q^2, Q q_cpdd
+    c_pd: int                 # rate_factors[0] span_i / T_q, Q q_cpd (Quintic.rate_factors)
+    c_pdd: int                # rate_factors[1] span_i / T_q^2, Q q_cpdd
 
 
 @dataclass(frozen=True)
@@ -96,10 +92,14 @@ class RefTables:
 
     @property
     def polynomial(self) -> str:
-        return {5: "quintic", 7: "septic"}[self.degree]
+        return BASE_POLYNOMIALS[self.degree].name
+
+    @property
+    def rate_factors(self) -> tuple[int, int]:
+        return BASE_POLYNOMIALS[self.degree].rate_factors
 
     def describe(self) -> list[str]:
-        fd, fdd = RATE_FACTORS[self.degree]
+        fd, fdd = self.rate_factors
         out = [f"p: Q{31 - self.q_p}.{self.q_p} rad, pd: Q{31 - self.q_pd}.{self.q_pd} rad/s, "
                f"pdd: Q{31 - self.q_pdd}.{self.q_pdd} rad/s^2",
                f"span = {self.span} (Q{self.q_p}); s increment {self.s_inc} (Q{30 + S_FRAC}) per half tick; "
@@ -160,9 +160,9 @@ def build_tables(ref: Reference, rate_hz: float, headroom: float = 2.0) -> RefTa
     q_pd = qformat_for(float(np.max(np.abs(pd))), headroom)
     q_pdd = qformat_for(float(np.max(np.abs(pdd))), headroom)
     degree = ref.quintic.degree
-    if degree not in RATE_FACTORS:
+    if degree not in BASE_POLYNOMIALS:
         raise GenerateError(f"w_A of degree {degree}: the C reference has the quintic and the septic only")
-    fd, fdd = RATE_FACTORS[degree]
+    fd, fdd = ref.quintic.rate_factors
     q_cpd = const_format(fd * span / T)[0]
     q_cpdd = const_format(fdd * span / T**2)[0]
     s_inc = int(round(2.0 ** (30 + S_FRAC) / (2 * n_t)))

@@ -22,10 +22,6 @@ BASES = (PAPER, SMOOTH)
 #: quintic, shortened by the shaper's length, convolved with a ZV/ZVD/EI shaper at f_N so that the
 #: move still ends at T; the harmonics w_I span the whole move either way
 BASE_SHAPES = ("quintic", "zv", "zvd", "ei")
-#: the degree of w_A's rest-to-rest polynomial ([harmonics] base_degree): 5, the paper's quintic (jerk
-#: steps at both ends), or 7, the septic (jerk continuous: under the joint servo the quintic's end
-#: jerk rings the arm's fast modes at arrival, README "The septic base")
-BASE_DEGREES = (5, 7)
 
 
 @dataclass(frozen=True)
@@ -35,6 +31,10 @@ class Quintic:
     span: float
     duration: float
     degree: ClassVar[int] = 5
+    name: ClassVar[str] = "quintic"
+    #: pdot and pddot over span/T and span/T^2 in their closed forms with g = s (1 - s): here 30 g^2 and
+    #: 60 g (1 - 2 s); the C reference's constants (ctrlgen/reference.py)
+    rate_factors: ClassVar[tuple[int, int]] = (30, 60)
 
     def eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         T = self.duration
@@ -51,21 +51,31 @@ class Septic(Quintic):
     too; ``pdot = 140 span/T (s (1 - s))^3``, ``pddot = 420 span/T^2 (s (1 - s))^2 (1 - 2 s)``."""
 
     degree: ClassVar[int] = 7
+    name: ClassVar[str] = "septic"
+    rate_factors: ClassVar[tuple[int, int]] = (140, 420)
 
     def eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         T = self.duration
         s = np.clip(np.asarray(t, float) / T, 0.0, 1.0)
         g = s * (1 - s)
+        fd, fdd = self.rate_factors
         p = self.span * s**4 * (35 - 84 * s + 70 * s**2 - 20 * s**3)
-        pd = self.span / T * 140 * g**3
-        pdd = self.span / T**2 * 420 * g**2 * (1 - 2 * s)
+        pd = self.span / T * fd * g**3
+        pdd = self.span / T**2 * fdd * g**2 * (1 - 2 * s)
         return p, pd, pdd
+
+
+#: w_A's rest-to-rest polynomial by degree ([harmonics] base_degree): 5, the paper's quintic (jerk steps
+#: at both ends), or 7, the septic (jerk continuous: under the joint servo the quintic's end jerk rings
+#: the arm's fast modes at arrival, README "The septic base")
+BASE_POLYNOMIALS: dict[int, type[Quintic]] = {c.degree: c for c in (Quintic, Septic)}
+BASE_DEGREES = tuple(BASE_POLYNOMIALS)
 
 
 def rest_to_rest(degree: int, span: float, duration: float) -> Quintic:
     """w_A's polynomial of ``degree`` (BASE_DEGREES) over ``duration``."""
     try:
-        return {5: Quintic, 7: Septic}[degree](span, duration)
+        return BASE_POLYNOMIALS[degree](span, duration)
     except KeyError:
         raise ValueError(f"unknown base degree {degree!r}; allowed: {', '.join(map(str, BASE_DEGREES))}") from None
 
