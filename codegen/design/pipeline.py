@@ -66,17 +66,23 @@ def corner_end_errors(problem: Problem, reference: Reference) -> list[dict]:
             for r in run_methods(pr, {"invariant": reference}, plants, hold)]
 
 
-def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool | None = None,
-           _tried: tuple[dict, ...] = (), _only_hz: float | None = None) -> DesignResult:
+def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool | None = None) -> DesignResult:
     """Run the whole offline design on ``cfg``; ``pool``: an open TaskPool the robust design's plant
     batches run on (None: here).
 
     Robust structure: the nominal harmonics run on verify's corner plants (:func:`corner_end_errors`)
     before anything else uses them. With ``control.joint_bandwidth_hz = 0`` a bandwidth whose corners
     end farther than END_ERROR_BOUND_M from the path is dropped and the design starts again at the
-    next lower one of JOINT_BANDWIDTHS_HZ (``_tried``: the dropped ones); where none is within the bound
-    it ends on the one that came closest (``_only_hz``), with a warning. An explicit bandwidth is kept
-    and its excess reported. design.json ``servo_check`` records the choice."""
+    next lower one of JOINT_BANDWIDTHS_HZ; where none is within the bound it ends on the one that came
+    closest, with a warning. An explicit bandwidth is kept and its excess reported. design.json
+    ``servo_check`` records the choice."""
+    return _design(cfg, progress, pool, (), None)
+
+
+def _design(cfg: DesignConfig, progress: Progress | None, pool: TaskPool | None, _tried: tuple[dict, ...],
+            _only_hz: float | None) -> DesignResult:
+    """:func:`design` with the bandwidths dropped so far (``_tried``) or, at the end of the automatic
+    search, the one bandwidth to take (``_only_hz``)."""
     say = progress or (lambda s: None)
     timings = {}
     t = time.perf_counter()
@@ -94,7 +100,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
             raise
         # no lower bandwidth builds: end on the closest one tried
         best = min(checked, key=lambda d: d["corner_end_error_m"])
-        return design(cfg, progress, pool, _tried, best["bandwidth_hz"])
+        return _design(cfg, progress, pool, _tried, best["bandwidth_hz"])
     configured = configured_plant(problem)     # before any long work: a bad [plant] fails fast
     timings["model_and_natural_motion_s"] = time.perf_counter() - t
 
@@ -116,7 +122,7 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
                    f"{worst:.3g} m from the path's end 1 s after arrival (bound {END_ERROR_BOUND_M:g} m)")
             if auto and _only_hz is None:
                 say(msg + "; trying a lower bandwidth")
-                return design(cfg, progress, pool, tried + ({"bandwidth_hz": bw, "corner_end_error_m": worst},))
+                return _design(cfg, progress, pool, tried + ({"bandwidth_hz": bw, "corner_end_error_m": worst},), None)
             say("warning: " + msg + ("; no automatic bandwidth is within it, this one came closest" if auto else "")
                 + "; invctl verify's end-error check will fail" + ("" if auto else " (0 chooses the bandwidth)"))
         servo_check = {"bandwidth_hz": bw, "automatic": auto, "dropped": sorted(tried, key=lambda d: -d["bandwidth_hz"]),
