@@ -237,3 +237,23 @@ def small_config(base: str, directory: Path, degree: int = 5) -> Path:
     cfg.write_text((FIXTURES / "design_small" / "config.toml").read_text()
                    + f'\n[harmonics]\nbase = "{base}"\nbase_degree = {degree}\n')
     return cfg
+
+
+@pytest.mark.parametrize("base,degree,seed", [(b, d, s) for b in BASE_SHAPES for d in (5, 7) for s in range(3)])
+def test_integer_base_within_six_lsb_of_the_float_base(base, degree, seed):
+    """w_A in integers on any base, degree, move and rate: within 6 LSB of p from the float one over the
+    whole move (3.6-4.3 LSB at worst). Each polynomial runs on the nearer half of s as Horner steps that round
+    once each; powers of a small s rounded in Q30 times the septic's 35 were up to 31 LSB off near the ends."""
+    rng = np.random.default_rng(100 + seed)
+    f_n, periods, span = float(rng.uniform(0.8, 3.0)), int(rng.integers(4, 30)), float(rng.uniform(0.4, 2.3))
+    T = periods / f_n
+    sh = base_shaper(base, f_n, float(rng.uniform(0.0, 0.3)))
+    ref = Reference(rest_to_rest(degree, span, T - (sh.duration if sh else 0.0)), (), sh)
+    rate = float(rng.choice([r for r in (500.0, 1000.0, 2000.0, 4000.0) if T * r < 30000]))
+    tab = build_tables(ref, rate)
+    k = np.arange(tab.move_ticks + 1)
+    p_int, _, _, fl = eval_ref(tab, k)
+    p_float = ref.eval(np.minimum((k + 0.5) / rate, ref.duration))[0]
+    assert not fl.any()
+    assert np.max(np.abs(p_int - p_float * 2.0 ** tab.q_p)) <= 6.0
+    assert p_int[-1] == tab.span

@@ -11,7 +11,11 @@ impulse's time in half ticks times s_inc; with g = s (1 - s), T_q the polynomial
       pdd_A += (60 span_i / T_q^2) g (1 - 2 s);
   septic (IVC_REF_DEGREE 7): p_A += span_i s^4 (35 - 84 s + 70 s^2 - 20 s^3), pd_A += (140 span_i / T_q) g^3,
       pdd_A += (420 span_i / T_q^2) g^2 (1 - 2 s);
-the bracket in Q29 held in int64 (its product with s^3 or s^4 is p_A / span_i * 2^59 at most). The span_i
+each polynomial evaluated on the nearer half, lo = min(s, 1 - s), h(s) = 1 - h(1 - s) (both are
+odd-symmetric about s = 1/2), as (2 lo)^n (bracket / 2^n) by n Horner steps in Q30 (int64, each product
+below 2^61.2) that round once each. Powers of a small s rounded in Q30, times the bracket's 35 or 10,
+left p off by up to 22 of its LSB near both ends of the move (rms 6.6e-9 rad on the preset's septic);
+these are within about one. The span_i
 are the impulse weights times span, rounded, the last taking the rest, so they sum to span_int exactly;
 at s_i = 1 every product is exact, so p_A == span_int and pd_A == pdd_A == 0 in integers once
 (k + 1/2) T >= T_move (every impulse's polynomial over).
@@ -193,21 +197,25 @@ def eval_ref(tab: RefTables, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
         off = np.uint64(b.s_off)
         xs = np.where(x >= off, x - off, np.uint64(0))
         s = np.minimum((xs + np.uint64(1 << (S_FRAC - 1))) >> np.uint64(S_FRAC), np.uint64(one)).astype(np.int64)
-        s2 = fm.np_mul_q(s, 30, s, 30, 30, flags)
-        s3 = fm.np_mul_q(s2, 30, s, 30, 30, flags)
+        lo = np.minimum(s, one - s)                                 # the nearer half: h(s) = 1 - h(1 - s)
+        s2 = fm.np_mul_q(lo, 30, lo, 30, 30, flags)
         g = fm.np_mul_q(s, 30, one - s, 30, 30, flags)              # s (1 - s)
         g2 = fm.np_mul_q(g, 30, g, 30, 30, flags)
+        lo2 = 2 * lo                                                # Q30, [0, 1]
         if tab.degree == 7:
-            s4 = fm.np_mul_q(s3, 30, s, 30, 30, flags)
-            poly = fm.np_rshr64(35 * one - 84 * s + 70 * s2 - 20 * s3, 1)   # Q29 in int64, in [1, 35]
-            h = fm.np_narrow64(s4 * poly, 29, flags)                          # s4 * poly <= 2^59
+            s3 = fm.np_mul_q(s2, 30, lo, 30, 30, flags)
+            poly = 35 * one - 84 * lo + 70 * s2 - 20 * s3               # Q30 in int64, in [8, 35]
             dv = fm.np_mul_q(g2, 30, g, 30, 30, flags)                       # g^3
             da = fm.np_mul_q(g2, 30, one - 2 * s, 30, 30, flags)             # g^2 (1 - 2 s)
+            w, steps = fm.np_rshr64(poly, 4), 4                              # bracket / 16
         else:
-            poly = fm.np_rshr64(6 * s2 - 15 * s + 10 * one, 1)              # Q29 in int64, in [1, 10]
-            h = fm.np_narrow64(s3 * poly, 29, flags)                          # s3 * poly <= 2^59
+            poly = 6 * s2 - 15 * lo + 10 * one                          # Q30 in int64, in [4, 10]
             dv = g2
             da = fm.np_mul_q(g, 30, one - 2 * s, 30, 30, flags)
+            w, steps = fm.np_rshr64(poly, 3), 3                              # bracket / 8
+        for _ in range(steps):                                      # (2 lo)^n (bracket / 2^n), Q30
+            w = fm.np_rshr64(w * lo2, 30)
+        h = np.where(lo == s, w, one - w)
         p = p + fm.np_mul_q(np.full(n, b.span, np.int64), tab.q_p, h, 30, tab.q_p, flags)
         pd = pd + fm.np_mul_q(np.full(n, b.c_pd, np.int64), tab.q_cpd, dv, 30, tab.q_pd, flags)
         pdd = pdd + fm.np_mul_q(np.full(n, b.c_pdd, np.int64), tab.q_cpdd, da, 30, tab.q_pdd, flags)
