@@ -40,7 +40,7 @@ def test_generate_q31_and_float32(design_dir, generated, tmp_path):
     h = (generated / "ivc_ctrl.h").read_text()
     assert "typedef struct { int32_t enc[IVC_N_JOINTS]; uint32_t tick; } ivc_sensors_t;" in h
     assert "int32_t enc_prev[IVC_N_JOINTS];" in h and "int32_t z[IVC_N_Z];" in h
-    assert "#define IVC_N_Z 3" in h and "IVC_M_Q_SHIFT" in h
+    assert "#define IVC_N_Z 5" in h and "IVC_M_Q_SHIFT" in h and "IVC_R_Q_SHIFT" in h
     assert "IVC_SENSOR_Q_SHIFT_Q" not in h
     law = (generated / "ivc_law.c").read_text()
     assert "float" not in law.split("#include", 1)[1]          # no float in the q31 build

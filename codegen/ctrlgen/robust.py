@@ -14,8 +14,13 @@ Per tick of T = 1/rate (codegen/joint_servo.py, the kernel's joint_law and ivm_j
     m'     = clamp(m + g (Y . z'), +-m_max);   z''_j = z'_j - (m' - m) Y_j    (payload transfer)
 
 IR inputs: enc0, enc1, enc_prev0, enc_prev1 (counts, Q0), z0, z1 (integrator, Q q_z), z2 (the
-payload estimate m [kg], Q q_m), p, pd, pdd (the reference tables' formats); outputs u0, u1
-(torque Q), z0_next, z1_next (z'', Q q_z), z2_next (m', Q q_m).  The sums z + Ki T e and
+payload estimate m [kg], Q q_m), z3, z4 (the integrators' remainders, Q q_z + REMAINDER_EXTRA_BITS),
+p, pd, pdd (the reference tables' formats); outputs u0, u1 (torque Q), z0_next, z1_next (z'', Q q_z),
+z2_next (m', Q q_m), z3_next, z4_next. Each integrator rounds once per tick into q_z, of
+z + (Ki T e + r), and r' keeps what that rounding and the payload transfer's left (|r| <= 1 LSB): the
+C's integrator then follows the float one to an LSB however small the increments (with a 24-bit
+motor encoder, Ki T times a count is a fifth of the LSB of q_z: without the remainder the integrator
+stood still for errors below 3-11 counts, and the arm drifted and dithered in HOLD).  The sums z + Ki T e and
 m + g Y.z' are held in the state's own format, so each state is exact in it (q_z, q_m from the
 limits with INTEGRATOR_HEADROOM: a tick's increment may overshoot a limit that much before it
 saturates).  Without the payload transfer (g = 0) z2 passes through unchanged.
@@ -46,12 +51,14 @@ from codegen.ctrlgen.reference import RefTables, eval_ref
 from codegen.ctrlgen.spec import DesignSpec, GenerateError
 
 #: part of the cache key of the built IR: bump when the lowering changes
-ROBUST_IR_VERSION = 2
-INPUTS = ("enc0", "enc1", "enc_prev0", "enc_prev1", "z0", "z1", "z2", "p", "pd", "pdd")
-OUTPUTS = ("u0", "u1", "z0_next", "z1_next", "z2_next")
-#: number of integrator-like states carried between ticks: two joint integrators and the payload estimate
-N_Z = 3
+ROBUST_IR_VERSION = 4
+INPUTS = ("enc0", "enc1", "enc_prev0", "enc_prev1", "z0", "z1", "z2", "z3", "z4", "p", "pd", "pdd")
+OUTPUTS = ("u0", "u1", "z0_next", "z1_next", "z2_next", "z3_next", "z4_next")
+#: states carried between ticks: two joint integrators, the payload estimate and the integrators' remainders
+N_Z = 5
 INTEGRATOR_HEADROOM = 4.0
+#: fractional bits of the integrators' remainders (z3, z4) beyond the integrators' own
+REMAINDER_EXTRA_BITS = 10
 # envelope margins (the exact structure's envelope.py has the same role), wide enough for the
 # transients of a mismatched plant (stiffness 0.8..1.2, payload 0.5..1.5, 2 ticks of delay start
 # away from the nominal holding torque): the servo must not fault where it is meant to be robust
@@ -94,6 +101,7 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
     prev = [b.add_input(f"enc_prev{j}") for j in range(2)]
     z = [b.add_input(f"z{j}") for j in range(2)]
     m_in = b.add_input("z2")
+    r_in = [b.add_input(f"z{3 + j}") for j in range(2)]
     p, pd, pdd = (b.add_input(nm) for nm in ("p", "pd", "pdd"))
     lsb = Fraction(encoder_lsb(counts_per_rev))
     rate = Fraction(rate_hz)
@@ -123,15 +131,20 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
     uff = joint_torques(Mn, Fn)
     Y = joint_torques(nodes["dM"], nodes["dF"]) if transfer else None
     out: dict[str, int] = {}
-    zn, u = [], []
+    zn, u, rem = [], [], []
     for j in range(2):
         d = enc[j] - prev[j]
         v = d * (lsb * rate)
         thm = (enc[j] + d.mul_pow2(-1)) * lsb
         e = thr[j] - thm
-        zsum = z[j] + e * (Fraction(servo.ki[j]) / rate)
+        # the integrator's increment plus what earlier ticks' rounding left over (r): one rounding per
+        # tick into the integrator's format, whose remainder carries on, so increments below its LSB
+        # (a count of a fine encoder times Ki T) still add up instead of rounding to 0 every tick
+        acc = e * (Fraction(servo.ki[j]) / rate) + r_in[j]
+        zsum = z[j] + acc
         zmax = Fraction(servo.z_max[j])
         zn.append(zsum.clamp(-zmax, zmax))
+        rem.append(acc - (zsum - z[j]))
         uj = uff[j] + e * Fraction(servo.kp[j]) + (thdr[j] - v) * Fraction(servo.kd[j]) + zn[j]
         u.append(uj + m_in * Y[j] if transfer else uj)
         out[f"_zsum{j}"] = zsum.id
@@ -140,13 +153,20 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
         mlim = Fraction(servo.payload_limit_kg)
         mn = msum.clamp(-mlim, mlim)
         dm = mn - m_in
-        z_out = [zn[j] - dm * Y[j] for j in range(2)]
+        z_out = []
+        for j in range(2):
+            dmy = dm * Y[j]
+            zo = b.program.node(b.program.emit("rescale", ((zn[j] - dmy).id,)))   # rounded to the integrator's Q
+            z_out.append(zo)
+            out[f"_zout{j}"] = zo.id
+            rem[j] = rem[j] + ((zn[j] - zo) - dmy)
         out["_msum"] = msum.id
     else:
         mn, z_out = m_in, zn
     for j in range(2):
         out[f"u{j}"] = u[j].id
         out[f"z{j}_next"] = z_out[j].id
+        out[f"z{3 + j}_next"] = rem[j].id
     out["z2_next"] = mn.id
     return b.program, out
 
@@ -254,6 +274,9 @@ def _samples_forward(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, se
         out[f"z{j}"] = rng.uniform(-zm, zm, n)
     ml = spec.servo.payload_limit_kg
     out["z2"] = rng.uniform(-ml, ml, n) if ml > 0 else np.zeros(n)
+    lsb_z = 2.0 ** -integrator_q(spec)
+    for j in (3, 4):                 # the remainders: within one LSB of the integrators' format
+        out[f"z{j}"] = rng.uniform(-lsb_z, lsb_z, n)
     for name, v in zip(("p", "pd", "pdd"), ref):
         scale = REF_REL_MARGIN * np.max(np.abs(v))
         out[name] = v + rng.uniform(-scale, scale, n)
@@ -291,18 +314,27 @@ def float_law(spec: DesignSpec, rate_hz: float, smp: dict[str, np.ndarray]) -> n
     return out
 
 
+def integrator_q(spec: DesignSpec) -> int:
+    """Fractional bits of the joint integrators' state (z0, z1): their limit with INTEGRATOR_HEADROOM."""
+    return qformat_for(max(spec.servo.z_max), INTEGRATOR_HEADROOM)
+
+
 def attach(prog: Program, ids: dict[str, int], tab: RefTables, spec: DesignSpec, smp: dict[str, np.ndarray],
            torque_headroom: float) -> tuple[int, int, int]:
     """Fix the interface formats (inputs, integrator, payload estimate, torque) and attach the
     outputs; (q_torque, q_z, q_m)."""
-    q_z = qformat_for(max(spec.servo.z_max), INTEGRATOR_HEADROOM)
+    q_z = integrator_q(spec)
+    q_r = q_z + REMAINDER_EXTRA_BITS
     q_m = qformat_for(max(spec.servo.payload_limit_kg, 0.1), INTEGRATOR_HEADROOM)
-    fixed = {"p": tab.q_p, "pd": tab.q_pd, "pdd": tab.q_pdd, "z0": q_z, "z1": q_z, "z2": q_m,
+    fixed = {"p": tab.q_p, "pd": tab.q_pd, "pdd": tab.q_pdd, "z0": q_z, "z1": q_z, "z2": q_m, "z3": q_r, "z4": q_r,
              "enc0": 0, "enc1": 0, "enc_prev0": 0, "enc_prev1": 0}
     for nm, vid in prog.inputs.items():
         prog.forced_q[vid] = fixed[nm]
     for j in range(2):
         prog.forced_q[ids[f"_zsum{j}"]] = q_z
+        prog.forced_q[ids[f"z{3 + j}_next"]] = q_r
+        if f"_zout{j}" in ids:
+            prog.forced_q[ids[f"_zout{j}"]] = q_z
     if "_msum" in ids:
         prog.forced_q[ids["_msum"]] = q_m
     prog.outputs.clear()
@@ -311,7 +343,8 @@ def attach(prog: Program, ids: dict[str, int], tab: RefTables, spec: DesignSpec,
     q_t = qformat_for(max(float(np.max(np.abs(u["u0"]))), float(np.max(np.abs(u["u1"])))), torque_headroom)
     prog.outputs.clear()
     for nm in OUTPUTS:
-        prog.output(nm, prog.node(ids[nm]), q=q_t if nm.startswith("u") else q_m if nm == "z2_next" else q_z)
+        prog.output(nm, prog.node(ids[nm]), q=q_t if nm.startswith("u") else q_m if nm == "z2_next" else
+                    q_r if nm in ("z3_next", "z4_next") else q_z)
     return q_t, q_z, q_m
 
 

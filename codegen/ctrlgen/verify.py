@@ -113,7 +113,8 @@ class CControllers:
         f = lambda buf, ct, name, dt, cnt: _field(ffi, buf, ct, n, name, dt, cnt)  # noqa: E731
         if robust:
             self.enc = f(self.s, "ivc_sensors_t", "enc", np.int32, 2)
-            self.z = f(self.c, "ivc_ctrl_t", "z", np.int32, 3)
+            from codegen.ctrlgen.robust import N_Z
+            self.z = f(self.c, "ivc_ctrl_t", "z", np.int32, N_Z)
         else:
             self.q = f(self.s, "ivc_sensors_t", "q", np.int32, nx)
             self.qd = f(self.s, "ivc_sensors_t", "qd", np.int32, nx)

@@ -36,7 +36,7 @@ FAULT = 3
 class RobustCController(CController):
     """The generated robust C through cffi: sensors are two encoder counts."""
 
-    #: law_batch: (n, 10) inputs -> (n, 5) outputs u0, u1, z0_next, z1_next, z2_next
+    #: law_batch: (n, len(robust.INPUTS)) inputs -> (n, len(robust.OUTPUTS)) outputs u0, u1, z0_next .. z4_next
     N_OUT = len(robust.OUTPUTS)
 
     def step(self, enc, tick: int | None = None):
@@ -303,8 +303,7 @@ def loop_inputs(c: Controller, run: dict) -> dict[str, np.ndarray]:
     prev = np.concatenate([raw[:1], raw[:-1]])
     pr = eval_ref(c.tables, np.minimum(np.arange(ticks), c.tables.move_ticks))
     return {"enc0": raw[:, 0], "enc1": raw[:, 1], "enc_prev0": prev[:, 0], "enc_prev1": prev[:, 1],
-            "z0": run["z_before"][:, 0], "z1": run["z_before"][:, 1], "z2": run["z_before"][:, 2],
-            "p": pr[0], "pd": pr[1], "pdd": pr[2]}
+            **{f"z{i}": run["z_before"][:, i] for i in range(robust.N_Z)}, "p": pr[0], "pd": pr[1], "pdd": pr[2]}
 
 
 SANITIZER_SCRIPT = """

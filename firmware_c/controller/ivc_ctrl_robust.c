@@ -132,6 +132,8 @@ void ivc_ctrl_init(ivc_ctrl_t *c)
     c->z[0] = IVC_Z_START_0;
     c->z[1] = IVC_Z_START_1;
     c->z[2] = IVC_Z_START_2;
+    c->z[3] = 0;            /* the integrators' remainders: none yet */
+    c->z[4] = 0;
     c->bumpless = 0u;
     c->have_prev = 0u;
     c->u_bump[0] = 0;

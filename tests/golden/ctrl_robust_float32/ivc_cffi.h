@@ -6,7 +6,7 @@
 /* cffi cdef of the generated API (declarations only, constants as literals). */
 typedef struct { int32_t enc[2]; uint32_t tick; } ivc_sensors_t;
 typedef struct { int32_t u[2]; uint8_t state; uint8_t fault_reason; uint32_t flags; } ivc_command_t;
-typedef struct { uint8_t state; uint8_t fault_reason; uint32_t lost_ticks; uint32_t k; int32_t p; int32_t p_hold; uint8_t dir; int32_t safe_u[2]; uint32_t flags; int32_t enc_prev[2]; int32_t z[3]; int32_t u_bump[2]; ...; } ivc_ctrl_t;
+typedef struct { uint8_t state; uint8_t fault_reason; uint32_t lost_ticks; uint32_t k; int32_t p; int32_t p_hold; uint8_t dir; int32_t safe_u[2]; uint32_t flags; int32_t enc_prev[2]; int32_t z[5]; int32_t u_bump[2]; ...; } ivc_ctrl_t;
 void ivc_ctrl_init(ivc_ctrl_t *c);
 int ivc_ctrl_start(ivc_ctrl_t *c);
 void ivc_ctrl_step(ivc_ctrl_t *c, const ivc_sensors_t *s, ivc_command_t *out);

@@ -12,8 +12,9 @@
 
 #define IVC_N_JOINTS 2 /* joint encoders (th = phi1, phi2 - phi1) */
 #define IVC_ENCODER_COUNTS_PER_REV 52428800u /* ivc_sensors_t.enc: round(th / (2 pi) * IVC_ENCODER_COUNTS_PER_REV) */
-#define IVC_N_Z 3 /* law states between ticks: z[0..1] joint integrators, z[2] payload estimate */
+#define IVC_N_Z 5 /* law states between ticks: z[0..1] joint integrators, z[2] payload estimate, z[3..4] the integrators' rounding remainders */
 #define IVC_Z_Q_SHIFT 26 /* integrators z[0..1] [N m] = raw * 2^-IVC_Z_Q_SHIFT */
+#define IVC_R_Q_SHIFT 36 /* remainders z[3..4] [N m] = raw * 2^-IVC_R_Q_SHIFT, within one LSB of IVC_Z_Q_SHIFT */
 #define IVC_M_Q_SHIFT 28 /* payload estimate z[2] [kg, relative to the model's] = raw * 2^-IVC_M_Q_SHIFT */
 #define IVC_RATE_HZ 1000 /* ivc_ctrl_step rate */
 #define IVC_MOVE_TICKS 4286u /* ticks of MOVE (T = 4.28560981 s) */
@@ -59,7 +60,8 @@ typedef struct {
     int32_t enc_prev[IVC_N_JOINTS]; /* encoder counts of the previous step (velocity by backward
                                      * difference); the first step after init/enable uses enc */
     int32_t z[IVC_N_Z];             /* z[0..1]: PID integrators [N m], Q IVC_Z_Q_SHIFT, clamped by the law;
-                                     * z[2]: payload estimate [kg], Q IVC_M_Q_SHIFT (payload transfer) */
+                                     * z[2]: payload estimate [kg], Q IVC_M_Q_SHIFT (payload transfer);
+                                     * z[3..4]: what rounding z[0..1] left, Q IVC_R_Q_SHIFT */
     uint8_t bumpless;               /* the next step is the first after ENABLE: it sends FAULT's last torque */
     int32_t u_bump[IVC_N_JOINTS];   /* torque offset (Q IVC_TORQUE_Q_SHIFT) that made ENABLE bumpless, decaying */
     uint8_t have_prev;              /* enc_prev holds a measurement (a step since init; kept by ENABLE) */

@@ -14,7 +14,7 @@
  * integrator limit +-(7.78521386, 7.78521386) N m, start (-0.142172519, -0.0402917622) N m, Q5.26
  * payload transfer gain 3.89566202e-05 kg/(N m)^2 per tick, estimate within +-1 kg, Q3.28
  * encoder: 52428800 counts/rev
- * ops: add=62, angle=3, clamp=3, const=55, cos=3, input=10, mul=83, mulp2=7, neg=2, rescale=5, sin=1, sub=21
+ * ops: add=66, angle=3, clamp=3, const=55, cos=3, input=12, mul=83, mulp2=7, neg=2, rescale=9, sin=1, sub=29
  * Every stored value is listed below with its format Qm.f, the largest magnitude seen over the
  * envelope (45000 samples), its headroom (representable max / observed max) and the
  * propagated bound of its fixed-point error.  Outside the envelope a value saturates and sets
@@ -26,14 +26,18 @@
  * input  z0: Q5.26 max|v|=7.785 headroom=4.11x err<=7.45e-09
  * input  z1: Q5.26 max|v|=7.785 headroom=4.11x err<=7.45e-09
  * input  z2: Q3.28 max|v|=1 headroom=8x err<=1.86e-09
+ * input  z3: Q-5.36 max|v|=1.49e-08 headroom=2.1e+06x err<=7.28e-12
+ * input  z4: Q-5.36 max|v|=1.49e-08 headroom=2.1e+06x err<=7.28e-12
  * input  p: Q2.29 max|v|=1.602 headroom=2.5x err<=9.31e-10
- * input  pd: Q1.30 max|v|=0.7051 headroom=2.84x err<=4.66e-10
- * input  pdd: Q1.30 max|v|=0.6816 headroom=2.93x err<=4.66e-10
- * output u0: Q8.23 max|v|=51.36 headroom=4.98x err<=0.000978
- * output u1: Q8.23 max|v|=28.53 headroom=8.97x err<=0.000557
+ * input  pd: Q1.30 max|v|=0.7048 headroom=2.84x err<=4.66e-10
+ * input  pdd: Q1.30 max|v|=0.6821 headroom=2.93x err<=4.66e-10
+ * output u0: Q8.23 max|v|=50.68 headroom=5.05x err<=0.000978
+ * output u1: Q8.23 max|v|=28.5 headroom=8.98x err<=0.000557
  * output z0_next: Q5.26 max|v|=7.781 headroom=4.11x err<=1.17e-07
  * output z1_next: Q5.26 max|v|=7.789 headroom=4.11x err<=6.42e-08
  * output z2_next: Q3.28 max|v|=1 headroom=8x err<=3.81e-09
+ * output z3_next: Q-5.36 max|v|=8.847e-16 headroom=3.53e+13x err<=3.24e-07
+ * output z4_next: Q-5.36 max|v|=8.806e-16 headroom=3.55e+13x err<=1.57e-07
  */
 #include "ivc_internal.h"
 #include "ivc_fixmath.h"
@@ -50,258 +54,278 @@ void ivc_law_eval(const int32_t *enc, const int32_t *enc_prev, const int32_t *z,
     const int32_t t4 = z[0]; /* Q5.26 max|v|=7.785 headroom=4.11x err<=7.45e-09 */
     const int32_t t5 = z[1]; /* Q5.26 max|v|=7.785 headroom=4.11x err<=7.45e-09 */
     const int32_t t6 = z[2]; /* Q3.28 max|v|=1 headroom=8x err<=1.86e-09 */
-    const int32_t t7 = p; /* Q2.29 max|v|=1.602 headroom=2.5x err<=9.31e-10 */
-    const int32_t t8 = pd; /* Q1.30 max|v|=0.7051 headroom=2.84x err<=4.66e-10 */
-    const int32_t t9 = pdd; /* Q1.30 max|v|=0.6816 headroom=2.93x err<=4.66e-10 */
-    const int32_t t11 = 133604; /* 2.897077482e-14 in Q62 */
-    const int32_t t12 = ivc_mul_q(t7, 29, t11, 62, 62, &fl); /* max|v|=4.642e-14 headroom=1e+04x err<=1.49e-19 */
-    const int32_t t14 = 856235; /* 1.856664546e-13 in Q62 */
-    const int32_t t15 = ivc_sub_q(t14, 62, t12, 62, 62, &fl); /* max|v|=1.866e-13 headroom=2.5e+03x err<=2.34e-19 */
-    const int32_t t16 = ivc_mul_q(t7, 29, t15, 62, 62, &fl); /* max|v|=2.231e-13 headroom=2.09e+03x err<=4.84e-19 */
-    const int32_t t17 = -2187076; /* -4.742464459e-13 in Q62 */
-    const int32_t t18 = ivc_add_q(t16, 62, t17, 62, 62, &fl); /* max|v|=4.801e-13 headroom=970x err<=5.48e-19 */
-    const int32_t t19 = ivc_mul_q(t7, 29, t18, 62, 62, &fl); /* max|v|=4.024e-13 headroom=1.16e+03x err<=9.87e-19 */
-    const int32_t t20 = 2844066; /* 6.167085423e-13 in Q62 */
-    const int32_t t21 = ivc_add_q(t19, 62, t20, 62, 62, &fl); /* max|v|=6.317e-13 headroom=737x err<=1.02e-18 */
-    const int32_t t22 = ivc_mul_q(t7, 29, t21, 62, 62, &fl); /* max|v|=3.434e-13 headroom=1.36e+03x err<=1.75e-18 */
-    const int32_t t23 = -1992570; /* -4.320698517e-13 in Q62 */
-    const int32_t t24 = ivc_add_q(t22, 62, t23, 62, 62, &fl); /* max|v|=4.517e-13 headroom=1.03e+03x err<=1.85e-18 */
-    const int32_t t25 = ivc_mul_q(t7, 29, t24, 62, 62, &fl); /* max|v|=1.421e-13 headroom=3.28e+03x err<=3.08e-18 */
-    const int32_t t26 = 732217; /* 1.587743196e-13 in Q62 */
-    const int32_t t27 = ivc_add_q(t25, 62, t26, 62, 62, &fl); /* max|v|=1.728e-13 headroom=2.69e+03x err<=3.15e-18 */
-    const int32_t t28 = ivc_mul_q(t7, 29, t27, 62, 62, &fl); /* max|v|=2.677e-14 headroom=1.74e+04x err<=5.15e-18 */
-    const int32_t t29 = 1073741824; /* 1 in Q30 */
-    const int32_t t30 = ivc_add_q(t28, 62, t29, 30, 29, &fl); /* Q2.29 max|v|=1 headroom=4x err<=9.31e-10 */
-    const int32_t t31 = ivc_mul_q(t7, 29, t30, 29, 29, &fl); /* Q2.29 max|v|=1.602 headroom=2.5x err<=3.35e-09 */
-    const int32_t t32 = -1264972285; /* -1.178097245 in Q30 */
-    const int32_t t33 = ivc_add_q(t31, 29, t32, 30, 29, &fl); /* Q2.29 max|v|=1.209 headroom=3.31x err<=4.47e-09 */
-    const int32_t t35 = 935229; /* 2.027954237e-13 in Q62 */
-    const int32_t t36 = ivc_mul_q(t7, 29, t35, 62, 62, &fl); /* max|v|=3.249e-13 headroom=1.43e+03x err<=1.71e-19 */
-    const int32_t t38 = 5137412; /* 1.113998727e-12 in Q62 */
-    const int32_t t39 = ivc_sub_q(t38, 62, t36, 62, 62, &fl); /* max|v|=1.12e-12 headroom=416x err<=2.48e-19 */
-    const int32_t t40 = ivc_mul_q(t7, 29, t39, 62, 62, &fl); /* max|v|=1.264e-12 headroom=368x err<=5.07e-19 */
-    const int32_t t41 = -10935379; /* -2.371232229e-12 in Q62 */
-    const int32_t t42 = ivc_add_q(t40, 62, t41, 62, 62, &fl); /* max|v|=2.406e-12 headroom=194x err<=6.11e-19 */
-    const int32_t t43 = ivc_mul_q(t7, 29, t42, 62, 62, &fl); /* max|v|=1.774e-12 headroom=263x err<=1.09e-18 */
-    const int32_t t44 = 11376265; /* 2.466834169e-12 in Q62 */
-    const int32_t t45 = ivc_add_q(t43, 62, t44, 62, 62, &fl); /* max|v|=2.542e-12 headroom=183x err<=1.17e-18 */
-    const int32_t t46 = ivc_mul_q(t7, 29, t45, 62, 62, &fl); /* max|v|=1.111e-12 headroom=419x err<=1.98e-18 */
-    const int32_t t47 = -5977711; /* -1.296209555e-12 in Q62 */
-    const int32_t t48 = ivc_add_q(t46, 62, t47, 62, 62, &fl); /* max|v|=1.375e-12 headroom=339x err<=2.08e-18 */
-    const int32_t t49 = ivc_mul_q(t7, 29, t48, 62, 62, &fl); /* max|v|=2.975e-13 headroom=1.57e+03x err<=3.44e-18 */
-    const int32_t t50 = 1464435; /* 3.175486392e-13 in Q62 */
-    const int32_t t51 = ivc_add_q(t49, 62, t50, 62, 62, &fl); /* max|v|=3.604e-13 headroom=1.29e+03x err<=3.53e-18 */
-    const int32_t t52 = ivc_mul_q(t7, 29, t51, 62, 62, &fl); /* max|v|=3.263e-14 headroom=1.43e+04x err<=5.76e-18 */
-    const int32_t t53 = ivc_add_q(t29, 30, t52, 62, 29, &fl); /* Q2.29 max|v|=1 headroom=4x err<=9.31e-10 */
-    const int32_t t55 = 5611373; /* 1.216772542e-12 in Q62 */
-    const int32_t t56 = ivc_mul_q(t7, 29, t55, 62, 62, &fl); /* max|v|=1.95e-12 headroom=239x err<=1.37e-19 */
-    const int32_t t58 = 25687062; /* 5.569993637e-12 in Q62 */
-    const int32_t t59 = ivc_sub_q(t58, 62, t56, 62, 62, &fl); /* max|v|=5.608e-12 headroom=83x err<=1.84e-19 */
-    const int32_t t60 = ivc_mul_q(t7, 29, t59, 62, 62, &fl); /* max|v|=5.801e-12 headroom=80.3x err<=4.07e-19 */
-    const int32_t t61 = -43741514; /* -9.484928917e-12 in Q62 */
-    const int32_t t62 = ivc_add_q(t60, 62, t61, 62, 62, &fl); /* max|v|=9.66e-12 headroom=48.2x err<=4.23e-19 */
-    const int32_t t63 = ivc_mul_q(t7, 29, t62, 62, 62, &fl); /* max|v|=5.903e-12 headroom=78.9x err<=7.9e-19 */
-    const int32_t t64 = 34128794; /* 7.400502508e-12 in Q62 */
-    const int32_t t65 = ivc_add_q(t63, 62, t64, 62, 62, &fl); /* max|v|=7.701e-12 headroom=60.5x err<=8.01e-19 */
-    const int32_t t66 = ivc_mul_q(t7, 29, t65, 62, 62, &fl); /* max|v|=2.402e-12 headroom=194x err<=1.39e-18 */
-    const int32_t t67 = -11955423; /* -2.59241911e-12 in Q62 */
-    const int32_t t68 = ivc_add_q(t66, 62, t67, 62, 62, &fl); /* max|v|=2.832e-12 headroom=164x err<=1.4e-18 */
-    const int32_t t69 = ivc_mul_q(t7, 29, t68, 62, 62, &fl); /* max|v|=3.306e-13 headroom=1.41e+03x err<=2.35e-18 */
-    const int32_t t70 = ivc_add_q(t50, 62, t69, 62, 62, &fl); /* max|v|=4.057e-13 headroom=1.15e+03x err<=2.44e-18 */
-    const int32_t t71 = ivc_mul_q(t8, 30, t53, 29, 30, &fl); /* Q1.30 max|v|=0.7051 headroom=2.84x err<=1.59e-09 */
-    const int32_t t72 = ivc_mul_q(t8, 30, t8, 30, 31, &fl); /* Q0.31 max|v|=0.4971 headroom=2.01x err<=8.89e-10 */
-    const int32_t t73 = ivc_mul_q(t70, 62, t72, 31, 62, &fl); /* max|v|=1.61e-14 headroom=2.89e+04x err<=5.65e-19 */
-    const int32_t t74 = ivc_mul_q(t9, 30, t53, 29, 30, &fl); /* Q1.30 max|v|=0.6816 headroom=2.93x err<=1.57e-09 */
-    const int32_t t75 = ivc_add_q(t73, 62, t74, 30, 30, &fl); /* Q1.30 max|v|=0.6816 headroom=2.93x err<=2.03e-09 */
-    const int32_t t76 = 191840; /* 4.159865143e-14 in Q62 */
-    const int32_t t77 = ivc_mul_q(t7, 29, t76, 62, 62, &fl); /* max|v|=6.665e-14 headroom=6.99e+03x err<=1.37e-19 */
-    const int32_t t78 = -1176487; /* -2.551099571e-13 in Q62 */
-    const int32_t t79 = ivc_add_q(t77, 62, t78, 62, 62, &fl); /* max|v|=2.564e-13 headroom=1.82e+03x err<=1.41e-19 */
-    const int32_t t80 = ivc_mul_q(t7, 29, t79, 62, 62, &fl); /* max|v|=3.02e-13 headroom=1.54e+03x err<=3.35e-19 */
-    const int32_t t81 = 2882312; /* 6.250017309e-13 in Q62 */
-    const int32_t t82 = ivc_add_q(t80, 62, t81, 62, 62, &fl); /* max|v|=6.33e-13 headroom=736x err<=3.91e-19 */
-    const int32_t t83 = ivc_mul_q(t7, 29, t82, 62, 62, &fl); /* max|v|=5.176e-13 headroom=900x err<=7.35e-19 */
-    const int32_t t84 = -3592083; /* -7.789087951e-13 in Q62 */
-    const int32_t t85 = ivc_add_q(t83, 62, t84, 62, 62, &fl); /* max|v|=7.986e-13 headroom=583x err<=7.78e-19 */
-    const int32_t t86 = ivc_mul_q(t7, 29, t85, 62, 62, &fl); /* max|v|=4.187e-13 headroom=1.11e+03x err<=1.36e-18 */
-    const int32_t t87 = 2394910; /* 5.193133232e-13 in Q62 */
-    const int32_t t88 = ivc_add_q(t86, 62, t87, 62, 62, &fl); /* max|v|=5.442e-13 headroom=856x err<=1.36e-18 */
-    const int32_t t89 = ivc_mul_q(t7, 29, t88, 62, 62, &fl); /* max|v|=1.612e-13 headroom=2.89e+03x err<=2.28e-18 */
-    const int32_t t90 = -823356; /* -1.785369689e-13 in Q62 */
-    const int32_t t91 = ivc_add_q(t89, 62, t90, 62, 62, &fl); /* max|v|=1.955e-13 headroom=2.38e+03x err<=2.38e-18 */
-    const int32_t t92 = ivc_mul_q(t7, 29, t91, 62, 62, &fl); /* max|v|=2.773e-14 headroom=1.68e+04x err<=3.92e-18 */
-    const int32_t t93 = 130415; /* 2.827924513e-14 in Q62 */
-    const int32_t t94 = ivc_add_q(t92, 62, t93, 62, 62, &fl); /* max|v|=3.437e-14 headroom=1.35e+04x err<=3.92e-18 */
-    const int32_t t95 = ivc_mul_q(t7, 29, t94, 62, 62, &fl); /* max|v|=1.883e-15 headroom=2.47e+05x err<=6.39e-18 */
-    const int32_t t96 = 1686629713; /* 0.7853981634 in Q31 */
-    const int32_t t97 = ivc_add_q(t95, 62, t96, 31, 30, &fl); /* Q1.30 max|v|=0.7854 headroom=2.55x err<=4.96e-10 */
-    const int32_t t98 = 1342879; /* 2.9119056e-13 in Q62 */
-    const int32_t t99 = ivc_mul_q(t7, 29, t98, 62, 62, &fl); /* max|v|=4.665e-13 headroom=998x err<=2.6e-19 */
-    const int32_t t100 = -7058922; /* -1.530659743e-12 in Q62 */
-    const int32_t t101 = ivc_add_q(t99, 62, t100, 62, 62, &fl); /* max|v|=1.54e-12 headroom=302x err<=2.89e-19 */
-    const int32_t t102 = ivc_mul_q(t7, 29, t101, 62, 62, &fl); /* max|v|=1.705e-12 headroom=273x err<=5.72e-19 */
-    const int32_t t103 = 14411559; /* 3.125008655e-12 in Q62 */
-    const int32_t t104 = ivc_add_q(t102, 62, t103, 62, 62, &fl); /* max|v|=3.173e-12 headroom=147x err<=6.32e-19 */
-    const int32_t t105 = ivc_mul_q(t7, 29, t104, 62, 62, &fl); /* max|v|=2.275e-12 headroom=205x err<=1.12e-18 */
-    const int32_t t106 = -14368331; /* -3.11563518e-12 in Q62 */
-    const int32_t t107 = ivc_add_q(t105, 62, t106, 62, 62, &fl); /* max|v|=3.214e-12 headroom=145x err<=1.17e-18 */
-    const int32_t t108 = ivc_mul_q(t7, 29, t107, 62, 62, &fl); /* max|v|=1.346e-12 headroom=346x err<=1.98e-18 */
-    const int32_t t109 = 7184730; /* 1.55793997e-12 in Q62 */
-    const int32_t t110 = ivc_add_q(t108, 62, t109, 62, 62, &fl); /* max|v|=1.658e-12 headroom=281x err<=1.98e-18 */
-    const int32_t t111 = ivc_mul_q(t7, 29, t110, 62, 62, &fl); /* max|v|=3.389e-13 headroom=1.37e+03x err<=3.29e-18 */
-    const int32_t t112 = -1646713; /* -3.570739378e-13 in Q62 */
-    const int32_t t113 = ivc_add_q(t111, 62, t112, 62, 62, &fl); /* max|v|=4.087e-13 headroom=1.14e+03x err<=3.31e-18 */
-    const int32_t t114 = ivc_mul_q(t7, 29, t113, 62, 62, &fl); /* max|v|=3.178e-14 headroom=1.47e+04x err<=5.41e-18 */
-    const int32_t t115 = ivc_add_q(t93, 62, t114, 62, 62, &fl); /* max|v|=4.101e-14 headroom=1.14e+04x err<=5.41e-18 */
-    const int32_t t116 = 8057277; /* 1.74714336e-12 in Q62 */
-    const int32_t t117 = ivc_mul_q(t7, 29, t116, 62, 62, &fl); /* max|v|=2.799e-12 headroom=166x err<=2.47e-19 */
-    const int32_t t118 = -35294611; /* -7.653298713e-12 in Q62 */
-    const int32_t t119 = ivc_add_q(t117, 62, t118, 62, 62, &fl); /* max|v|=7.708e-12 headroom=60.4x err<=3.19e-19 */
-    const int32_t t120 = ivc_mul_q(t7, 29, t119, 62, 62, &fl); /* max|v|=7.777e-12 headroom=59.9x err<=6.24e-19 */
-    const int32_t t121 = 57646235; /* 1.250003462e-11 in Q62 */
-    const int32_t t122 = ivc_add_q(t120, 62, t121, 62, 62, &fl); /* max|v|=1.274e-11 headroom=36.6x err<=6.5e-19 */
-    const int32_t t123 = ivc_mul_q(t7, 29, t122, 62, 62, &fl); /* max|v|=7.567e-12 headroom=61.5x err<=1.15e-18 */
-    const int32_t t124 = -43104994; /* -9.346905541e-12 in Q62 */
-    const int32_t t125 = ivc_add_q(t123, 62, t124, 62, 62, &fl); /* max|v|=9.744e-12 headroom=47.8x err<=1.24e-18 */
-    const int32_t t126 = ivc_mul_q(t7, 29, t125, 62, 62, &fl); /* max|v|=2.881e-12 headroom=162x err<=2.1e-18 */
-    const int32_t t127 = 14369460; /* 3.115879939e-12 in Q62 */
-    const int32_t t128 = ivc_add_q(t126, 62, t127, 62, 62, &fl); /* max|v|=3.419e-12 headroom=136x err<=2.11e-18 */
-    const int32_t t129 = ivc_mul_q(t7, 29, t128, 62, 62, &fl); /* max|v|=4.233e-13 headroom=1.1e+03x err<=3.49e-18 */
-    const int32_t t130 = ivc_add_q(t112, 62, t129, 62, 62, &fl); /* max|v|=4.636e-13 headroom=1e+03x err<=3.51e-18 */
-    const int32_t t131 = ivc_mul_q(t8, 30, t115, 62, 62, &fl); /* max|v|=4.667e-15 headroom=9.98e+04x err<=1.59e-18 */
-    const int32_t t132 = ivc_mul_q(t72, 31, t130, 62, 62, &fl); /* max|v|=1.717e-14 headroom=2.71e+04x err<=7.01e-19 */
-    const int32_t t133 = ivc_mul_q(t9, 30, t115, 62, 62, &fl); /* max|v|=1.319e-14 headroom=3.53e+04x err<=2.82e-18 */
-    const int32_t t134 = ivc_add_q(t132, 62, t133, 62, 62, &fl); /* max|v|=2.342e-14 headroom=1.99e+04x err<=3.19e-18 */
-    const int32_t t135 = ivc_add_q(t33, 29, t97, 30, 29, &fl); /* Q2.29 max|v|=1.21 headroom=3.31x err<=5.9e-09 */
-    const int32_t t136 = ivc_add_q(t71, 30, t131, 62, 30, &fl); /* Q1.30 max|v|=0.7051 headroom=2.84x err<=2.05e-09 */
-    const int32_t t137 = ivc_sub_q(t33, 29, t135, 29, 29, &fl); /* Q2.29 max|v|=0.7854 headroom=5.09x err<=1.04e-08 */
-    const uint32_t a138 = ivc_rad_to_ba(t137, 29); /* binary angle (uint32, 2^32 = 1 turn) */
-    const int32_t t139 = ivc_cos_ba(a138); /* Q1.30 max|v|=0.7071 headroom=2.83x err<=1.37e-08 */
-    const int32_t t141 = -1717986918; /* -0.05 in Q35 */
-    const int32_t t142 = 1385126953; /* 0.3225 in Q32 */
-    const int32_t t143 = ivc_mul_q(t139, 30, t142, 32, 32, &fl); /* max|v|=0.228 headroom=2.19x err<=4.53e-09 */
-    const int32_t t144 = ivc_add_q(t141, 35, t143, 32, 32, &fl); /* max|v|=0.178 headroom=2.81x err<=4.66e-09 */
-    const int32_t t145 = ivc_sin_ba(a138); /* Q1.30 max|v|=0.7071 headroom=2.83x err<=1.37e-08 */
-    const int32_t t147 = ivc_mul_q(t145, 30, t145, 30, 30, &fl); /* Q1.30 max|v|=0.5 headroom=4x err<=1.98e-08 */
-    const int32_t t148 = ivc_mul_q(t139, 30, t139, 30, 30, &fl); /* Q1.30 max|v|=0.5 headroom=4x err<=1.98e-08 */
-    const uint32_t a149 = ivc_rad_to_ba(t33, 29); /* binary angle (uint32, 2^32 = 1 turn) */
-    const int32_t t150 = ivc_cos_ba(a149); /* Q1.30 max|v|=1 headroom=2x err<=7.77e-09 */
-    const int32_t t151 = ivc_mul_q(t136, 30, t136, 30, 31, &fl); /* Q0.31 max|v|=0.4971 headroom=2.01x err<=3.13e-09 */
-    const int32_t t152 = ivc_mul_q(t142, 32, t145, 30, 32, &fl); /* max|v|=0.228 headroom=2.19x err<=4.53e-09 */
-    const uint32_t a153 = ivc_rad_to_ba(t135, 29); /* binary angle (uint32, 2^32 = 1 turn) */
-    const int32_t t154 = ivc_cos_ba(a153); /* Q1.30 max|v|=1 headroom=2x err<=9.2e-09 */
-    const int32_t t155 = ivc_mul_q(t71, 30, t71, 30, 31, &fl); /* Q0.31 max|v|=0.4971 headroom=2.01x err<=2.47e-09 */
-    const int32_t t157 = ivc_rescale_q(t139, 32, 32, &fl); /* max|v|=0.1768 headroom=2.83x err<=3.42e-09 */
-    const int32_t t158 = ivc_rescale_q(t145, 32, 32, &fl); /* max|v|=0.1768 headroom=2.83x err<=3.42e-09 */
-    const int32_t t159 = 1703670361; /* 0.7933333333 in Q31 */
-    const int32_t t160 = 1755782631; /* 0.0511 in Q35 */
-    const int32_t t161 = 1281331910; /* 0.2983333333 in Q32 */
-    const int32_t t162 = ivc_mul_q(t147, 30, t161, 32, 32, &fl); /* max|v|=0.1492 headroom=3.35x err<=6.03e-09 */
-    const int32_t t163 = ivc_add_q(t160, 35, t162, 32, 32, &fl); /* max|v|=0.2003 headroom=2.5x err<=6.15e-09 */
-    const int32_t t164 = ivc_mul_q(t148, 30, t161, 32, 32, &fl); /* max|v|=0.1492 headroom=3.35x err<=6.03e-09 */
-    const int32_t t165 = ivc_add_q(t163, 32, t164, 32, 31, &fl); /* Q0.31 max|v|=0.3494 headroom=2.86x err<=1.24e-08 */
-    const int32_t t166 = 1889429933; /* 14.07735 in Q27 */
-    const int32_t t167 = ivc_mul_q(t150, 30, t166, 27, 26, &fl); /* Q5.26 max|v|=14.08 headroom=2.27x err<=1.19e-07 */
-    const int32_t t168 = ivc_neg_q(t167, 26, 26, &fl); /* Q5.26 max|v|=14.08 headroom=2.27x err<=1.19e-07 */
-    const int32_t t169 = ivc_mul_q(t151, 31, t152, 32, 33, &fl); /* max|v|=0.1134 headroom=2.21x err<=2.81e-09 */
-    const int32_t t170 = ivc_sub_q(t168, 26, t169, 33, 26, &fl); /* Q5.26 max|v|=14.08 headroom=2.27x err<=1.26e-07 */
-    const int32_t t171 = 1698511926; /* 6.32745 in Q28 */
-    const int32_t t172 = ivc_mul_q(t154, 30, t171, 28, 27, &fl); /* Q4.27 max|v|=6.327 headroom=2.53x err<=6.2e-08 */
-    const int32_t t174 = ivc_mul_q(t152, 32, t155, 31, 33, &fl); /* max|v|=0.1134 headroom=2.21x err<=2.66e-09 */
-    const int32_t t175 = ivc_sub_q(t174, 33, t172, 27, 27, &fl); /* Q4.27 max|v|=6.413 headroom=2.49x err<=6.6e-08 */
-    const int32_t t176 = ivc_rescale_q(t147, 32, 32, &fl); /* max|v|=0.125 headroom=4x err<=4.95e-09 */
-    const int32_t t177 = ivc_rescale_q(t148, 32, 32, &fl); /* max|v|=0.125 headroom=4x err<=4.95e-09 */
-    const int32_t t178 = ivc_add_q(t176, 32, t177, 32, 31, &fl); /* Q0.31 max|v|=0.25 headroom=4x err<=1.01e-08 */
-    const int32_t t179 = 1316675912; /* 4.905 in Q28 */
-    const int32_t t180 = ivc_mul_q(t150, 30, t179, 28, 27, &fl); /* Q4.27 max|v|=4.905 headroom=3.26x err<=4.29e-08 */
-    const int32_t t181 = ivc_neg_q(t180, 27, 27, &fl); /* Q4.27 max|v|=4.905 headroom=3.26x err<=4.29e-08 */
-    const int32_t t182 = ivc_mul_q(t151, 31, t158, 32, 33, &fl); /* max|v|=0.08788 headroom=2.84x err<=2.15e-09 */
-    const int32_t t183 = ivc_sub_q(t181, 27, t182, 33, 27, &fl); /* Q4.27 max|v|=4.905 headroom=3.26x err<=4.7e-08 */
-    const int32_t t184 = ivc_mul_q(t154, 30, t179, 28, 27, &fl); /* Q4.27 max|v|=4.905 headroom=3.26x err<=4.93e-08 */
-    const int32_t t186 = ivc_mul_q(t155, 31, t158, 32, 33, &fl); /* max|v|=0.08788 headroom=2.84x err<=2.03e-09 */
-    const int32_t t187 = ivc_sub_q(t186, 33, t184, 27, 27, &fl); /* Q4.27 max|v|=4.972 headroom=3.22x err<=5.34e-08 */
-    const int32_t t188 = ivc_add_q(t75, 30, t134, 62, 30, &fl); /* Q1.30 max|v|=0.6816 headroom=2.93x err<=2.5e-09 */
-    const int32_t t189 = ivc_mul_q(t75, 30, t159, 31, 30, &fl); /* Q1.30 max|v|=0.5407 headroom=3.7x err<=2.16e-09 */
-    const int32_t t190 = ivc_mul_q(t144, 32, t188, 30, 33, &fl); /* max|v|=0.1213 headroom=2.06x err<=3.62e-09 */
-    const int32_t t191 = ivc_add_q(t189, 30, t190, 33, 30, &fl); /* Q1.30 max|v|=0.662 headroom=3.02x err<=6.24e-09 */
-    const int32_t t192 = ivc_sub_q(t191, 30, t170, 26, 26, &fl); /* Q5.26 max|v|=14.43 headroom=2.22x err<=1.39e-07 */
-    const int32_t t193 = ivc_mul_q(t75, 30, t144, 32, 33, &fl); /* max|v|=0.1213 headroom=2.06x err<=3.54e-09 */
-    const int32_t t194 = ivc_mul_q(t165, 31, t188, 30, 32, &fl); /* max|v|=0.2382 headroom=2.1x err<=9.3e-09 */
-    const int32_t t195 = ivc_add_q(t193, 33, t194, 32, 31, &fl); /* Q0.31 max|v|=0.3595 headroom=2.78x err<=1.31e-08 */
-    const int32_t t196 = ivc_sub_q(t195, 31, t175, 27, 27, &fl); /* Q4.27 max|v|=6.595 headroom=2.43x err<=8.27e-08 */
-    const int32_t t197 = ivc_add_q(t192, 26, t196, 27, 25, &fl); /* Q6.25 max|v|=19.29 headroom=3.32x err<=2.37e-07 */
-    const int32_t t198 = ivc_rescale_q(t75, 32, 32, &fl); /* max|v|=0.1704 headroom=2.93x err<=5.08e-10 */
-    const int32_t t199 = ivc_mul_q(t157, 32, t188, 30, 33, &fl); /* max|v|=0.1205 headroom=2.07x err<=2.78e-09 */
-    const int32_t t200 = ivc_add_q(t198, 32, t199, 33, 31, &fl); /* Q0.31 max|v|=0.2909 headroom=3.44x err<=3.53e-09 */
-    const int32_t t201 = ivc_sub_q(t200, 31, t183, 27, 27, &fl); /* Q4.27 max|v|=5.051 headroom=3.17x err<=5.42e-08 */
-    const int32_t t202 = ivc_mul_q(t75, 30, t157, 32, 33, &fl); /* max|v|=0.1205 headroom=2.07x err<=2.7e-09 */
-    const int32_t t203 = ivc_mul_q(t178, 31, t188, 30, 32, &fl); /* max|v|=0.1704 headroom=2.93x err<=7.52e-09 */
-    const int32_t t204 = ivc_add_q(t202, 33, t203, 32, 31, &fl); /* Q0.31 max|v|=0.2909 headroom=3.44x err<=1.05e-08 */
-    const int32_t t205 = ivc_sub_q(t204, 31, t187, 27, 27, &fl); /* Q4.27 max|v|=5.12 headroom=3.13x err<=6.74e-08 */
-    const int32_t t206 = ivc_add_q(t201, 27, t205, 27, 26, &fl); /* Q5.26 max|v|=9.138 headroom=3.5x err<=1.29e-07 */
-    const int32_t t207 = ivc_sub_q(t0, 0, t2, 0, 0, &fl); /* Q31.0 max|v|=1.41e+04 headroom=1.52e+05x err<=1 */
-    const int32_t t208 = 2108287141; /* 0.0001198422491 in Q44 */
-    const int32_t t209 = ivc_mul_q(t207, 0, t208, 44, 29, &fl); /* Q2.29 max|v|=1.689 headroom=2.37x err<=0.00012 */
-    const int32_t t210 = ivc_rescale_q(t207, 1, 1, &fl); /* Q30.1 max|v|=7048 headroom=1.52e+05x err<=0.5 */
-    const int32_t t211 = ivc_add_q(t0, 0, t210, 1, 1, &fl); /* Q30.1 max|v|=1.04e+07 headroom=103x err<=1 */
-    const int32_t t212 = 1079443016; /* 1.198422491e-07 in Q53 */
-    const int32_t t213 = ivc_mul_q(t211, 1, t212, 53, 29, &fl); /* Q2.29 max|v|=1.246 headroom=3.21x err<=1.21e-07 */
-    const int32_t t214 = ivc_sub_q(t33, 29, t213, 29, 29, &fl); /* Q2.29 max|v|=0.09944 headroom=40.2x err<=1.25e-07 */
-    const int32_t t215 = 1347322558; /* 0.3136979783 in Q32 */
-    const int32_t t216 = ivc_mul_q(t214, 29, t215, 32, 35, &fl); /* max|v|=0.0312 headroom=2x err<=3.94e-08 */
-    const int32_t t217 = ivc_add_q(t4, 26, t216, 35, 26, &fl); /* Q5.26 max|v|=7.805 headroom=4.1x err<=5.43e-08 */
-    const int32_t t218 = (t217 < -522456858) ? -522456858 : ((t217 > 522456858) ? 522456858 : t217); /* Q5.26 max|v|=7.785 headroom=4.11x err<=5.43e-08 */
-    const int32_t t219 = 1116838776; /* 133.137557 in Q23 */
-    const int32_t t220 = ivc_mul_q(t214, 29, t219, 23, 26, &fl); /* Q5.26 max|v|=13.24 headroom=2.42x err<=1.67e-05 */
-    const int32_t t221 = ivc_add_q(t197, 25, t220, 26, 24, &fl); /* Q7.24 max|v|=32.16 headroom=3.98x err<=1.7e-05 */
-    const int32_t t222 = ivc_sub_q(t71, 30, t209, 29, 29, &fl); /* Q2.29 max|v|=1.014 headroom=3.94x err<=0.00012 */
-    const int32_t t223 = 1076393292; /* 8.019754974 in Q27 */
-    const int32_t t224 = ivc_mul_q(t222, 29, t223, 27, 26, &fl); /* Q5.26 max|v|=8.133 headroom=3.93x err<=0.000961 */
-    const int32_t t225 = ivc_add_q(t221, 24, t224, 26, 24, &fl); /* Q7.24 max|v|=38.98 headroom=3.28x err<=0.000978 */
-    const int32_t t226 = ivc_add_q(t218, 26, t225, 24, 24, &fl); /* Q7.24 max|v|=44.71 headroom=2.86x err<=0.000978 */
-    const int32_t t227 = ivc_mul_q(t6, 28, t206, 26, 26, &fl); /* Q5.26 max|v|=9.096 headroom=3.52x err<=1.5e-07 */
-    const int32_t t228 = ivc_add_q(t226, 24, t227, 26, 24, &fl); /* Q7.24 max|v|=51.36 headroom=2.49x err<=0.000978 */
-    const int32_t t229 = ivc_sub_q(t1, 0, t3, 0, 0, &fl); /* Q31.0 max|v|=1.244e+04 headroom=1.73e+05x err<=1 */
-    const int32_t t230 = ivc_mul_q(t208, 44, t229, 0, 29, &fl); /* Q2.29 max|v|=1.491 headroom=2.68x err<=0.00012 */
-    const int32_t t231 = ivc_rescale_q(t229, 1, 1, &fl); /* Q30.1 max|v|=6220 headroom=1.73e+05x err<=0.5 */
-    const int32_t t232 = ivc_add_q(t1, 0, t231, 1, 1, &fl); /* Q30.1 max|v|=7.878e+06 headroom=136x err<=1 */
-    const int32_t t233 = ivc_mul_q(t212, 53, t232, 1, 30, &fl); /* Q1.30 max|v|=0.9441 headroom=2.12x err<=1.21e-07 */
-    const int32_t t234 = ivc_sub_q(t97, 30, t233, 30, 30, &fl); /* Q1.30 max|v|=0.1594 headroom=12.5x err<=1.21e-07 */
-    const int32_t t235 = 1256427908; /* 0.07313372965 in Q34 */
-    const int32_t t236 = ivc_mul_q(t234, 30, t235, 34, 36, &fl); /* max|v|=0.01166 headroom=2.68x err<=8.87e-09 */
-    const int32_t t237 = ivc_add_q(t5, 26, t236, 36, 26, &fl); /* Q5.26 max|v|=7.796 headroom=4.1x err<=2.38e-08 */
-    const int32_t t238 = (t237 < -522456858) ? -522456858 : ((t237 > 522456858) ? 522456858 : t237); /* Q5.26 max|v|=7.785 headroom=4.11x err<=2.38e-08 */
-    const int32_t t239 = 2082986586; /* 31.03891888 in Q26 */
-    const int32_t t240 = ivc_mul_q(t234, 30, t239, 26, 27, &fl); /* Q4.27 max|v|=4.947 headroom=3.23x err<=3.76e-06 */
-    const int32_t t241 = ivc_add_q(t196, 27, t240, 27, 26, &fl); /* Q5.26 max|v|=11.49 headroom=2.78x err<=3.85e-06 */
-    const int32_t t242 = ivc_sub_q(t131, 62, t230, 29, 29, &fl); /* Q2.29 max|v|=1.491 headroom=2.68x err<=0.00012 */
-    const int32_t t243 = 1237665750; /* 4.61066421 in Q28 */
-    const int32_t t244 = ivc_mul_q(t242, 29, t243, 28, 27, &fl); /* Q4.27 max|v|=6.874 headroom=2.33x err<=0.000553 */
-    const int32_t t245 = ivc_add_q(t241, 26, t244, 27, 25, &fl); /* Q6.25 max|v|=17.95 headroom=3.57x err<=0.000556 */
-    const int32_t t246 = ivc_add_q(t238, 26, t245, 25, 25, &fl); /* Q6.25 max|v|=25.03 headroom=2.56x err<=0.000556 */
-    const int32_t t247 = ivc_mul_q(t6, 28, t205, 27, 27, &fl); /* Q4.27 max|v|=5.084 headroom=3.15x err<=7.58e-08 */
-    const int32_t t248 = ivc_add_q(t246, 25, t247, 27, 25, &fl); /* Q6.25 max|v|=28.53 headroom=2.24x err<=0.000557 */
-    const int32_t t249 = ivc_mul_q(t206, 26, t218, 26, 23, &fl); /* Q8.23 max|v|=70.47 headroom=3.63x err<=1.48e-06 */
-    const int32_t t250 = ivc_mul_q(t205, 27, t238, 26, 24, &fl); /* Q7.24 max|v|=39.63 headroom=3.23x err<=6.16e-07 */
-    const int32_t t251 = ivc_add_q(t249, 23, t250, 24, 23, &fl); /* Q8.23 max|v|=106.3 headroom=2.41x err<=2.13e-06 */
-    const int32_t t252 = 1370664222; /* 3.895662024e-05 in Q45 */
-    const int32_t t253 = ivc_mul_q(t251, 23, t252, 45, 37, &fl); /* max|v|=0.00414 headroom=3.77x err<=8.74e-11 */
-    const int32_t t254 = ivc_add_q(t6, 28, t253, 37, 28, &fl); /* Q3.28 max|v|=1.003 headroom=7.98x err<=3.81e-09 */
-    const int32_t t255 = (t254 < -268435456) ? -268435456 : ((t254 > 268435456) ? 268435456 : t254); /* Q3.28 max|v|=1 headroom=8x err<=3.81e-09 */
-    const int32_t t256 = ivc_sub_q(t255, 28, t6, 28, 28, &fl); /* Q3.28 max|v|=0.00414 headroom=1.93e+03x err<=5.68e-09 */
-    const int32_t t257 = ivc_mul_q(t206, 26, t256, 28, 34, &fl); /* max|v|=0.0373 headroom=3.35x err<=5.22e-08 */
-    const int32_t t258 = ivc_sub_q(t218, 26, t257, 34, 27, &fl); /* Q4.27 max|v|=7.781 headroom=2.06x err<=1.1e-07 */
-    const int32_t t259 = ivc_mul_q(t205, 27, t256, 28, 35, &fl); /* max|v|=0.02098 headroom=2.98x err<=2.92e-08 */
-    const int32_t t260 = ivc_sub_q(t238, 26, t259, 35, 27, &fl); /* Q4.27 max|v|=7.789 headroom=2.05x err<=5.67e-08 */
-    const int32_t t261 = ivc_rescale_q(t228, 24, 23, &fl); /* Q8.23 max|v|=51.36 headroom=4.98x err<=0.000978 */
-    const int32_t t262 = ivc_rescale_q(t248, 25, 23, &fl); /* Q8.23 max|v|=28.53 headroom=8.97x err<=0.000557 */
-    const int32_t t263 = ivc_rescale_q(t258, 27, 26, &fl); /* Q5.26 max|v|=7.781 headroom=4.11x err<=1.17e-07 */
-    const int32_t t264 = ivc_rescale_q(t260, 27, 26, &fl); /* Q5.26 max|v|=7.789 headroom=4.11x err<=6.42e-08 */
-    const int32_t t265 = ivc_rescale_q(t255, 28, 28, &fl); /* Q3.28 max|v|=1 headroom=8x err<=3.81e-09 */
-    u[0] = t261;
-    u[1] = t262;
-    z_next[0] = t263;
-    z_next[1] = t264;
-    z_next[2] = t265;
+    const int32_t t7 = z[3]; /* max|v|=1.49e-08 headroom=2.1e+06x err<=7.28e-12 */
+    const int32_t t8 = z[4]; /* max|v|=1.49e-08 headroom=2.1e+06x err<=7.28e-12 */
+    const int32_t t9 = p; /* Q2.29 max|v|=1.602 headroom=2.5x err<=9.31e-10 */
+    const int32_t t10 = pd; /* Q1.30 max|v|=0.7048 headroom=2.84x err<=4.66e-10 */
+    const int32_t t11 = pdd; /* Q1.30 max|v|=0.6821 headroom=2.93x err<=4.66e-10 */
+    const int32_t t13 = 133604; /* 2.897077482e-14 in Q62 */
+    const int32_t t14 = ivc_mul_q(t9, 29, t13, 62, 62, &fl); /* max|v|=4.642e-14 headroom=1e+04x err<=1.49e-19 */
+    const int32_t t16 = 856235; /* 1.856664546e-13 in Q62 */
+    const int32_t t17 = ivc_sub_q(t16, 62, t14, 62, 62, &fl); /* max|v|=1.866e-13 headroom=2.5e+03x err<=2.34e-19 */
+    const int32_t t18 = ivc_mul_q(t9, 29, t17, 62, 62, &fl); /* max|v|=2.231e-13 headroom=2.09e+03x err<=4.84e-19 */
+    const int32_t t19 = -2187076; /* -4.742464459e-13 in Q62 */
+    const int32_t t20 = ivc_add_q(t18, 62, t19, 62, 62, &fl); /* max|v|=4.801e-13 headroom=970x err<=5.48e-19 */
+    const int32_t t21 = ivc_mul_q(t9, 29, t20, 62, 62, &fl); /* max|v|=4.024e-13 headroom=1.16e+03x err<=9.87e-19 */
+    const int32_t t22 = 2844066; /* 6.167085423e-13 in Q62 */
+    const int32_t t23 = ivc_add_q(t21, 62, t22, 62, 62, &fl); /* max|v|=6.318e-13 headroom=737x err<=1.02e-18 */
+    const int32_t t24 = ivc_mul_q(t9, 29, t23, 62, 62, &fl); /* max|v|=3.434e-13 headroom=1.36e+03x err<=1.75e-18 */
+    const int32_t t25 = -1992570; /* -4.320698517e-13 in Q62 */
+    const int32_t t26 = ivc_add_q(t24, 62, t25, 62, 62, &fl); /* max|v|=4.519e-13 headroom=1.03e+03x err<=1.85e-18 */
+    const int32_t t27 = ivc_mul_q(t9, 29, t26, 62, 62, &fl); /* max|v|=1.421e-13 headroom=3.28e+03x err<=3.08e-18 */
+    const int32_t t28 = 732217; /* 1.587743196e-13 in Q62 */
+    const int32_t t29 = ivc_add_q(t27, 62, t28, 62, 62, &fl); /* max|v|=1.729e-13 headroom=2.69e+03x err<=3.15e-18 */
+    const int32_t t30 = ivc_mul_q(t9, 29, t29, 62, 62, &fl); /* max|v|=2.677e-14 headroom=1.74e+04x err<=5.15e-18 */
+    const int32_t t31 = 1073741824; /* 1 in Q30 */
+    const int32_t t32 = ivc_add_q(t30, 62, t31, 30, 29, &fl); /* Q2.29 max|v|=1 headroom=4x err<=9.31e-10 */
+    const int32_t t33 = ivc_mul_q(t9, 29, t32, 29, 29, &fl); /* Q2.29 max|v|=1.602 headroom=2.5x err<=3.35e-09 */
+    const int32_t t34 = -1264972285; /* -1.178097245 in Q30 */
+    const int32_t t35 = ivc_add_q(t33, 29, t34, 30, 29, &fl); /* Q2.29 max|v|=1.209 headroom=3.31x err<=4.47e-09 */
+    const int32_t t37 = 935229; /* 2.027954237e-13 in Q62 */
+    const int32_t t38 = ivc_mul_q(t9, 29, t37, 62, 62, &fl); /* max|v|=3.249e-13 headroom=1.43e+03x err<=1.71e-19 */
+    const int32_t t40 = 5137412; /* 1.113998727e-12 in Q62 */
+    const int32_t t41 = ivc_sub_q(t40, 62, t38, 62, 62, &fl); /* max|v|=1.12e-12 headroom=416x err<=2.48e-19 */
+    const int32_t t42 = ivc_mul_q(t9, 29, t41, 62, 62, &fl); /* max|v|=1.264e-12 headroom=368x err<=5.07e-19 */
+    const int32_t t43 = -10935379; /* -2.371232229e-12 in Q62 */
+    const int32_t t44 = ivc_add_q(t42, 62, t43, 62, 62, &fl); /* max|v|=2.406e-12 headroom=194x err<=6.11e-19 */
+    const int32_t t45 = ivc_mul_q(t9, 29, t44, 62, 62, &fl); /* max|v|=1.774e-12 headroom=263x err<=1.09e-18 */
+    const int32_t t46 = 11376265; /* 2.466834169e-12 in Q62 */
+    const int32_t t47 = ivc_add_q(t45, 62, t46, 62, 62, &fl); /* max|v|=2.542e-12 headroom=183x err<=1.17e-18 */
+    const int32_t t48 = ivc_mul_q(t9, 29, t47, 62, 62, &fl); /* max|v|=1.111e-12 headroom=419x err<=1.98e-18 */
+    const int32_t t49 = -5977711; /* -1.296209555e-12 in Q62 */
+    const int32_t t50 = ivc_add_q(t48, 62, t49, 62, 62, &fl); /* max|v|=1.376e-12 headroom=338x err<=2.08e-18 */
+    const int32_t t51 = ivc_mul_q(t9, 29, t50, 62, 62, &fl); /* max|v|=2.975e-13 headroom=1.57e+03x err<=3.44e-18 */
+    const int32_t t52 = 1464435; /* 3.175486392e-13 in Q62 */
+    const int32_t t53 = ivc_add_q(t51, 62, t52, 62, 62, &fl); /* max|v|=3.607e-13 headroom=1.29e+03x err<=3.53e-18 */
+    const int32_t t54 = ivc_mul_q(t9, 29, t53, 62, 62, &fl); /* max|v|=3.263e-14 headroom=1.43e+04x err<=5.76e-18 */
+    const int32_t t55 = ivc_add_q(t31, 30, t54, 62, 29, &fl); /* Q2.29 max|v|=1 headroom=4x err<=9.31e-10 */
+    const int32_t t57 = 5611373; /* 1.216772542e-12 in Q62 */
+    const int32_t t58 = ivc_mul_q(t9, 29, t57, 62, 62, &fl); /* max|v|=1.95e-12 headroom=239x err<=1.37e-19 */
+    const int32_t t60 = 25687062; /* 5.569993637e-12 in Q62 */
+    const int32_t t61 = ivc_sub_q(t60, 62, t58, 62, 62, &fl); /* max|v|=5.608e-12 headroom=83x err<=1.84e-19 */
+    const int32_t t62 = ivc_mul_q(t9, 29, t61, 62, 62, &fl); /* max|v|=5.801e-12 headroom=80.3x err<=4.07e-19 */
+    const int32_t t63 = -43741514; /* -9.484928917e-12 in Q62 */
+    const int32_t t64 = ivc_add_q(t62, 62, t63, 62, 62, &fl); /* max|v|=9.661e-12 headroom=48.2x err<=4.23e-19 */
+    const int32_t t65 = ivc_mul_q(t9, 29, t64, 62, 62, &fl); /* max|v|=5.903e-12 headroom=78.9x err<=7.9e-19 */
+    const int32_t t66 = 34128794; /* 7.400502508e-12 in Q62 */
+    const int32_t t67 = ivc_add_q(t65, 62, t66, 62, 62, &fl); /* max|v|=7.704e-12 headroom=60.4x err<=8.01e-19 */
+    const int32_t t68 = ivc_mul_q(t9, 29, t67, 62, 62, &fl); /* max|v|=2.402e-12 headroom=194x err<=1.39e-18 */
+    const int32_t t69 = -11955423; /* -2.59241911e-12 in Q62 */
+    const int32_t t70 = ivc_add_q(t68, 62, t69, 62, 62, &fl); /* max|v|=2.834e-12 headroom=164x err<=1.4e-18 */
+    const int32_t t71 = ivc_mul_q(t9, 29, t70, 62, 62, &fl); /* max|v|=3.306e-13 headroom=1.41e+03x err<=2.35e-18 */
+    const int32_t t72 = ivc_add_q(t52, 62, t71, 62, 62, &fl); /* max|v|=4.064e-13 headroom=1.15e+03x err<=2.44e-18 */
+    const int32_t t73 = ivc_mul_q(t10, 30, t55, 29, 30, &fl); /* Q1.30 max|v|=0.7048 headroom=2.84x err<=1.59e-09 */
+    const int32_t t74 = ivc_mul_q(t10, 30, t10, 30, 31, &fl); /* Q0.31 max|v|=0.4967 headroom=2.01x err<=8.89e-10 */
+    const int32_t t75 = ivc_mul_q(t72, 62, t74, 31, 62, &fl); /* max|v|=1.608e-14 headroom=2.9e+04x err<=5.66e-19 */
+    const int32_t t76 = ivc_mul_q(t11, 30, t55, 29, 30, &fl); /* Q1.30 max|v|=0.6821 headroom=2.93x err<=1.57e-09 */
+    const int32_t t77 = ivc_add_q(t75, 62, t76, 30, 30, &fl); /* Q1.30 max|v|=0.6821 headroom=2.93x err<=2.03e-09 */
+    const int32_t t78 = 191840; /* 4.159865143e-14 in Q62 */
+    const int32_t t79 = ivc_mul_q(t9, 29, t78, 62, 62, &fl); /* max|v|=6.665e-14 headroom=6.99e+03x err<=1.37e-19 */
+    const int32_t t80 = -1176487; /* -2.551099571e-13 in Q62 */
+    const int32_t t81 = ivc_add_q(t79, 62, t80, 62, 62, &fl); /* max|v|=2.564e-13 headroom=1.82e+03x err<=1.41e-19 */
+    const int32_t t82 = ivc_mul_q(t9, 29, t81, 62, 62, &fl); /* max|v|=3.02e-13 headroom=1.54e+03x err<=3.35e-19 */
+    const int32_t t83 = 2882312; /* 6.250017309e-13 in Q62 */
+    const int32_t t84 = ivc_add_q(t82, 62, t83, 62, 62, &fl); /* max|v|=6.33e-13 headroom=736x err<=3.91e-19 */
+    const int32_t t85 = ivc_mul_q(t9, 29, t84, 62, 62, &fl); /* max|v|=5.176e-13 headroom=900x err<=7.35e-19 */
+    const int32_t t86 = -3592083; /* -7.789087951e-13 in Q62 */
+    const int32_t t87 = ivc_add_q(t85, 62, t86, 62, 62, &fl); /* max|v|=7.988e-13 headroom=583x err<=7.78e-19 */
+    const int32_t t88 = ivc_mul_q(t9, 29, t87, 62, 62, &fl); /* max|v|=4.187e-13 headroom=1.11e+03x err<=1.35e-18 */
+    const int32_t t89 = 2394910; /* 5.193133232e-13 in Q62 */
+    const int32_t t90 = ivc_add_q(t88, 62, t89, 62, 62, &fl); /* max|v|=5.444e-13 headroom=855x err<=1.36e-18 */
+    const int32_t t91 = ivc_mul_q(t9, 29, t90, 62, 62, &fl); /* max|v|=1.612e-13 headroom=2.89e+03x err<=2.28e-18 */
+    const int32_t t92 = -823356; /* -1.785369689e-13 in Q62 */
+    const int32_t t93 = ivc_add_q(t91, 62, t92, 62, 62, &fl); /* max|v|=1.956e-13 headroom=2.38e+03x err<=2.38e-18 */
+    const int32_t t94 = ivc_mul_q(t9, 29, t93, 62, 62, &fl); /* max|v|=2.773e-14 headroom=1.68e+04x err<=3.92e-18 */
+    const int32_t t95 = 130415; /* 2.827924513e-14 in Q62 */
+    const int32_t t96 = ivc_add_q(t94, 62, t95, 62, 62, &fl); /* max|v|=3.441e-14 headroom=1.35e+04x err<=3.92e-18 */
+    const int32_t t97 = ivc_mul_q(t9, 29, t96, 62, 62, &fl); /* max|v|=1.883e-15 headroom=2.47e+05x err<=6.39e-18 */
+    const int32_t t98 = 1686629713; /* 0.7853981634 in Q31 */
+    const int32_t t99 = ivc_add_q(t97, 62, t98, 31, 30, &fl); /* Q1.30 max|v|=0.7854 headroom=2.55x err<=4.96e-10 */
+    const int32_t t100 = 1342879; /* 2.9119056e-13 in Q62 */
+    const int32_t t101 = ivc_mul_q(t9, 29, t100, 62, 62, &fl); /* max|v|=4.665e-13 headroom=998x err<=2.6e-19 */
+    const int32_t t102 = -7058922; /* -1.530659743e-12 in Q62 */
+    const int32_t t103 = ivc_add_q(t101, 62, t102, 62, 62, &fl); /* max|v|=1.54e-12 headroom=302x err<=2.89e-19 */
+    const int32_t t104 = ivc_mul_q(t9, 29, t103, 62, 62, &fl); /* max|v|=1.705e-12 headroom=273x err<=5.72e-19 */
+    const int32_t t105 = 14411559; /* 3.125008655e-12 in Q62 */
+    const int32_t t106 = ivc_add_q(t104, 62, t105, 62, 62, &fl); /* max|v|=3.173e-12 headroom=147x err<=6.32e-19 */
+    const int32_t t107 = ivc_mul_q(t9, 29, t106, 62, 62, &fl); /* max|v|=2.275e-12 headroom=205x err<=1.12e-18 */
+    const int32_t t108 = -14368331; /* -3.11563518e-12 in Q62 */
+    const int32_t t109 = ivc_add_q(t107, 62, t108, 62, 62, &fl); /* max|v|=3.215e-12 headroom=145x err<=1.17e-18 */
+    const int32_t t110 = ivc_mul_q(t9, 29, t109, 62, 62, &fl); /* max|v|=1.346e-12 headroom=346x err<=1.98e-18 */
+    const int32_t t111 = 7184730; /* 1.55793997e-12 in Q62 */
+    const int32_t t112 = ivc_add_q(t110, 62, t111, 62, 62, &fl); /* max|v|=1.659e-12 headroom=281x err<=1.98e-18 */
+    const int32_t t113 = ivc_mul_q(t9, 29, t112, 62, 62, &fl); /* max|v|=3.389e-13 headroom=1.37e+03x err<=3.29e-18 */
+    const int32_t t114 = -1646713; /* -3.570739378e-13 in Q62 */
+    const int32_t t115 = ivc_add_q(t113, 62, t114, 62, 62, &fl); /* max|v|=4.091e-13 headroom=1.14e+03x err<=3.31e-18 */
+    const int32_t t116 = ivc_mul_q(t9, 29, t115, 62, 62, &fl); /* max|v|=3.178e-14 headroom=1.47e+04x err<=5.41e-18 */
+    const int32_t t117 = ivc_add_q(t95, 62, t116, 62, 62, &fl); /* max|v|=4.111e-14 headroom=1.13e+04x err<=5.41e-18 */
+    const int32_t t118 = 8057277; /* 1.74714336e-12 in Q62 */
+    const int32_t t119 = ivc_mul_q(t9, 29, t118, 62, 62, &fl); /* max|v|=2.799e-12 headroom=166x err<=2.47e-19 */
+    const int32_t t120 = -35294611; /* -7.653298713e-12 in Q62 */
+    const int32_t t121 = ivc_add_q(t119, 62, t120, 62, 62, &fl); /* max|v|=7.708e-12 headroom=60.4x err<=3.19e-19 */
+    const int32_t t122 = ivc_mul_q(t9, 29, t121, 62, 62, &fl); /* max|v|=7.777e-12 headroom=59.9x err<=6.24e-19 */
+    const int32_t t123 = 57646235; /* 1.250003462e-11 in Q62 */
+    const int32_t t124 = ivc_add_q(t122, 62, t123, 62, 62, &fl); /* max|v|=1.274e-11 headroom=36.5x err<=6.5e-19 */
+    const int32_t t125 = ivc_mul_q(t9, 29, t124, 62, 62, &fl); /* max|v|=7.567e-12 headroom=61.5x err<=1.15e-18 */
+    const int32_t t126 = -43104994; /* -9.346905541e-12 in Q62 */
+    const int32_t t127 = ivc_add_q(t125, 62, t126, 62, 62, &fl); /* max|v|=9.747e-12 headroom=47.8x err<=1.24e-18 */
+    const int32_t t128 = ivc_mul_q(t9, 29, t127, 62, 62, &fl); /* max|v|=2.881e-12 headroom=162x err<=2.1e-18 */
+    const int32_t t129 = 14369460; /* 3.115879939e-12 in Q62 */
+    const int32_t t130 = ivc_add_q(t128, 62, t129, 62, 62, &fl); /* max|v|=3.422e-12 headroom=136x err<=2.11e-18 */
+    const int32_t t131 = ivc_mul_q(t9, 29, t130, 62, 62, &fl); /* max|v|=4.233e-13 headroom=1.1e+03x err<=3.49e-18 */
+    const int32_t t132 = ivc_add_q(t114, 62, t131, 62, 62, &fl); /* max|v|=4.644e-13 headroom=1e+03x err<=3.51e-18 */
+    const int32_t t133 = ivc_mul_q(t10, 30, t117, 62, 62, &fl); /* max|v|=4.463e-15 headroom=1.04e+05x err<=1.57e-18 */
+    const int32_t t134 = ivc_mul_q(t74, 31, t132, 62, 62, &fl); /* max|v|=1.727e-14 headroom=2.7e+04x err<=6.99e-19 */
+    const int32_t t135 = ivc_mul_q(t11, 30, t117, 62, 62, &fl); /* max|v|=1.326e-14 headroom=3.51e+04x err<=2.79e-18 */
+    const int32_t t136 = ivc_add_q(t134, 62, t135, 62, 62, &fl); /* max|v|=2.33e-14 headroom=2e+04x err<=3.19e-18 */
+    const int32_t t137 = ivc_add_q(t35, 29, t99, 30, 29, &fl); /* Q2.29 max|v|=1.21 headroom=3.31x err<=5.9e-09 */
+    const int32_t t138 = ivc_add_q(t73, 30, t133, 62, 30, &fl); /* Q1.30 max|v|=0.7048 headroom=2.84x err<=2.05e-09 */
+    const int32_t t139 = ivc_sub_q(t35, 29, t137, 29, 29, &fl); /* Q2.29 max|v|=0.7854 headroom=5.09x err<=1.04e-08 */
+    const uint32_t a140 = ivc_rad_to_ba(t139, 29); /* binary angle (uint32, 2^32 = 1 turn) */
+    const int32_t t141 = ivc_cos_ba(a140); /* Q1.30 max|v|=0.7071 headroom=2.83x err<=1.37e-08 */
+    const int32_t t143 = -1717986918; /* -0.05 in Q35 */
+    const int32_t t144 = 1385126953; /* 0.3225 in Q32 */
+    const int32_t t145 = ivc_mul_q(t141, 30, t144, 32, 32, &fl); /* max|v|=0.228 headroom=2.19x err<=4.53e-09 */
+    const int32_t t146 = ivc_add_q(t143, 35, t145, 32, 32, &fl); /* max|v|=0.178 headroom=2.81x err<=4.66e-09 */
+    const int32_t t147 = ivc_sin_ba(a140); /* Q1.30 max|v|=0.7071 headroom=2.83x err<=1.37e-08 */
+    const int32_t t149 = ivc_mul_q(t147, 30, t147, 30, 30, &fl); /* Q1.30 max|v|=0.5 headroom=4x err<=1.98e-08 */
+    const int32_t t150 = ivc_mul_q(t141, 30, t141, 30, 30, &fl); /* Q1.30 max|v|=0.5 headroom=4x err<=1.98e-08 */
+    const uint32_t a151 = ivc_rad_to_ba(t35, 29); /* binary angle (uint32, 2^32 = 1 turn) */
+    const int32_t t152 = ivc_cos_ba(a151); /* Q1.30 max|v|=1 headroom=2x err<=7.77e-09 */
+    const int32_t t153 = ivc_mul_q(t138, 30, t138, 30, 31, &fl); /* Q0.31 max|v|=0.4967 headroom=2.01x err<=3.13e-09 */
+    const int32_t t154 = ivc_mul_q(t144, 32, t147, 30, 32, &fl); /* max|v|=0.228 headroom=2.19x err<=4.53e-09 */
+    const uint32_t a155 = ivc_rad_to_ba(t137, 29); /* binary angle (uint32, 2^32 = 1 turn) */
+    const int32_t t156 = ivc_cos_ba(a155); /* Q1.30 max|v|=1 headroom=2x err<=9.2e-09 */
+    const int32_t t157 = ivc_mul_q(t73, 30, t73, 30, 31, &fl); /* Q0.31 max|v|=0.4967 headroom=2.01x err<=2.47e-09 */
+    const int32_t t159 = ivc_rescale_q(t141, 32, 32, &fl); /* max|v|=0.1768 headroom=2.83x err<=3.42e-09 */
+    const int32_t t160 = ivc_rescale_q(t147, 32, 32, &fl); /* max|v|=0.1768 headroom=2.83x err<=3.42e-09 */
+    const int32_t t161 = 1703670361; /* 0.7933333333 in Q31 */
+    const int32_t t162 = 1755782631; /* 0.0511 in Q35 */
+    const int32_t t163 = 1281331910; /* 0.2983333333 in Q32 */
+    const int32_t t164 = ivc_mul_q(t149, 30, t163, 32, 32, &fl); /* max|v|=0.1492 headroom=3.35x err<=6.03e-09 */
+    const int32_t t165 = ivc_add_q(t162, 35, t164, 32, 32, &fl); /* max|v|=0.2003 headroom=2.5x err<=6.15e-09 */
+    const int32_t t166 = ivc_mul_q(t150, 30, t163, 32, 32, &fl); /* max|v|=0.1492 headroom=3.35x err<=6.03e-09 */
+    const int32_t t167 = ivc_add_q(t165, 32, t166, 32, 31, &fl); /* Q0.31 max|v|=0.3494 headroom=2.86x err<=1.24e-08 */
+    const int32_t t168 = 1889429933; /* 14.07735 in Q27 */
+    const int32_t t169 = ivc_mul_q(t152, 30, t168, 27, 26, &fl); /* Q5.26 max|v|=14.08 headroom=2.27x err<=1.19e-07 */
+    const int32_t t170 = ivc_neg_q(t169, 26, 26, &fl); /* Q5.26 max|v|=14.08 headroom=2.27x err<=1.19e-07 */
+    const int32_t t171 = ivc_mul_q(t153, 31, t154, 32, 33, &fl); /* max|v|=0.1133 headroom=2.21x err<=2.82e-09 */
+    const int32_t t172 = ivc_sub_q(t170, 26, t171, 33, 26, &fl); /* Q5.26 max|v|=14.08 headroom=2.27x err<=1.26e-07 */
+    const int32_t t173 = 1698511926; /* 6.32745 in Q28 */
+    const int32_t t174 = ivc_mul_q(t156, 30, t173, 28, 27, &fl); /* Q4.27 max|v|=6.327 headroom=2.53x err<=6.2e-08 */
+    const int32_t t176 = ivc_mul_q(t154, 32, t157, 31, 33, &fl); /* max|v|=0.1133 headroom=2.21x err<=2.67e-09 */
+    const int32_t t177 = ivc_sub_q(t176, 33, t174, 27, 27, &fl); /* Q4.27 max|v|=6.413 headroom=2.49x err<=6.6e-08 */
+    const int32_t t178 = ivc_rescale_q(t149, 32, 32, &fl); /* max|v|=0.125 headroom=4x err<=4.95e-09 */
+    const int32_t t179 = ivc_rescale_q(t150, 32, 32, &fl); /* max|v|=0.125 headroom=4x err<=4.95e-09 */
+    const int32_t t180 = ivc_add_q(t178, 32, t179, 32, 31, &fl); /* Q0.31 max|v|=0.25 headroom=4x err<=1.01e-08 */
+    const int32_t t181 = 1316675912; /* 4.905 in Q28 */
+    const int32_t t182 = ivc_mul_q(t152, 30, t181, 28, 27, &fl); /* Q4.27 max|v|=4.905 headroom=3.26x err<=4.29e-08 */
+    const int32_t t183 = ivc_neg_q(t182, 27, 27, &fl); /* Q4.27 max|v|=4.905 headroom=3.26x err<=4.29e-08 */
+    const int32_t t184 = ivc_mul_q(t153, 31, t160, 32, 33, &fl); /* max|v|=0.08781 headroom=2.85x err<=2.15e-09 */
+    const int32_t t185 = ivc_sub_q(t183, 27, t184, 33, 27, &fl); /* Q4.27 max|v|=4.905 headroom=3.26x err<=4.7e-08 */
+    const int32_t t186 = ivc_mul_q(t156, 30, t181, 28, 27, &fl); /* Q4.27 max|v|=4.905 headroom=3.26x err<=4.93e-08 */
+    const int32_t t188 = ivc_mul_q(t157, 31, t160, 32, 33, &fl); /* max|v|=0.08781 headroom=2.85x err<=2.03e-09 */
+    const int32_t t189 = ivc_sub_q(t188, 33, t186, 27, 27, &fl); /* Q4.27 max|v|=4.972 headroom=3.22x err<=5.34e-08 */
+    const int32_t t190 = ivc_add_q(t77, 30, t136, 62, 30, &fl); /* Q1.30 max|v|=0.6821 headroom=2.93x err<=2.5e-09 */
+    const int32_t t191 = ivc_mul_q(t77, 30, t161, 31, 30, &fl); /* Q1.30 max|v|=0.5412 headroom=3.7x err<=2.16e-09 */
+    const int32_t t192 = ivc_mul_q(t146, 32, t190, 30, 33, &fl); /* max|v|=0.1214 headroom=2.06x err<=3.62e-09 */
+    const int32_t t193 = ivc_add_q(t191, 30, t192, 33, 30, &fl); /* Q1.30 max|v|=0.6626 headroom=3.02x err<=6.25e-09 */
+    const int32_t t194 = ivc_sub_q(t193, 30, t172, 26, 26, &fl); /* Q5.26 max|v|=14.43 headroom=2.22x err<=1.39e-07 */
+    const int32_t t195 = ivc_mul_q(t77, 30, t146, 32, 33, &fl); /* max|v|=0.1214 headroom=2.06x err<=3.54e-09 */
+    const int32_t t196 = ivc_mul_q(t167, 31, t190, 30, 32, &fl); /* max|v|=0.2384 headroom=2.1x err<=9.31e-09 */
+    const int32_t t197 = ivc_add_q(t195, 33, t196, 32, 31, &fl); /* Q0.31 max|v|=0.3598 headroom=2.78x err<=1.31e-08 */
+    const int32_t t198 = ivc_sub_q(t197, 31, t177, 27, 27, &fl); /* Q4.27 max|v|=6.594 headroom=2.43x err<=8.27e-08 */
+    const int32_t t199 = ivc_add_q(t194, 26, t198, 27, 25, &fl); /* Q6.25 max|v|=19.29 headroom=3.32x err<=2.37e-07 */
+    const int32_t t200 = ivc_rescale_q(t77, 32, 32, &fl); /* max|v|=0.1705 headroom=2.93x err<=5.08e-10 */
+    const int32_t t201 = ivc_mul_q(t159, 32, t190, 30, 33, &fl); /* max|v|=0.1206 headroom=2.07x err<=2.79e-09 */
+    const int32_t t202 = ivc_add_q(t200, 32, t201, 33, 31, &fl); /* Q0.31 max|v|=0.2911 headroom=3.44x err<=3.53e-09 */
+    const int32_t t203 = ivc_sub_q(t202, 31, t185, 27, 27, &fl); /* Q4.27 max|v|=5.047 headroom=3.17x err<=5.41e-08 */
+    const int32_t t204 = ivc_mul_q(t77, 30, t159, 32, 33, &fl); /* max|v|=0.1206 headroom=2.07x err<=2.7e-09 */
+    const int32_t t205 = ivc_mul_q(t180, 31, t190, 30, 32, &fl); /* max|v|=0.1705 headroom=2.93x err<=7.53e-09 */
+    const int32_t t206 = ivc_add_q(t204, 33, t205, 32, 31, &fl); /* Q0.31 max|v|=0.2911 headroom=3.44x err<=1.05e-08 */
+    const int32_t t207 = ivc_sub_q(t206, 31, t189, 27, 27, &fl); /* Q4.27 max|v|=5.119 headroom=3.13x err<=6.74e-08 */
+    const int32_t t208 = ivc_add_q(t203, 27, t207, 27, 26, &fl); /* Q5.26 max|v|=9.138 headroom=3.5x err<=1.29e-07 */
+    const int32_t t209 = ivc_sub_q(t0, 0, t2, 0, 0, &fl); /* Q31.0 max|v|=1.41e+04 headroom=1.52e+05x err<=1 */
+    const int32_t t210 = 2108287141; /* 0.0001198422491 in Q44 */
+    const int32_t t211 = ivc_mul_q(t209, 0, t210, 44, 29, &fl); /* Q2.29 max|v|=1.689 headroom=2.37x err<=0.00012 */
+    const int32_t t212 = ivc_rescale_q(t209, 1, 1, &fl); /* Q30.1 max|v|=7048 headroom=1.52e+05x err<=0.5 */
+    const int32_t t213 = ivc_add_q(t0, 0, t212, 1, 1, &fl); /* Q30.1 max|v|=1.04e+07 headroom=103x err<=1 */
+    const int32_t t214 = 1079443016; /* 1.198422491e-07 in Q53 */
+    const int32_t t215 = ivc_mul_q(t213, 1, t214, 53, 29, &fl); /* Q2.29 max|v|=1.246 headroom=3.21x err<=1.21e-07 */
+    const int32_t t216 = ivc_sub_q(t35, 29, t215, 29, 29, &fl); /* Q2.29 max|v|=0.09971 headroom=40.1x err<=1.25e-07 */
+    const int32_t t217 = 1347322558; /* 0.3136979783 in Q32 */
+    const int32_t t218 = ivc_mul_q(t216, 29, t217, 32, 34, &fl); /* max|v|=0.03128 headroom=4x err<=3.94e-08 */
+    const int32_t t219 = ivc_add_q(t7, 36, t218, 34, 34, &fl); /* max|v|=0.03128 headroom=4x err<=3.94e-08 */
+    const int32_t t220 = ivc_add_q(t4, 26, t219, 34, 26, &fl); /* Q5.26 max|v|=7.811 headroom=4.1x err<=5.43e-08 */
+    const int32_t t221 = (t220 < -522456858) ? -522456858 : ((t220 > 522456858) ? 522456858 : t220); /* Q5.26 max|v|=7.785 headroom=4.11x err<=5.43e-08 */
+    const int32_t t222 = ivc_sub_q(t220, 26, t4, 26, 26, &fl); /* Q5.26 max|v|=0.03128 headroom=1.02e+03x err<=6.18e-08 */
+    const int32_t t223 = ivc_sub_q(t219, 34, t222, 26, 34, &fl); /* max|v|=4.441e-16 headroom=2.81e+14x err<=1.01e-07 */
+    const int32_t t224 = 1116838776; /* 133.137557 in Q23 */
+    const int32_t t225 = ivc_mul_q(t216, 29, t224, 23, 26, &fl); /* Q5.26 max|v|=13.28 headroom=2.41x err<=1.67e-05 */
+    const int32_t t226 = ivc_add_q(t199, 25, t225, 26, 24, &fl); /* Q7.24 max|v|=32.09 headroom=3.99x err<=1.7e-05 */
+    const int32_t t227 = ivc_sub_q(t73, 30, t211, 29, 29, &fl); /* Q2.29 max|v|=1.014 headroom=3.95x err<=0.00012 */
+    const int32_t t228 = 1076393292; /* 8.019754974 in Q27 */
+    const int32_t t229 = ivc_mul_q(t227, 29, t228, 27, 26, &fl); /* Q5.26 max|v|=8.128 headroom=3.94x err<=0.000961 */
+    const int32_t t230 = ivc_add_q(t226, 24, t229, 26, 24, &fl); /* Q7.24 max|v|=39.42 headroom=3.25x err<=0.000978 */
+    const int32_t t231 = ivc_add_q(t221, 26, t230, 24, 24, &fl); /* Q7.24 max|v|=45.85 headroom=2.79x err<=0.000978 */
+    const int32_t t232 = ivc_mul_q(t6, 28, t208, 26, 26, &fl); /* Q5.26 max|v|=9.099 headroom=3.52x err<=1.5e-07 */
+    const int32_t t233 = ivc_add_q(t231, 24, t232, 26, 24, &fl); /* Q7.24 max|v|=50.68 headroom=2.53x err<=0.000978 */
+    const int32_t t234 = ivc_sub_q(t1, 0, t3, 0, 0, &fl); /* Q31.0 max|v|=1.244e+04 headroom=1.73e+05x err<=1 */
+    const int32_t t235 = ivc_mul_q(t210, 44, t234, 0, 29, &fl); /* Q2.29 max|v|=1.491 headroom=2.68x err<=0.00012 */
+    const int32_t t236 = ivc_rescale_q(t234, 1, 1, &fl); /* Q30.1 max|v|=6220 headroom=1.73e+05x err<=0.5 */
+    const int32_t t237 = ivc_add_q(t1, 0, t236, 1, 1, &fl); /* Q30.1 max|v|=7.878e+06 headroom=136x err<=1 */
+    const int32_t t238 = ivc_mul_q(t214, 53, t237, 1, 30, &fl); /* Q1.30 max|v|=0.9441 headroom=2.12x err<=1.21e-07 */
+    const int32_t t239 = ivc_sub_q(t99, 30, t238, 30, 30, &fl); /* Q1.30 max|v|=0.1594 headroom=12.5x err<=1.21e-07 */
+    const int32_t t240 = 1256427908; /* 0.07313372965 in Q34 */
+    const int32_t t241 = ivc_mul_q(t239, 30, t240, 34, 36, &fl); /* max|v|=0.01166 headroom=2.68x err<=8.87e-09 */
+    const int32_t t242 = ivc_add_q(t8, 36, t241, 36, 36, &fl); /* max|v|=0.01166 headroom=2.68x err<=8.88e-09 */
+    const int32_t t243 = ivc_add_q(t5, 26, t242, 36, 26, &fl); /* Q5.26 max|v|=7.796 headroom=4.1x err<=2.38e-08 */
+    const int32_t t244 = (t243 < -522456858) ? -522456858 : ((t243 > 522456858) ? 522456858 : t243); /* Q5.26 max|v|=7.785 headroom=4.11x err<=2.38e-08 */
+    const int32_t t245 = ivc_sub_q(t243, 26, t5, 26, 26, &fl); /* Q5.26 max|v|=0.01166 headroom=2.75e+03x err<=3.12e-08 */
+    const int32_t t246 = ivc_sub_q(t242, 36, t245, 26, 36, &fl); /* max|v|=4.441e-16 headroom=7.04e+13x err<=4.01e-08 */
+    const int32_t t247 = 2082986586; /* 31.03891888 in Q26 */
+    const int32_t t248 = ivc_mul_q(t239, 30, t247, 26, 27, &fl); /* Q4.27 max|v|=4.947 headroom=3.23x err<=3.76e-06 */
+    const int32_t t249 = ivc_add_q(t198, 27, t248, 27, 26, &fl); /* Q5.26 max|v|=11.49 headroom=2.79x err<=3.85e-06 */
+    const int32_t t250 = ivc_sub_q(t133, 62, t235, 29, 29, &fl); /* Q2.29 max|v|=1.491 headroom=2.68x err<=0.00012 */
+    const int32_t t251 = 1237665750; /* 4.61066421 in Q28 */
+    const int32_t t252 = ivc_mul_q(t250, 29, t251, 28, 27, &fl); /* Q4.27 max|v|=6.874 headroom=2.33x err<=0.000553 */
+    const int32_t t253 = ivc_add_q(t249, 26, t252, 27, 25, &fl); /* Q6.25 max|v|=18.02 headroom=3.55x err<=0.000556 */
+    const int32_t t254 = ivc_add_q(t244, 26, t253, 25, 25, &fl); /* Q6.25 max|v|=25.03 headroom=2.56x err<=0.000556 */
+    const int32_t t255 = ivc_mul_q(t6, 28, t207, 27, 27, &fl); /* Q4.27 max|v|=5.087 headroom=3.15x err<=7.56e-08 */
+    const int32_t t256 = ivc_add_q(t254, 25, t255, 27, 25, &fl); /* Q6.25 max|v|=28.5 headroom=2.25x err<=0.000557 */
+    const int32_t t257 = ivc_mul_q(t208, 26, t221, 26, 23, &fl); /* Q8.23 max|v|=70.46 headroom=3.63x err<=1.49e-06 */
+    const int32_t t258 = ivc_mul_q(t207, 27, t244, 26, 24, &fl); /* Q7.24 max|v|=39.69 headroom=3.23x err<=6.18e-07 */
+    const int32_t t259 = ivc_add_q(t257, 23, t258, 24, 23, &fl); /* Q8.23 max|v|=106.3 headroom=2.41x err<=2.14e-06 */
+    const int32_t t260 = 1370664222; /* 3.895662024e-05 in Q45 */
+    const int32_t t261 = ivc_mul_q(t259, 23, t260, 45, 37, &fl); /* max|v|=0.00414 headroom=3.77x err<=8.76e-11 */
+    const int32_t t262 = ivc_add_q(t6, 28, t261, 37, 28, &fl); /* Q3.28 max|v|=1.003 headroom=7.98x err<=3.81e-09 */
+    const int32_t t263 = (t262 < -268435456) ? -268435456 : ((t262 > 268435456) ? 268435456 : t262); /* Q3.28 max|v|=1 headroom=8x err<=3.81e-09 */
+    const int32_t t264 = ivc_sub_q(t263, 28, t6, 28, 28, &fl); /* Q3.28 max|v|=0.00414 headroom=1.93e+03x err<=5.68e-09 */
+    const int32_t t265 = ivc_mul_q(t208, 26, t264, 28, 34, &fl); /* max|v|=0.0373 headroom=3.35x err<=5.21e-08 */
+    const int32_t t266 = ivc_sub_q(t221, 26, t265, 34, 27, &fl); /* Q4.27 max|v|=7.781 headroom=2.06x err<=1.1e-07 */
+    const int32_t t267 = ivc_rescale_q(t266, 27, 26, &fl); /* Q5.26 max|v|=7.781 headroom=4.11x err<=1.17e-07 */
+    const int32_t t268 = ivc_sub_q(t221, 26, t267, 26, 26, &fl); /* Q5.26 max|v|=0.0373 headroom=858x err<=1.71e-07 */
+    const int32_t t269 = ivc_sub_q(t268, 26, t265, 34, 34, &fl); /* max|v|=4.441e-16 headroom=2.81e+14x err<=2.24e-07 */
+    const int32_t t270 = ivc_add_q(t223, 34, t269, 34, 36, &fl); /* max|v|=8.847e-16 headroom=3.53e+13x err<=3.24e-07 */
+    const int32_t t271 = ivc_mul_q(t207, 27, t264, 28, 35, &fl); /* max|v|=0.02102 headroom=2.97x err<=2.92e-08 */
+    const int32_t t272 = ivc_sub_q(t244, 26, t271, 35, 27, &fl); /* Q4.27 max|v|=7.789 headroom=2.05x err<=5.67e-08 */
+    const int32_t t273 = ivc_rescale_q(t272, 27, 26, &fl); /* Q5.26 max|v|=7.789 headroom=4.11x err<=6.42e-08 */
+    const int32_t t274 = ivc_sub_q(t244, 26, t273, 26, 26, &fl); /* Q5.26 max|v|=0.02102 headroom=1.52e+03x err<=8.79e-08 */
+    const int32_t t275 = ivc_sub_q(t274, 26, t271, 35, 35, &fl); /* max|v|=4.441e-16 headroom=1.41e+14x err<=1.17e-07 */
+    const int32_t t276 = ivc_add_q(t246, 36, t275, 35, 36, &fl); /* max|v|=8.806e-16 headroom=3.55e+13x err<=1.57e-07 */
+    const int32_t t277 = ivc_rescale_q(t233, 24, 23, &fl); /* Q8.23 max|v|=50.68 headroom=5.05x err<=0.000978 */
+    const int32_t t278 = ivc_rescale_q(t256, 25, 23, &fl); /* Q8.23 max|v|=28.5 headroom=8.98x err<=0.000557 */
+    const int32_t t279 = ivc_rescale_q(t267, 26, 26, &fl); /* Q5.26 max|v|=7.781 headroom=4.11x err<=1.17e-07 */
+    const int32_t t280 = ivc_rescale_q(t273, 26, 26, &fl); /* Q5.26 max|v|=7.789 headroom=4.11x err<=6.42e-08 */
+    const int32_t t281 = ivc_rescale_q(t263, 28, 28, &fl); /* Q3.28 max|v|=1 headroom=8x err<=3.81e-09 */
+    const int32_t t282 = ivc_rescale_q(t270, 36, 36, &fl); /* max|v|=8.847e-16 headroom=3.53e+13x err<=3.24e-07 */
+    const int32_t t283 = ivc_rescale_q(t276, 36, 36, &fl); /* max|v|=8.806e-16 headroom=3.55e+13x err<=1.57e-07 */
+    u[0] = t277;
+    u[1] = t278;
+    z_next[0] = t279;
+    z_next[1] = t280;
+    z_next[2] = t281;
+    z_next[3] = t282;
+    z_next[4] = t283;
     *flags |= fl;
 }
