@@ -289,7 +289,10 @@ peak right at arrival is the same with exact sensing (benchmarks/bench_encoder_f
 
 Alternatives measured and rejected (preset, robust loop): a first-order filter on the encoder velocity (cut-off
 down to 0.1 of the rate) and an integrator dead band of 1–3 counts did not lower the residual (measured with
-throwaway probes, not kept); feedforward from a nominal model state propagated on board (the exact law on the nominal flexible
+throwaway probes, not kept; at 10 Hz the filter cuts the residual 3x but computed torque's 7x); the servo's error
+in counts, from a table of the encoders' rounding along the nominal motion added back in the C, holds only while
+the C's arm follows the design's to a fraction of a count, and the q31 torque's own rounding moved it off within
+50 ms (the C landed 22.9 dB above the design; a probe, not kept); feedforward from a nominal model state propagated on board (the exact law on the nominal flexible
 model, benchmarks/bench_flexible_feedforward.py, at a matched move time) reaches 61 dB on the nominal plant only with
 exact joint angles (27 dB with the preset's encoders), leaves 3-5x this structure's residual on every payload-mismatched
 plant, and would run the 16-state model and the exact law (about 230,000 q31 instructions) per tick on the target; the harmonics through the uncut pseudo-inverse of the
