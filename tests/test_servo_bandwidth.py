@@ -11,6 +11,7 @@ import dataclasses
 
 import pytest
 
+from codegen.control.arrival import END_ERROR_BOUND_M
 from codegen.design import problem as D
 from codegen.design.config import ConfigError, config_from_dict, load_preset
 from codegen.design.pipeline import corner_end_errors, design
@@ -76,13 +77,13 @@ def test_automatic_drops_bandwidths_that_leave_the_corners_swinging(heavy_auto):
     sc = res.to_json()["servo_check"]
     bw = sc["bandwidth_hz"]
     assert sc["automatic"] and sc["within_bound"]
-    assert sc["worst_final_position_error_m"] <= D.END_ERROR_BOUND_M
+    assert sc["worst_final_position_error_m"] <= END_ERROR_BOUND_M
     assert res.problem.servo.bandwidth_hz == bw == res.to_json()["control"]["servo"]["bandwidth_hz"]
     # the design's config record keeps what was asked for: automatic
     assert res.to_json()["config"]["control"]["joint_bandwidth_hz"] == 0.0
     dropped = [d for d in sc["dropped"] if "corner_end_error_m" in d]
     assert dropped, "2 Hz left this config's corners swinging when this test was written"
-    assert all(d["corner_end_error_m"] > D.END_ERROR_BOUND_M and d["bandwidth_hz"] > bw for d in dropped)
+    assert all(d["corner_end_error_m"] > END_ERROR_BOUND_M and d["bandwidth_hz"] > bw for d in dropped)
     assert [d["bandwidth_hz"] for d in sc["dropped"]] == [b for b in D.JOINT_BANDWIDTHS_HZ if b > bw]
     assert sum("trying a lower bandwidth" in s for s in said) == len(dropped)
     assert max(c["final_position_error_m"] for c in sc["corners"]) == sc["worst_final_position_error_m"]
@@ -133,7 +134,7 @@ def test_no_bandwidth_within_the_bound_ends_on_the_closest_with_a_warning():
     assert sc["automatic"] and not sc["within_bound"]
     checked = [d["corner_end_error_m"] for d in sc["dropped"] if "corner_end_error_m" in d]
     assert checked and sc["worst_final_position_error_m"] <= min(checked)
-    assert all(e > D.END_ERROR_BOUND_M for e in checked)
+    assert all(e > END_ERROR_BOUND_M for e in checked)
     assert any("this one came closest" in s for s in said)
 
 

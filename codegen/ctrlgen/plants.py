@@ -17,8 +17,8 @@ import numpy as np
 from codegen.model.params import ArmParams
 
 from codegen.ctrlgen.spec import DesignSpec, GenerateError
-# the --plant pass criterion, defined where the design's automatic servo bandwidth is chosen against it
-from codegen.design.problem import END_ERROR_BOUND_M, SETTLE_S  # noqa: F401
+# the --plant pass criterion, shared with the design's automatic servo bandwidth
+from codegen.control.arrival import END_ERROR_BOUND_M, SETTLE_S  # noqa: F401
 
 KEYS = ("stiffness_scale", "payload_scale", "damping_scale", "delay_ticks", "encoder_counts_per_rev", "seed")
 MAX_DELAY = 16

@@ -158,7 +158,7 @@ class ControlConfig:
     structure: str = "robust"
     # each joint's PID on its locked-mode inertia (codegen.control.joint_servo); 0: automatic, the largest of
     # problem.JOINT_BANDWIDTHS_HZ whose servo builds and whose design leaves the controlled point within
-    # problem.END_ERROR_BOUND_M of the path's end on verify's corner plants (pipeline.design)
+    # control.arrival.END_ERROR_BOUND_M of the path's end on verify's corner plants (pipeline.design)
     joint_bandwidth_hz: float = 0.0
     delay_margin_ticks: int = 2               # transport delay the derivative gain must tolerate
     integrator_limit_nm: float = 0.0          # anti-windup bound of each joint's integrator; 0: half the largest design torque

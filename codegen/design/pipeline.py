@@ -15,7 +15,8 @@ import numpy as np
 from codegen import __version__
 from codegen.design.config import DesignConfig
 from codegen.design.optimize import OptimizerResult
-from codegen.design.problem import (END_ERROR_BOUND_M, DesignError, JOINT_BANDWIDTHS_HZ, STABILITY_CORNERS, MethodRun, Problem,
+from codegen.control.arrival import END_ERROR_BOUND_M
+from codegen.design.problem import (DesignError, JOINT_BANDWIDTHS_HZ, STABILITY_CORNERS, MethodRun, Problem,
                                     Progress, strain_record, computed_torque_reference, configured_plant,
                                     lambda_stability_limit, metrics, optimize_harmonics, optimizer_rcond, path_errors,
                                     prepare, run_methods, shaped_reference)

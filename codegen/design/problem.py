@@ -20,6 +20,7 @@ from codegen.design.optimize import OptimizerResult, backward_sensitivity, memor
 from codegen.model.params import ArmParams
 from codegen.motion.path import ArcPath, radius_from_elbow, rigid_ik
 from codegen.control.joint_servo import JointServo, ServoError, build_servo, loop_frequencies, strain_rows
+from codegen.control.arrival import SETTLE_S
 from codegen.control.sim import MODE_JOINT, Run, SimResult, simulate
 from codegen.model.statics import static_equilibrium
 from codegen.motion.trajectory import Harmonic, Quintic, Reference, base_shaper, periods_in_move, rest_to_rest
@@ -29,10 +30,6 @@ Progress = Callable[[str], None]
 
 #: the robust structure's residual samples the tip deflections over the hold this often [s]
 RESIDUAL_SAMPLE_S = 5e-3
-#: what verify's mismatch grid and --plant pass on: the controlled point within this of the path's end
-#: [m] from SETTLE_S after arrival on
-END_ERROR_BOUND_M = 1e-4
-SETTLE_S = 1.0
 #: control.joint_bandwidth_hz = 0: the bandwidths tried, highest first (pipeline.design)
 JOINT_BANDWIDTHS_HZ = (2.0, 1.75, 1.5, 1.25, 1.0, 0.75, 0.5)
 
