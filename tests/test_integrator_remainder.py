@@ -97,7 +97,8 @@ def test_integrators_follow_the_float_law_at_sub_lsb_increments(controller, seed
 def test_remainders_stay_within_one_integrator_lsb(controller):
     c, _ = controller
     qi = _held_inputs(c, 7, 64)
-    q_r = c.q_integrator + robust.REMAINDER_EXTRA_BITS
+    q_r = c.q_remainder
+    assert q_r == c.q_integrator + robust.REMAINDER_EXTRA_BITS
     assert c.formats.q(c.program.inputs["z3"]) == q_r and c.formats.q(c.program.outputs["z4_next"]) == q_r
     for _ in range(50):
         out = python_law(c, qi)[0]

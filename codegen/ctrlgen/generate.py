@@ -123,6 +123,7 @@ class Controller:
     info: dict = field(default_factory=dict)
     q_integrator: int = 0      # robust structure: fractional bits of the integrator state z
     q_payload: int = 0         # robust structure: fractional bits of the payload estimate (z[2])
+    q_remainder: int = 0       # robust structure: fractional bits of the integrators' remainders (z[3..4])
     poses: object = None       # robust structure: robust.PoseTable (FAULT's hold torque, ENABLE's hold point)
     plausibility: object = None  # robust structure: robust.Plausibility (input bounds, IMPLAUSIBLE)
 
@@ -219,7 +220,7 @@ def build_robust_controller(spec: DesignSpec, opts: Options, say=lambda s: None)
                                         opts.rate_hz)
     t, x = robust.nominal_trajectory(spec, opts.rate_hz, spec.hold_s)
     smp = robust.samples(spec, tab, x, N_RANGE_SAMPLES, seed=1)
-    q_t, q_z, q_m = robust.attach(prog, ids, tab, spec, smp, TORQUE_HEADROOM)
+    q_t, q_z, q_m, q_r = robust.attach(prog, ids, tab, spec, smp, TORQUE_HEADROOM)
     say(f"ranges: analysing {len(prog.ops)} values over {len(smp['p'])} envelope samples")
     fmt = ranges.analyze(prog, smp, headroom=VALUE_HEADROOM)
     from codegen.model.arm import ArmModel
@@ -229,5 +230,5 @@ def build_robust_controller(spec: DesignSpec, opts: Options, say=lambda s: None)
     say(f"pose table: {poses.describe()}")
     plaus = robust.plausibility(spec, x, opts.rate_hz)
     return Controller(spec, opts, spec.gains, tab, prog, fmt, q_t, np.asarray(u_start), spec.u_end, t, x,
-                      {"envelope_samples": len(smp["p"])}, q_integrator=q_z, q_payload=q_m, poses=poses,
+                      {"envelope_samples": len(smp["p"])}, q_integrator=q_z, q_payload=q_m, q_remainder=q_r, poses=poses,
                       plausibility=plaus)

@@ -320,9 +320,9 @@ def integrator_q(spec: DesignSpec) -> int:
 
 
 def attach(prog: Program, ids: dict[str, int], tab: RefTables, spec: DesignSpec, smp: dict[str, np.ndarray],
-           torque_headroom: float) -> tuple[int, int, int]:
-    """Fix the interface formats (inputs, integrator, payload estimate, torque) and attach the
-    outputs; (q_torque, q_z, q_m)."""
+           torque_headroom: float) -> tuple[int, int, int, int]:
+    """Fix the interface formats (inputs, integrator, payload estimate, remainders, torque) and attach
+    the outputs; (q_torque, q_z, q_m, q_r)."""
     q_z = integrator_q(spec)
     q_r = q_z + REMAINDER_EXTRA_BITS
     q_m = qformat_for(max(spec.servo.payload_limit_kg, 0.1), INTEGRATOR_HEADROOM)
@@ -342,10 +342,10 @@ def attach(prog: Program, ids: dict[str, int], tab: RefTables, spec: DesignSpec,
     u = evaluate.eval_float(prog, smp)
     q_t = qformat_for(max(float(np.max(np.abs(u["u0"]))), float(np.max(np.abs(u["u1"])))), torque_headroom)
     prog.outputs.clear()
+    out_q = {"u0": q_t, "u1": q_t, "z0_next": q_z, "z1_next": q_z, "z2_next": q_m, "z3_next": q_r, "z4_next": q_r}
     for nm in OUTPUTS:
-        prog.output(nm, prog.node(ids[nm]), q=q_t if nm.startswith("u") else q_m if nm == "z2_next" else
-                    q_r if nm in ("z3_next", "z4_next") else q_z)
-    return q_t, q_z, q_m
+        prog.output(nm, prog.node(ids[nm]), q=out_q[nm])
+    return q_t, q_z, q_m, q_r
 
 
 # --- pose table: where the arm is on the path (FAULT's hold torque, ENABLE's hold point) -------
