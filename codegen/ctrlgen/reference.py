@@ -15,7 +15,7 @@ each polynomial evaluated on the nearer half, lo = min(s, 1 - s), h(s) = 1 - h(1
 odd-symmetric about s = 1/2), as (2 lo)^n (bracket / 2^n) by n Horner steps in Q30 (int64, each product
 below 2^61.2) that round once each. Powers of a small s rounded in Q30, times the bracket's 35 or 10,
 left p off by up to 22 of its LSB near both ends of the move (rms 6.6e-9 rad on the preset's septic);
-these are within about one. The span_i
+these leave 3.6-4.3 LSB at worst (tests/test_shaped_base.py). The span_i
 are the impulse weights times span, rounded, the last taking the rest, so they sum to span_int exactly;
 at s_i = 1 every product is exact, so p_A == span_int and pd_A == pdd_A == 0 in integers once
 (k + 1/2) T >= T_move (every impulse's polynomial over).
@@ -207,12 +207,13 @@ def eval_ref(tab: RefTables, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
             poly = 35 * one - 84 * lo + 70 * s2 - 20 * s3               # Q30 in int64, in [8, 35]
             dv = fm.np_mul_q(g2, 30, g, 30, 30, flags)                       # g^3
             da = fm.np_mul_q(g2, 30, one - 2 * s, 30, 30, flags)             # g^2 (1 - 2 s)
-            w, steps = fm.np_rshr64(poly, 4), 4                              # bracket / 16
+            steps = 4                                                        # h = s^4 bracket
         else:
             poly = 6 * s2 - 15 * lo + 10 * one                          # Q30 in int64, in [4, 10]
             dv = g2
             da = fm.np_mul_q(g, 30, one - 2 * s, 30, 30, flags)
-            w, steps = fm.np_rshr64(poly, 3), 3                              # bracket / 8
+            steps = 3                                                        # h = s^3 bracket
+        w = fm.np_rshr64(poly, steps)                               # bracket / 2^n
         for _ in range(steps):                                      # (2 lo)^n (bracket / 2^n), Q30
             w = fm.np_rshr64(w * lo2, 30)
         h = np.where(lo == s, w, one - w)

@@ -6,8 +6,8 @@
  * with s_i = clamp((h s_inc - off_i) / 2^46, 0, 1) in Q30 and g = s_i (1 - s_i): IVC_REF_DEGREE 5, the
  * quintic p_A = sum span_i s_i^3 (6 s_i^2 - 15 s_i + 10), pd_A ~ g^2, pdd_A ~ g (1 - 2 s_i); 7, the septic
  * (jerk continuous at both ends) p_A = sum span_i s_i^4 (35 - 84 s_i + 70 s_i^2 - 20 s_i^3), pd_A ~ g^3,
- * pdd_A ~ g^2 (1 - 2 s_i), each polynomial evaluated on the nearer half (h(s) = 1 - h(1 - s)). p_A is exact at s_i = 1 (the span_i sum to IVC_REF_SPAN), where pd_A = pdd_A = 0
- * exactly.
+ * pdd_A ~ g^2 (1 - 2 s_i), each polynomial evaluated on the nearer half (h(s) = 1 - h(1 - s)). p_A is
+ * exact at s_i = 1 (the span_i sum to IVC_REF_SPAN), where pd_A = pdd_A = 0 exactly.
  * Harmonics: phase Phi = h * inc (2^48 = one turn), period index Phi >> 48, binary angle
  * (Phi >> 16) mod 2^32; each term vanishes exactly at theta = 0 (period boundaries). */
 #include "ivc_internal.h"
@@ -27,7 +27,7 @@ void ivc_ref_eval(uint32_t k, int32_t *p, int32_t *pd, int32_t *pdd, uint32_t *f
         const uint64_t su = (xs + ((uint64_t)1 << (IVC_REF_S_FRAC - 1))) >> IVC_REF_S_FRAC;
         const int32_t s = (int32_t)((su > (uint64_t)one) ? one : (int64_t)su);
         /* the polynomial on the nearer half, h(s) = 1 - h(1 - s): its bracket's large coefficients then
-         * meet a small power of s, so their rounding stays near one LSB of p instead of 20 near s = 1 */
+         * meet a small power of s, so their rounding stays within a few LSB of p instead of 20 near s = 1 */
         const int32_t lo = (s <= (int32_t)(one - s)) ? s : (int32_t)(one - s);
         const int32_t s2 = ivc_mul_q(lo, 30, lo, 30, 30, flags);
         const int32_t g = ivc_mul_q(s, 30, (int32_t)(one - s), 30, 30, flags);
@@ -40,21 +40,19 @@ void ivc_ref_eval(uint32_t k, int32_t *p, int32_t *pd, int32_t *pdd, uint32_t *f
 #if IVC_REF_DEGREE == 7
         const int32_t s3 = ivc_mul_q(s2, 30, lo, 30, 30, flags);
         const int64_t poly = 35 * one - 84 * (int64_t)lo + 70 * (int64_t)s2 - 20 * (int64_t)s3;  /* Q30, [8, 35] */
+        const int pw = 4;                                                   /* h = s^4 bracket */
         const int32_t dv = ivc_mul_q(g2, 30, g, 30, 30, flags);            /* g^3 */
         const int32_t da = ivc_mul_q(g2, 30, (int32_t)(one - 2 * (int64_t)s), 30, 30, flags);
-        w = ivc_rshr64(poly, 4);                                            /* bracket / 16, Q30, < 2^31.2 */
-        for (n = 0; n < 4; ++n) {
-            w = ivc_rshr64(w * lo2, 30);                                     /* < 2^61.2 */
-        }
 #else
         const int64_t poly = 6 * (int64_t)s2 - 15 * (int64_t)lo + 10 * one;  /* Q30, [4, 10] */
+        const int pw = 3;                                                   /* h = s^3 bracket */
         const int32_t dv = g2;
         const int32_t da = ivc_mul_q(g, 30, (int32_t)(one - 2 * (int64_t)s), 30, 30, flags);
-        w = ivc_rshr64(poly, 3);                                            /* bracket / 8, Q30, < 2^30.4 */
-        for (n = 0; n < 3; ++n) {
-            w = ivc_rshr64(w * lo2, 30);
-        }
 #endif
+        w = ivc_rshr64(poly, pw);                                           /* bracket / 2^pw, Q30, < 2^31.2 */
+        for (n = 0; n < pw; ++n) {
+            w = ivc_rshr64(w * lo2, 30);                                     /* < 2^61.2 */
+        }
         const int32_t h = (lo == s) ? (int32_t)w : (int32_t)(one - w);       /* w = h(lo) <= 2^29 */
         ap += ivc_mul_q(b->span, IVC_REF_Q_P, h, 30, IVC_REF_Q_P, flags);
         apd += ivc_mul_q(b->c_pd, IVC_REF_Q_CPD, dv, 30, IVC_REF_Q_PD, flags);
