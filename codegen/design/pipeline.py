@@ -77,53 +77,59 @@ def design(cfg: DesignConfig, progress: Progress | None = None, pool: TaskPool |
     next lower one of JOINT_BANDWIDTHS_HZ; where none is within the bound it ends on the one that came
     closest, with a warning. An explicit bandwidth is kept and its excess reported. design.json
     ``servo_check`` records the choice."""
-    return _design(cfg, progress, pool, (), None)
+    return _design(cfg, progress, pool, (), None, {})
 
 
 def _design(cfg: DesignConfig, progress: Progress | None, pool: TaskPool | None, _tried: tuple[dict, ...],
-            _only_hz: float | None) -> DesignResult:
-    """:func:`design` with the bandwidths dropped so far (``_tried``) or, at the end of the automatic
-    search, the one bandwidth to take (``_only_hz``)."""
+            _only_hz: float | None, _dropped: dict) -> DesignResult:
+    """:func:`design` with the bandwidths dropped so far (``_tried``; ``_dropped``: their problem, harmonics
+    and corner check by bandwidth) or, at the end of the automatic search, the one bandwidth to take
+    (``_only_hz``, one of ``_dropped``: taken as it was, not recomputed)."""
     say = progress or (lambda s: None)
-    timings = {}
-    t = time.perf_counter()
     auto = cfg.control.joint_bandwidth_hz == 0
     if _only_hz is not None:
-        candidates = (_only_hz,)
+        problem, diag, configured, ref_inv, opt, corners, timings = _dropped[_only_hz]
+        trials = ()                # the ones refused above it are in _tried already
     else:
+        timings = {}
+        t = time.perf_counter()
         below = _tried[-1]["bandwidth_hz"] if _tried else math.inf
-        candidates = tuple(b for b in JOINT_BANDWIDTHS_HZ if b < below)
-    try:
-        problem, diag = prepare(cfg, say, candidates)
-    except DesignError:
-        checked = [d for d in _tried if "corner_end_error_m" in d]
-        if not (auto and checked and _only_hz is None):
-            raise
-        # no lower bandwidth builds: end on the closest one tried
-        best = min(checked, key=lambda d: d["corner_end_error_m"])
-        return _design(cfg, progress, pool, _tried, best["bandwidth_hz"])
-    configured = configured_plant(problem)     # before any long work: a bad [plant] fails fast
-    timings["model_and_natural_motion_s"] = time.perf_counter() - t
+        try:
+            problem, diag = prepare(cfg, say, tuple(b for b in JOINT_BANDWIDTHS_HZ if b < below))
+        except DesignError:
+            checked = [d for d in _tried if "corner_end_error_m" in d]
+            if not (auto and checked):
+                raise
+            # no lower bandwidth builds: end on the closest one tried
+            best = min(checked, key=lambda d: d["corner_end_error_m"])
+            return _design(cfg, progress, pool, _tried, best["bandwidth_hz"], _dropped)
+        configured = configured_plant(problem)     # before any long work: a bad [plant] fails fast
+        timings["model_and_natural_motion_s"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    say(f"invariant control: optimizing {sum(diag['period_counts'])} amplitudes ({cfg.optimizer.objective})")
-    ref_inv, opt = optimize_harmonics(problem, say)
-    timings["optimizer_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        say(f"invariant control: optimizing {sum(diag['period_counts'])} amplitudes ({cfg.optimizer.objective})")
+        ref_inv, opt = optimize_harmonics(problem, say)
+        timings["optimizer_s"] = time.perf_counter() - t
+        corners = None
+        if problem.servo is not None:
+            t = time.perf_counter()
+            corners = corner_end_errors(problem, ref_inv)
+            timings["servo_check_s"] = time.perf_counter() - t
+        trials = tuple(diag["bandwidth_trials"])
 
     servo_check = None
     if problem.servo is not None:
-        t = time.perf_counter()
         bw = problem.servo.bandwidth_hz
-        corners = corner_end_errors(problem, ref_inv)
         worst = max(c["final_position_error_m"] for c in corners)
-        timings["servo_check_s"] = time.perf_counter() - t
-        tried = tuple(d for d in _tried if d["bandwidth_hz"] != bw) + tuple(diag["bandwidth_trials"])
+        tried = tuple(d for d in _tried if d["bandwidth_hz"] != bw) + trials
         if worst > END_ERROR_BOUND_M:
             msg = (f"control.joint_bandwidth_hz = {bw:g} Hz: on verify's corner plants the controlled point is still "
                    f"{worst:.3g} m from the path's end 1 s after arrival (bound {END_ERROR_BOUND_M:g} m)")
             if auto and _only_hz is None:
                 say(msg + "; trying a lower bandwidth")
-                return _design(cfg, progress, pool, tried + ({"bandwidth_hz": bw, "corner_end_error_m": worst},), None)
+                _dropped[bw] = (problem, diag, configured, ref_inv, opt, corners, timings)
+                return _design(cfg, progress, pool, tried + ({"bandwidth_hz": bw, "corner_end_error_m": worst},), None,
+                               _dropped)
             say("warning: " + msg + ("; no automatic bandwidth is within it, this one came closest" if auto else "")
                 + "; invctl verify's end-error check will fail" + ("" if auto else " (0 chooses the bandwidth)"))
         servo_check = {"bandwidth_hz": bw, "automatic": auto, "dropped": sorted(tried, key=lambda d: -d["bandwidth_hz"]),
