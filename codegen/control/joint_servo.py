@@ -318,10 +318,17 @@ def build_servo(model: ArmModel, params: np.ndarray, path: ArcPath, l1: float, l
                       bandwidth_hz, inertia, gain, m_lim if gain > 0 else 0.0, chosen, ks, rows)
 
 
+#: loop_frequencies: the largest damping ratio an arm mode under the servo is taken to have
+LOOP_MODE_MAX_DAMPING = 0.5
+
+
 def loop_frequencies(model: ArmModel, params: np.ndarray, q_end: np.ndarray, servo: JointServo) -> tuple[np.ndarray, np.ndarray]:
     """Oscillatory modes of the servoed arm at rest at the end (continuous-time PID on the
     linearized plant): frequencies [Hz] and damping ratios, ascending. The first one is what the
-    natural motion's PSD should find."""
+    natural motion's PSD should find. The servo's own PID poles (damping ratio 0.8 and more) are left
+    out; the arm's first mode under the servo is damped by it to 0.28 on the preset and 0.34 on a 0.3 kg
+    payload over a 2 rad arc, so the cut is at 0.5 (at 0.3 that arm's first mode fell out and a 37 Hz
+    link mode was taken for it, 97 % from the PSD's 1.13 Hz)."""
     from codegen.model.statics import force_jacobians
     n = model.n
     Kq, Kv = force_jacobians(model, q_end, np.zeros(n), params)
@@ -339,7 +346,7 @@ def loop_frequencies(model: ArmModel, params: np.ndarray, q_end: np.ndarray, ser
     ev = ev[ev.imag > 1e-6]
     f = np.abs(ev) / (2 * math.pi)
     zeta = -ev.real / np.abs(ev)
-    keep = zeta < 0.3
+    keep = zeta < LOOP_MODE_MAX_DAMPING
     order = np.argsort(f[keep])
     return f[keep][order], zeta[keep][order]
 
