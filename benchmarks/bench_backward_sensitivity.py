@@ -29,7 +29,7 @@ def main() -> None:
           f"optimizer.memory_tol {cfg.optimizer.memory_tol:g}")
     runs = {}
     for tol in (cfg.optimizer.memory_tol, 0.0):
-        pr = replace(problem, config=replace(cfg, optimizer=replace(cfg.optimizer, memory_tol=tol)))
+        pr = replace(problem, config=replace(problem.config, optimizer=replace(cfg.optimizer, memory_tol=tol)))
         optimize_harmonics(pr)              # once untimed: the kernel and the model loaded
         t = time.perf_counter()
         ref, opt = optimize_harmonics(pr)

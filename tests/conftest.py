@@ -56,13 +56,14 @@ def update_golden(request) -> bool:
 @pytest.fixture(scope="session")
 def preset():
     """The preset with the paper's exact law (control.structure = "exact") on the paper's quintic
-    (harmonics.base = "quintic"): the issue-2..7 figures and
+    (harmonics.base = "quintic", base_degree = 5): the issue-2..7 figures and
     the exact controller's C, HIL and fuzz tests run on it; the default (robust) structure has its own
     tests (test_joint_servo, test_gen_robust, test_hil_robust)."""
     from dataclasses import replace
     cfg = load_preset("neusser2022")
-    # the paper's law on the paper's w_A: the plain quintic (the preset's robust structure uses a shaped one)
-    return replace(cfg, control=replace(cfg.control, structure="exact"), harmonics=replace(cfg.harmonics, base="quintic"))
+    # the paper's law on the paper's w_A: the plain quintic (the preset's robust structure uses a shaped septic)
+    return replace(cfg, control=replace(cfg.control, structure="exact"),
+                   harmonics=replace(cfg.harmonics, base="quintic", base_degree=5))
 
 
 @pytest.fixture(scope="session")

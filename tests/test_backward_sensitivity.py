@@ -96,7 +96,8 @@ def test_on_the_real_loop_the_design_is_the_one_of_every_period(cfgB):
     tol = cfgB.optimizer.memory_tol
     assert tol > 0
     ref, opt = optimize_harmonics(problem)
-    full_problem = replace(problem, config=replace(cfgB, optimizer=replace(cfgB.optimizer, memory_tol=0.0)))
+    # (the problem's config: it names what prepare chose, the servo's bandwidth and w_A's degree)
+    full_problem = replace(problem, config=replace(problem.config, optimizer=replace(cfgB.optimizer, memory_tol=0.0)))
     ref_all, all_ = optimize_harmonics(full_problem)
     assert all_.active is None and opt.active is not None
     assert 0 < opt.active.sum() < len(opt.active)
@@ -123,7 +124,7 @@ def test_computed_torque_as_the_zero_amplitude_family_is_computed_torque_to_the_
     assert cfgB.harmonics.base == "zvd"
     shaped = prepare(cfgB)[0]
     assert computed_torque_reference(shaped, invariant_reference(shaped)) == Reference(shaped.quintic())
-    problem = prepare(replace(cfgB, harmonics=replace(cfgB.harmonics, base="quintic")))[0]
+    problem = prepare(replace(cfgB, harmonics=replace(cfgB.harmonics, base="quintic", base_degree=5)))[0]
     base = invariant_reference(problem)
     A = np.zeros(len(base.amplitude_vector()))
     A[-4:] = [1e-3, -2e-3, 5e-4, 1e-3]
@@ -178,8 +179,10 @@ def test_the_robust_design_measures_the_same_periods_on_every_model(cfgB):
     assert rob.active is not None and 0 < rob.active.sum() < len(rob.active)
     A = rob.reference.amplitude_vector()
     assert not A[~rob.active].any() and A[rob.active].any()
-    every = robust_design(replace(problem, config=replace(cfg, optimizer=replace(cfg.optimizer, memory_tol=0.0))), rc)
+    every = robust_design(replace(problem, config=replace(problem.config, optimizer=replace(cfg.optimizer, memory_tol=0.0))), rc)
     assert every.active is None and every.simulations > rob.simulations
     worst = min(r["relative_residual_db"] for r in rob.screening)
     worst_all = min(r["relative_residual_db"] for r in every.screening)
-    assert abs(worst - worst_all) < 0.05        # 17.5 dB both (the robust loop's model plants, exact sensing)
+    # the same residual to 1e-4 of computed torque's (the robust loop's model plants, exact sensing: 59.4 and
+    # 59.0 dB on the septic base, 4e-5 apart; 17.5 dB both on the quintic, where 0.05 dB was 7.7e-4)
+    assert abs(10 ** (-worst / 20) - 10 ** (-worst_all / 20)) < 1e-4, (worst, worst_all)

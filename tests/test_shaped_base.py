@@ -111,9 +111,12 @@ def test_plain_quintic_tables_unchanged():
 def test_bad_base_is_refused_naming_the_field():
     with pytest.raises(ConfigError, match=r"harmonics\.base.*quintic, zv, zvd, ei"):
         config_from_dict({"harmonics": {"base": "zvdd"}})
-    for bad in (6, 3, 9):
-        with pytest.raises(ConfigError, match=r"harmonics\.base_degree.*5, 7"):
+    for bad in (6, 3, 9, -1):
+        with pytest.raises(ConfigError, match=r"harmonics\.base_degree.*5, 7.*or 0"):
             config_from_dict({"harmonics": {"base_degree": bad}})
+    for bad in (0.0, -0.1, 1.5):
+        with pytest.raises(ConfigError, match=r"harmonics\.max_torque_change"):
+            config_from_dict({"harmonics": {"max_torque_change": bad}})
 
 
 def test_base_longer_than_half_the_move_is_refused(tmp_path):
@@ -257,3 +260,48 @@ def test_integer_base_within_six_lsb_of_the_float_base(base, degree, seed):
     assert not fl.any()
     assert np.max(np.abs(p_int - p_float * 2.0 ** tab.q_p)) <= 6.0
     assert p_int[-1] == tab.span
+
+
+def _light_long_arm():
+    """Not the preset: 0.3 kg over a 2 rad arc, 14 periods (2 kHz), where the septic's larger peak
+    acceleration (7.5 span/T^2 against 5.8) moves the torque farthest from computed torque's."""
+    from dataclasses import replace
+    from codegen.design.config import load_preset
+    cfg = load_preset("neusser2022")
+    return replace(cfg, model=replace(cfg.model, payload_mass_kg=0.3), path=replace(cfg.path, span_rad=2.0),
+                   move=replace(cfg.move, periods=14))
+
+
+@pytest.mark.parametrize("name", ["preset", "light_long_arm"])
+def test_automatic_base_degree_takes_the_septic_within_the_torque_bound(name):
+    """[harmonics] base_degree = 0 (the preset's): the septic when its base alone changes the torque by at
+    most harmonics.max_torque_change, else the quintic; a bound just below or just above the septic's
+    measured change flips the choice, and the problem's config names the degree taken, so that w_A is
+    that polynomial. On the preset the septic's change is the design's torque change (measured 4.662 %
+    both: the harmonics add 3e-8 of it)."""
+    from dataclasses import replace
+    from codegen.design.config import load_preset
+    from codegen.design.problem import base_torque_change, choose_base_degree, prepare
+    cfg = load_preset("neusser2022") if name == "preset" else _light_long_arm()
+    assert cfg.harmonics.base_degree == 0 and cfg.harmonics.max_torque_change == 0.05
+    problem, diag = prepare(cfg)
+    bc = diag["base_check"]
+    # the servoed arm's first mode is what the natural motion's PSD finds (measured 3.4 % and 4.7 % apart;
+    # the light arm's is damped to 0.34 by the servo, and a cut at 0.3 took a 37 Hz link mode for it)
+    assert abs(diag["f_psd"] - diag["f_eigen"]) / diag["f_eigen"] < 0.06, (diag["f_psd"], diag["f_eigen"])
+    septic = replace(problem, config=replace(problem.config, harmonics=replace(problem.config.harmonics, base_degree=7)))
+    change = base_torque_change(septic)
+    assert 0 < change < 0.5
+    assert bc["degree"] == (7 if change <= 0.05 else 5) == problem.config.harmonics.base_degree
+    assert problem.base().quintic.degree == bc["degree"]
+    assert bc["degree"] == (7 if name == "preset" else 5)      # measured 4.66 % and 10.5 %
+    for bound, degree in ((0.99 * change, 5), (1.01 * change, 7)):
+        cfg_b = replace(problem.config, harmonics=replace(problem.config.harmonics, base_degree=0, max_torque_change=bound))
+        chosen, rec = choose_base_degree(replace(problem, config=cfg_b))
+        assert chosen.config.harmonics.base_degree == degree and rec["degree"] == degree, (bound, rec)
+        assert [d["degree"] for d in rec["dropped"]] == ([7] if degree == 5 else [])
+        assert rec.get("torque_change_ratio", rec["dropped"][0]["torque_change_ratio"] if rec["dropped"] else None) \
+            == pytest.approx(change, rel=1e-12)
+    # an explicit degree is kept and not measured
+    explicit = replace(problem, config=replace(problem.config, harmonics=replace(problem.config.harmonics, base_degree=5)))
+    assert choose_base_degree(explicit) == (explicit, None)

@@ -76,7 +76,10 @@ class HarmonicsConfig:
     phase_rad: float = -math.pi / 2
     basis: str = "paper"
     base: str = "quintic"          # w_A: "quintic" (the paper's) or a ZV/ZVD/EI-shaped quintic (BASE_SHAPES)
-    base_degree: int = 5           # w_A's rest-to-rest polynomial: 5 the paper's quintic, 7 the septic (BASE_DEGREES)
+    base_degree: int = 5           # w_A's rest-to-rest polynomial: 5 the paper's quintic, 7 the septic (BASE_DEGREES),
+                                   # 0 the design's choice: the septic unless its base changes computed torque's
+                                   # torque by more than max_torque_change, then the quintic (problem.choose_base_degree)
+    max_torque_change: float = 0.05  # base_degree = 0: the septic base's bound (the torque change bound)
 
 
 @dataclass(frozen=True)
@@ -296,8 +299,8 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad(f"must be one of {', '.join(BASES)}")
     if key == "base" and v not in BASE_SHAPES:
         bad(f"must be one of {', '.join(BASE_SHAPES)}")
-    if key == "base_degree" and v not in BASE_DEGREES:
-        bad(f"must be one of {', '.join(map(str, BASE_DEGREES))} (the quintic or the septic)")
+    if key == "base_degree" and v not in (0,) + BASE_DEGREES:
+        bad(f"must be one of {', '.join(map(str, BASE_DEGREES))} (the quintic or the septic) or 0 (the design's choice)")
     if key == "objective" and v not in ("lsq", "l1"):
         bad("must be 'lsq' or 'l1'")
     if key == "l1_weights" and (len(v) != 4 or any(not x >= 0 for x in v)):

@@ -78,7 +78,8 @@ def frontier_point(cfg: DesignConfig, periods: int) -> dict:
             "plants": {f"{r['stiffness_scale']:g}": r["ratio"] for r in mine},
         }
     return {"periods": periods, "move_time_s": problem.duration, "f_n_hz": problem.f_n,
-            "harmonics_k": list(pc.harmonics.k), "robust_models": [list(k) for k in rob.models],
+            "harmonics_k": list(pc.harmonics.k), "base_degree": problem.config.harmonics.base_degree,
+            "robust_models": [list(k) for k in rob.models],
             "robust_predicted_torque_change": rob.predicted_torque_change,
             "methods": methods, "wall_s": time.perf_counter() - t0}
 

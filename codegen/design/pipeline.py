@@ -222,6 +222,8 @@ def _design(cfg: DesignConfig, progress: Progress | None, pool: TaskPool | None,
     }
     if servo_check is not None:
         evaluation["servo_check"] = servo_check
+    if diag.get("base_check") is not None:
+        evaluation["base_check"] = diag["base_check"]
     if problem.servo is not None:
         # what the residual figures mean against the sensing: one count of the base joint's encoder moves
         # the controlled point by the arc's radius times the LSB
@@ -238,7 +240,7 @@ def _design(cfg: DesignConfig, progress: Progress | None, pool: TaskPool | None,
         q_start=tuple(float(v) for v in problem.nominal.q_start), q_end=tuple(float(v) for v in problem.nominal.q_end),
         u_end_nm=(float(problem.nominal.u_end[0]), float(problem.nominal.u_end[1])),
         move=MoveRecord(problem.path, problem.duration, problem.dt, problem.n_move, cfg.path.compensate_static_sag,
-                        problem.base().shaper, cfg.harmonics.base_degree),
+                        problem.base().shaper, problem.config.harmonics.base_degree),
         control=ControlRecord(problem.structure, servo, cfg.sensors.encoder_counts_per_rev if servo is not None else None,
                               strain_record(problem), problem.gains[0], problem.gains[1], cfg.move.control_rate_hz,
                               problem.ctrl_substeps),

@@ -441,12 +441,58 @@ def prepare(cfg: DesignConfig, progress: Progress | None = None,
         dt = duration / n_move
     nominal = Plant("nominal", 1.0, 1.0, p, q_start, q_end, u_end, encoder_lsb_rad=lsb, strain_noise=strain_noise)
     problem = Problem(cfg, arm, model, p, arc, path, gains, f_n, zeta, duration, dt, n_move, nominal, cs, servo)
+    problem, base_check = choose_base_degree(problem, say)
     diag = {
         "f_psd": f_n, "f_eigen": f_eig, "zeta": zeta, "spectrum": spec, "natural": nat,
         "natural_move_s": Tn, "zero_dynamics_path": [(s, z.max_real) for s, z, _ in zd_path],
-        "zero_dynamics_end": zd_end, "period_counts": counts, "bandwidth_trials": trials,
+        "zero_dynamics_end": zd_end, "period_counts": counts, "bandwidth_trials": trials, "base_check": base_check,
     }
     return problem, diag
+
+
+#: [harmonics] base_degree = 0: the degrees tried in turn; the last is taken whatever its torque change
+AUTO_BASE_DEGREES = (7, 5)
+
+
+def base_torque_change(problem: Problem) -> float:
+    """max |u_base - u_ct| / max |u_ct| over the move on the nominal plant: how far w_A alone (every
+    amplitude zero) moves the controller's torque from computed torque's (the plain quintic), on the
+    sensitivity runs' grid. The design's torque_change_ratio is this plus the harmonics' share (1e-5 to
+    1e-3 of computed torque's peak on the robust structure, whose optimizer keeps only strong directions)."""
+    pr = problem.coarse(problem.config.optimizer.sensitivity_dt_s)
+    ct, base = run_methods(pr, {"computed_torque": Reference(pr.quintic()), "base": pr.base()}, [pr.nominal], 0.0)
+    n = min(len(ct.t), len(base.t))
+    move = ct.t[:n] <= pr.duration + 1e-12
+    return float(np.max(np.abs(base.u[:n][move] - ct.u[:n][move])) / np.max(np.abs(ct.u[:n][move])))
+
+
+def choose_base_degree(problem: Problem, progress: Progress | None = None) -> tuple[Problem, dict | None]:
+    """``[harmonics] base_degree = 0``: the problem on the first of AUTO_BASE_DEGREES whose base alone
+    changes the torque by at most ``harmonics.max_torque_change`` (:func:`base_torque_change`), else on
+    the last; the problem's config then names the degree, so every later step builds the same w_A. The
+    septic comes first: its jerk is zero at both ends, so the impulses' ends ring no link mode (3 to 23 dB
+    more below computed torque than the quintic on the configs measured), but its peak acceleration is
+    7.5 span/T^2 against the quintic's 5.8, so on long light arms its torques differ more from computed
+    torque's. Returns the record for design.json (``base_check``), None for an explicit degree."""
+    hc = problem.config.harmonics
+    if hc.base_degree != 0:
+        return problem, None
+    say = progress or (lambda s: None)
+    dropped = []
+    for degree in AUTO_BASE_DEGREES:
+        pr = replace(problem, config=replace(problem.config, harmonics=replace(hc, base_degree=degree)))
+        if degree == AUTO_BASE_DEGREES[-1]:
+            break
+        change = base_torque_change(pr)
+        if change <= hc.max_torque_change:
+            break
+        dropped.append({"degree": degree, "torque_change_ratio": change})
+        say(f"harmonics.base_degree = 0: the degree-{degree} base changes the torque by {100 * change:.2f} % "
+            f"(harmonics.max_torque_change {100 * hc.max_torque_change:g} %); trying degree {AUTO_BASE_DEGREES[-1]}")
+    rec = {"automatic": True, "degree": degree, "max_torque_change": hc.max_torque_change, "dropped": dropped}
+    if degree != AUTO_BASE_DEGREES[-1]:
+        rec["torque_change_ratio"] = change
+    return pr, rec
 
 
 def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_start, u_start, q_end, u_end,

@@ -61,6 +61,19 @@ def base_markdown(mv: dict) -> str:
             "of every dB figure, is the plain quintic over T.")
 
 
+def base_choice(bc: dict | None) -> str:
+    """How w_A's degree was chosen (design.json base_check: ``[harmonics] base_degree = 0``), a sentence."""
+    if not bc:
+        return ""
+    bound = f"`harmonics.max_torque_change` {100 * bc['max_torque_change']:g} %"
+    if not bc["dropped"]:
+        return (f" The degree was chosen by the design: the septic base alone changes computed torque's torque by "
+                f"{100 * bc['torque_change_ratio']:.2f} %, within {bound}.")
+    why = "; ".join(f"degree {d['degree']}: {100 * d['torque_change_ratio']:.2f} %" for d in bc["dropped"])
+    return (f" The degree was chosen by the design: the base alone changed computed torque's torque by more than "
+            f"{bound} ({why}), so `w_A` is the degree-{bc['degree']} polynomial.")
+
+
 def _fig_parameter(res: DesignResult, path: Path) -> None:
     pr = res.problem
     t = np.linspace(0, pr.duration, 4000)
@@ -71,7 +84,8 @@ def _fig_parameter(res: DesignResult, path: Path) -> None:
         a.plot(t, v)
         a.set_ylabel(lab)
         a.grid(alpha=0.3)
-    base = "quintic" if res.reference.shaper is None else f"{res.reference.shaper.name.upper()}-shaped quintic"
+    poly = "septic" if res.reference.quintic.degree == 7 else "quintic"
+    base = poly if res.reference.shaper is None else f"{res.reference.shaper.name.upper()}-shaped {poly}"
     ax[0].set_title(f"Parameter p: {base} w_A plus invariant harmonics w_I (paper Figs. 3, 5)")
     ax[-1].set_xlabel("t [s]")
     _save(fig, path)
@@ -407,7 +421,7 @@ shifts the controlled path so that the true endpoint rests on the arc at both en
 ## Move and invariant control
 Arc of {math.degrees(mv['arc_rad']):.1f} deg at radius {mv['radius_m']:.4f} m, move time T = {mv['duration_s']:.5f} s
 (= {s['config']['move']['periods']}/f_N), integration step {mv['dt_s']:.3e} s aligned with every harmonic period boundary.
-{base_markdown(mv)}
+{base_markdown(mv)}{base_choice(s.get("base_check"))}
 
 {harm}
 
