@@ -507,3 +507,27 @@ def test_batched_closed_loop_is_each_plant_alone(design_dir, both_numerics, nume
         assert len(got["u"]) == n and got["diverged"] == alone["diverged"]
         for key in ("t", "x", "raw", "u", "states", "flags", "z_before", "z_after"):
             assert np.array_equal(got[key], alone[key], equal_nan=True), (ps, key)
+
+
+@pytest.mark.parametrize("fixture", ["design_robust", "design_small"])
+def test_float32_build_resolves_a_fine_encoder(fixture, tmp_path):
+    """The float32 build computes the joint errors and the integrators in fixed point
+    (robust.float32_fixed_values): float32 carries a joint angle near 1 rad to 1.2e-7 rad, 16 counts
+    of a 24-bit motor encoder through the 1:50 gear, and an integrator to 2^-24 of itself. With that
+    encoder (the preset's) on the fixtures' configs (2 kHz / 6 periods, 1 kHz / 4 periods), designed
+    here: the float32 C's closed loop lands within verify's 3 dB of the design and its torques within
+    1e-6 of their range of the float64 law. Measured on four configs: -1.1 to +0.4 dB and 1.4-1.7e-7;
+    before, +8.9 to +12.9 dB and 2.3-8.9e-5."""
+    from .fixture_designs import FIXTURES
+    cfg = tmp_path / "c.toml"
+    cfg.write_text((FIXTURES / fixture / "config.toml").read_text() + "\n[sensors]\nencoder_counts_per_rev = 838860800\n")
+    d = tmp_path / "d"
+    assert main(["design", "--config", str(cfg), "--out", str(d), "--quiet"]) == 0
+    assert main(["generate", str(d), "--numeric", "float32", "--quiet"]) == 0
+    law = (d / "c" / "ivc_law.c").read_text()
+    assert "z_next[0] = x" in law and "z_next[3] = x" in law        # the integrator's state in fixed point
+    assert "u[0] = ivc_f32_to_fixed(t" in law                        # the torque from float32
+    main(["verify", str(d), "--no-mismatch", "--quiet"])
+    res = json.loads((d / "verify.json").read_text())
+    assert res["checks"]["closed_loop_deflection_within_3db_of_design"], res["closed_loop"]
+    assert res["max_rel_error"] < 1e-6, res["max_rel_error"]

@@ -107,12 +107,18 @@ def law_printed_robust(c: Controller):
                               output_stmt=lambda nm, j, v: f"{dest(j)} = {v};")
         return printed, [], [], ["uint32_t fl = 0u;"], ["*flags |= fl;"]
     qs = {nm: c.formats.q(vid) for nm, vid in prog.inputs.items()}
-    # the remainders z[3..4] come out near 0 here: float32 does not round the integrators to their Q
-    # inside the law (its own rounding, 2^-24 of the integrator, is the coarser one anyway)
+    # the joint errors and the integrators with their remainders in fixed point (robust.float32_fixed_values:
+    # float32 cannot carry a count of a fine encoder near 1 rad), the rest in float32
     out_q = [c.q_torque, c.q_torque, c.q_integrator, c.q_integrator, c.q_payload, c.q_remainder, c.q_remainder]
+    outs = list(prog.outputs.values())
+    for j in range(len(outs)):
+        if outs[j] in c.fixed_values and c.formats.q(outs[j]) != out_q[j]:
+            raise ValueError(f"robust float32 law: output {j} in Q{c.formats.q(outs[j])}, its state in Q{out_q[j]}")
     printed = print_float(prog, input_expr=lambda nm, i: f"((float){src(nm, i)} * {_pow2_float(qs[names[i]])})",
                           output_stmt=lambda nm, j, v: f"{dest(j)} = ivc_f32_to_fixed({v} * "
-                                                       f"{float_literal(2.0 ** out_q[j])}, flags);")
+                                                       f"{float_literal(2.0 ** out_q[j])}, flags);",
+                          fixed=c.fixed_values, fmt=c.formats, raw_input_expr=src, flags="flags",
+                          fixed_output_stmt=lambda nm, j, v: f"{dest(j)} = {v};", specialize=c.opts.specialize)
     lim = float(2**31 - 128)  # largest float32 below 2^31
     helpers = [
         "/* float32 value already scaled by 2^q -> int32, rounded, saturating (NaN saturates too) */",

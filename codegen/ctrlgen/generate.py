@@ -126,6 +126,7 @@ class Controller:
     q_remainder: int = 0       # robust structure: fractional bits of the integrators' remainders (z[3..4])
     poses: object = None       # robust structure: robust.PoseTable (FAULT's hold torque, ENABLE's hold point)
     plausibility: object = None  # robust structure: robust.Plausibility (input bounds, IMPLAUSIBLE)
+    fixed_values: frozenset = frozenset()  # robust float32 build: values printed in fixed point
 
     @property
     def structure(self) -> str:
@@ -231,4 +232,4 @@ def build_robust_controller(spec: DesignSpec, opts: Options, say=lambda s: None)
     plaus = robust.plausibility(spec, x, opts.rate_hz)
     return Controller(spec, opts, spec.gains, tab, prog, fmt, q_t, np.asarray(u_start), spec.u_end, t, x,
                       {"envelope_samples": len(smp["p"])}, q_integrator=q_z, q_payload=q_m, q_remainder=q_r, poses=poses,
-                      plausibility=plaus)
+                      plausibility=plaus, fixed_values=robust.float32_fixed_values(prog, ids))

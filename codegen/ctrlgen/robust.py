@@ -51,7 +51,7 @@ from codegen.ctrlgen.reference import RefTables, eval_ref
 from codegen.ctrlgen.spec import DesignSpec, GenerateError
 
 #: part of the cache key of the built IR: bump when the lowering changes
-ROBUST_IR_VERSION = 4
+ROBUST_IR_VERSION = 5
 INPUTS = ("enc0", "enc1", "enc_prev0", "enc_prev1", "z0", "z1", "z2", "z3", "z4", "p", "pd", "pdd")
 OUTPUTS = ("u0", "u1", "z0_next", "z1_next", "z2_next", "z3_next", "z4_next")
 #: states carried between ticks: two joint integrators, the payload estimate and the integrators' remainders
@@ -145,6 +145,7 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
         zmax = Fraction(servo.z_max[j])
         zn.append(zsum.clamp(-zmax, zmax))
         rem.append(acc - (zsum - z[j]))
+        out[f"_e{j}"], out[f"_zn{j}"], out[f"_rem{j}"] = e.id, zn[j].id, rem[j].id
         uj = uff[j] + e * Fraction(servo.kp[j]) + (thdr[j] - v) * Fraction(servo.kd[j]) + zn[j]
         u.append(uj + m_in * Y[j] if transfer else uj)
         out[f"_zsum{j}"] = zsum.id
@@ -156,6 +157,7 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
         z_out = []
         for j in range(2):
             dmy = dm * Y[j]
+            out[f"_dmy{j}"] = dmy.id
             zo = b.program.node(b.program.emit("rescale", ((zn[j] - dmy).id,)))   # rounded to the integrator's Q
             z_out.append(zo)
             out[f"_zout{j}"] = zo.id
@@ -169,6 +171,32 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
         out[f"z{3 + j}_next"] = rem[j].id
     out["z2_next"] = mn.id
     return b.program, out
+
+
+def _ancestors(prog: Program, roots) -> set[int]:
+    seen, stack = set(), list(roots)
+    while stack:
+        i = stack.pop()
+        if i not in seen:
+            seen.add(i)
+            stack.extend(prog.ops[i].args)
+    return seen
+
+
+def float32_fixed_values(prog: Program, ids: dict[str, int]) -> frozenset[int]:
+    """After :func:`attach`: the values the float32 build computes in fixed point, as the q31 build
+    does: each joint's error e = th_r - th_m with everything it is made of (the counts, the reference
+    polynomial in p), and the integrators with their remainders. float32 carries a joint angle near
+    1 rad to 1.2e-7 rad, 16 counts of the preset's 2^29.6-count encoder, and the integrator to 2^-24
+    of itself, so the float32 law used to see every count change as a 16-count step and to drop the
+    increments below that rounding (its closed loop landed +9 to +11 dB above the design on the preset). The feedforward,
+    the PD terms' products and the payload transfer stay float32; the transfer's dm Y is rounded into
+    the integrator's format where the integrator reads it."""
+    fixed = _ancestors(prog, [ids[f"_{nm}{j}"] for nm in ("e", "zn", "rem") for j in range(2)])
+    floats = _ancestors(prog, [ids[f"_dmy{j}"] for j in range(2)]) - fixed if "_dmy0" in ids else set()
+    # the outputs as attached (each rescaled into its state's format)
+    fixed |= _ancestors(prog, [prog.outputs[f"z{j}_next"] for j in (0, 1, 3, 4)]) - floats
+    return frozenset(fixed)
 
 
 def build_robust_law(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_rev: int,

@@ -102,6 +102,42 @@ def _special(prog: Program, fmt: Formats, i: int, args: list[str], qa: list, fla
     return None
 
 
+def _fixed_rhs(prog: Program, fmt: Formats, i: int, args: list[str], flags: str, specialize: bool,
+               input_text: Callable[[], str]) -> tuple[str, str, str]:
+    """C type, right-hand side and format note of op ``i`` in fixed point, its operands named ``args``."""
+    op = prog.ops[i]
+    info = fmt.info[i]
+    qa = [fmt.info[a].q for a in op.args]
+    k = op.kind
+    sp = _special(prog, fmt, i, args, qa, flags) if specialize else None
+    if sp is not None:
+        rhs = sp
+    elif k == "input":
+        rhs = input_text()
+    elif k == "const":
+        rhs = f"{info.const_int}"
+    elif k in ("add", "sub", "mul", "div"):
+        rhs = f"ivc_{k}_q({args[0]}, {qa[0]}, {args[1]}, {qa[1]}, {info.q}, {flags})"
+    elif k == "neg":
+        rhs = f"ivc_neg_q({args[0]}, {qa[0]}, {info.q}, {flags})"
+    elif k == "mulp2":  # x * 2^k is x reinterpreted in Q(qa - k), then rescaled
+        rhs = f"ivc_rescale_q({args[0]}, {qa[0] - op.param}, {info.q}, {flags})"
+    elif k == "rescale":
+        rhs = f"ivc_rescale_q({args[0]}, {qa[0]}, {info.q}, {flags})"
+    elif k == "angle":
+        rhs = f"ivc_rad_to_ba({args[0]}, {qa[0]})"
+    elif k in ("sin", "cos"):
+        rhs = f"ivc_{k}_ba({args[0]})"
+    elif k == "clamp":  # same format as the operand: two integer compares, no flag
+        lo, hi = (_int32_literal(b) for b in clamp_bounds(op.param, info.q))
+        rhs = f"({args[0]} < {lo}) ? {lo} : (({args[0]} > {hi}) ? {hi} : {args[0]})"
+    else:
+        raise ValueError(k)
+    ctype = "uint32_t" if k == "angle" else "int32_t"
+    note = info.describe() if k != "const" else f"{float(op.param):.10g} in Q{info.q}"
+    return ctype, rhs, note
+
+
 def print_fixed(prog: Program, fmt: Formats, *, flags: str = "flags",
                 input_expr: Callable[[str, int], str] = _default_in,
                 output_stmt: Callable[[str, int, str], str] = _default_out,
@@ -119,41 +155,14 @@ def print_fixed(prog: Program, fmt: Formats, *, flags: str = "flags",
     for i, op in enumerate(prog.ops):
         if not live[i]:
             continue
-        info = fmt.info[i]
         v = _var(prog, i)
         args = [_var(prog, a) for a in op.args]
-        qa = [fmt.info[a].q for a in op.args]
-        k = op.kind
-        counts[k] += 1
-        sp = _special(prog, fmt, i, args, qa, flags) if specialize else None
-        if sp is not None:
-            rhs = sp
-        elif k == "input":
-            rhs = input_expr(op.param, in_index[i])
-        elif k == "const":
-            rhs = f"{info.const_int}"
-        elif k in ("add", "sub", "mul", "div"):
-            rhs = f"ivc_{k}_q({args[0]}, {qa[0]}, {args[1]}, {qa[1]}, {info.q}, {flags})"
-        elif k == "neg":
-            rhs = f"ivc_neg_q({args[0]}, {qa[0]}, {info.q}, {flags})"
-        elif k == "mulp2":  # x * 2^k is x reinterpreted in Q(qa - k), then rescaled
-            rhs = f"ivc_rescale_q({args[0]}, {qa[0] - op.param}, {info.q}, {flags})"
-        elif k == "rescale":
-            rhs = f"ivc_rescale_q({args[0]}, {qa[0]}, {info.q}, {flags})"
-        elif k == "angle":
-            rhs = f"ivc_rad_to_ba({args[0]}, {qa[0]})"
-        elif k in ("sin", "cos"):
-            rhs = f"ivc_{k}_ba({args[0]})"
-        elif k == "clamp":  # same format as the operand: two integer compares, no flag
-            lo, hi = (_int32_literal(b) for b in clamp_bounds(op.param, info.q))
-            rhs = f"({args[0]} < {lo}) ? {lo} : (({args[0]} > {hi}) ? {hi} : {args[0]})"
-        else:
-            raise ValueError(k)
-        ctype = "uint32_t" if k == "angle" else "int32_t"
-        note = info.describe() if k != "const" else f"{float(op.param):.10g} in Q{info.q}"
+        counts[op.kind] += 1
+        ctype, rhs, note = _fixed_rhs(prog, fmt, i, args, flags, specialize,
+                                      lambda: input_expr(op.param, in_index[i]))
         line = f"const {ctype} {v} = {rhs};"
         lines.append(f"{line} /* {note} */" if comments else line)
-        notes.append(f"{v}: {k} {note}")
+        notes.append(f"{v}: {op.kind} {note}")
     for j, (name, vid) in enumerate(prog.outputs.items()):
         lines.append(output_stmt(name, j, _var(prog, vid)))
     return PrintedProgram(
@@ -181,11 +190,32 @@ def float_literal(x: float) -> str:
 
 
 def print_float(prog: Program, *, input_expr: Callable[[str, int], str] = _default_in,
-                output_stmt: Callable[[str, int, str], str] = _default_out) -> PrintedProgram:
+                output_stmt: Callable[[str, int, str], str] = _default_out,
+                fixed: frozenset[int] = frozenset(), fmt: Formats | None = None,
+                raw_input_expr: Callable[[str, int], str] | None = None,
+                fixed_output_stmt: Callable[[str, int, str], str] | None = None,
+                flags: str = "flags", specialize: bool = True) -> PrintedProgram:
     """float32 body of the same program; sine and cosine through the table (ivc_trigf.h), not libm,
-    so the host and the target build compute the same bits."""
+    so the host and the target build compute the same bits.
+
+    ``fixed``: values computed in fixed point as :func:`print_fixed` prints them (formats ``fmt``),
+    for what float32's 24-bit mantissa cannot carry: a joint angle near 1 rad to a count of a 2^29
+    encoder, an integrator's increments below its own rounding. An input in ``fixed`` is read with
+    ``raw_input_expr`` (its int32 as stored); a float value a fixed one reads is rounded into the
+    reader's operand format (saturating, IVC_FLAG_SAT); a fixed value a float one reads is converted
+    (exact while |raw| < 2^24); a fixed output is written by ``fixed_output_stmt`` in its own format."""
     live = prog.live()
     in_index = {vid: j for j, vid in enumerate(prog.inputs.values())}
+    if fixed and fmt is None:
+        raise ValueError("print_float: values in fixed point need their formats (fmt)")
+    float_use = [False] * len(prog.ops)        # read by a float op or written as a float output
+    for i, op in enumerate(prog.ops):
+        if live[i] and i not in fixed:
+            for a in op.args:
+                float_use[a] = True
+    for vid in prog.outputs.values():
+        float_use[vid] = float_use[vid] or vid not in fixed
+    rounded: set[int] = set()                  # float values already rounded for a fixed reader
     lines: list[str] = []
     counts: Counter = Counter()
     sym = {"add": "+", "sub": "-", "mul": "*", "div": "/"}
@@ -194,6 +224,24 @@ def print_float(prog: Program, *, input_expr: Callable[[str, int], str] = _defau
             continue
         k = op.kind
         counts[k] += 1
+        if i in fixed:
+            for a in op.args:                  # float operands, rounded into their fixed format
+                if a not in fixed and a not in rounded:
+                    rounded.add(a)
+                    lines.append(f"const int32_t x{a} = ivc_f32_to_fixed(t{a} * {float_literal(2.0 ** fmt.q(a))}, {flags});")
+            raw = raw_input_expr or input_expr
+            ctype, rhs, note = _fixed_rhs(prog, fmt, i, [f"x{a}" for a in op.args], flags, specialize,
+                                          lambda: raw(op.param, in_index[i]))
+            lines.append(f"const {ctype} x{i} = {rhs}; /* {note} */")
+            if float_use[i]:
+                if k == "input":
+                    rhs = input_expr(op.param, in_index[i])
+                elif k == "const":
+                    rhs = float_literal(float(op.param))
+                else:
+                    rhs = f"(float)x{i} * {float_literal(2.0 ** -fmt.q(i))}"
+                lines.append(f"const float t{i} = {rhs};")
+            continue
         a = [f"t{x}" for x in op.args]
         if k == "input":
             rhs = input_expr(op.param, in_index[i])
@@ -216,7 +264,12 @@ def print_float(prog: Program, *, input_expr: Callable[[str, int], str] = _defau
             raise ValueError(k)
         lines.append(f"const float t{i} = {rhs};")
     for j, (name, vid) in enumerate(prog.outputs.items()):
-        lines.append(output_stmt(name, j, f"t{vid}"))
+        if vid in fixed:
+            if fixed_output_stmt is None:
+                raise ValueError(f"print_float: output {name} is computed in fixed point; give fixed_output_stmt")
+            lines.append(fixed_output_stmt(name, j, f"x{vid}"))
+        else:
+            lines.append(output_stmt(name, j, f"t{vid}"))
     return PrintedProgram(lines=lines, op_counts=counts,
                           inputs=[(n, "float") for n in prog.inputs],
                           outputs=[(n, "float") for n in prog.outputs])

@@ -60,40 +60,43 @@ static int32_t ivc_f32_to_fixed(float x, uint32_t *flags)
 void ivc_law_eval(const int32_t *enc, const int32_t *enc_prev, const int32_t *z, int32_t p, int32_t pd,
                   int32_t pdd, int32_t *u, int32_t *z_next, uint32_t *flags)
 {
-    const float t0 = ((float)enc[0] * 0x1p0f);
-    const float t1 = ((float)enc[1] * 0x1p0f);
-    const float t2 = ((float)enc_prev[0] * 0x1p0f);
-    const float t3 = ((float)enc_prev[1] * 0x1p0f);
-    const float t4 = ((float)z[0] * 0x1p-26f);
-    const float t5 = ((float)z[1] * 0x1p-26f);
+    const int32_t x0 = enc[0]; /* Q31.0 max|v|=1.04e+07 headroom=207x err<=0.5 */
+    const int32_t x1 = enc[1]; /* Q31.0 max|v|=7.874e+06 headroom=273x err<=0.5 */
+    const int32_t x2 = enc_prev[0]; /* Q31.0 max|v|=1.04e+07 headroom=206x err<=0.5 */
+    const int32_t x3 = enc_prev[1]; /* Q31.0 max|v|=7.882e+06 headroom=272x err<=0.5 */
+    const int32_t x4 = z[0]; /* Q5.26 max|v|=7.785 headroom=4.11x err<=7.45e-09 */
+    const int32_t x5 = z[1]; /* Q5.26 max|v|=7.785 headroom=4.11x err<=7.45e-09 */
     const float t6 = ((float)z[2] * 0x1p-28f);
-    const float t7 = ((float)z[3] * 0x1p-36f);
-    const float t8 = ((float)z[4] * 0x1p-36f);
+    const int32_t x7 = z[3]; /* max|v|=1.49e-08 headroom=2.1e+06x err<=7.28e-12 */
+    const int32_t x8 = z[4]; /* max|v|=1.49e-08 headroom=2.1e+06x err<=7.28e-12 */
+    const int32_t x9 = p; /* Q2.29 max|v|=1.602 headroom=2.5x err<=9.31e-10 */
     const float t9 = ((float)p * 0x1p-29f);
     const float t10 = ((float)pd * 0x1p-30f);
     const float t11 = ((float)pdd * 0x1p-30f);
-    const float t13 = 2.8970773e-14f;
-    const float t14 = t9 * t13;
-    const float t16 = 1.8566645e-13f;
-    const float t17 = t16 - t14;
-    const float t18 = t9 * t17;
-    const float t19 = -4.7424646e-13f;
-    const float t20 = t18 + t19;
-    const float t21 = t9 * t20;
-    const float t22 = 6.1670856e-13f;
-    const float t23 = t21 + t22;
-    const float t24 = t9 * t23;
-    const float t25 = -4.3206985e-13f;
-    const float t26 = t24 + t25;
-    const float t27 = t9 * t26;
-    const float t28 = 1.5877432e-13f;
-    const float t29 = t27 + t28;
-    const float t30 = t9 * t29;
+    const int32_t x13 = 133604; /* 2.897077482e-14 in Q62 */
+    const int32_t x14 = ivc_mul_q(x9, 29, x13, 62, 62, flags); /* max|v|=4.642e-14 headroom=1e+04x err<=1.49e-19 */
+    const int32_t x16 = 856235; /* 1.856664546e-13 in Q62 */
+    const int32_t x17 = ivc_sub_q(x16, 62, x14, 62, 62, flags); /* max|v|=1.866e-13 headroom=2.5e+03x err<=2.34e-19 */
+    const int32_t x18 = ivc_mul_q(x9, 29, x17, 62, 62, flags); /* max|v|=2.231e-13 headroom=2.09e+03x err<=4.84e-19 */
+    const int32_t x19 = -2187076; /* -4.742464459e-13 in Q62 */
+    const int32_t x20 = ivc_add_q(x18, 62, x19, 62, 62, flags); /* max|v|=4.801e-13 headroom=970x err<=5.48e-19 */
+    const int32_t x21 = ivc_mul_q(x9, 29, x20, 62, 62, flags); /* max|v|=4.024e-13 headroom=1.16e+03x err<=9.87e-19 */
+    const int32_t x22 = 2844066; /* 6.167085423e-13 in Q62 */
+    const int32_t x23 = ivc_add_q(x21, 62, x22, 62, 62, flags); /* max|v|=6.318e-13 headroom=737x err<=1.02e-18 */
+    const int32_t x24 = ivc_mul_q(x9, 29, x23, 62, 62, flags); /* max|v|=3.434e-13 headroom=1.36e+03x err<=1.75e-18 */
+    const int32_t x25 = -1992570; /* -4.320698517e-13 in Q62 */
+    const int32_t x26 = ivc_add_q(x24, 62, x25, 62, 62, flags); /* max|v|=4.519e-13 headroom=1.03e+03x err<=1.85e-18 */
+    const int32_t x27 = ivc_mul_q(x9, 29, x26, 62, 62, flags); /* max|v|=1.421e-13 headroom=3.28e+03x err<=3.08e-18 */
+    const int32_t x28 = 732217; /* 1.587743196e-13 in Q62 */
+    const int32_t x29 = ivc_add_q(x27, 62, x28, 62, 62, flags); /* max|v|=1.729e-13 headroom=2.69e+03x err<=3.15e-18 */
+    const int32_t x30 = ivc_mul_q(x9, 29, x29, 62, 62, flags); /* max|v|=2.677e-14 headroom=1.74e+04x err<=5.15e-18 */
+    const int32_t x31 = 1073741824; /* 1 in Q30 */
     const float t31 = 1.0f;
-    const float t32 = t30 + t31;
-    const float t33 = t9 * t32;
-    const float t34 = -1.1780972f;
-    const float t35 = t33 + t34;
+    const int32_t x32 = ivc_add_q(x30, 62, x31, 30, 29, flags); /* Q2.29 max|v|=1 headroom=4x err<=9.31e-10 */
+    const int32_t x33 = ivc_mul_q(x9, 29, x32, 29, 29, flags); /* Q2.29 max|v|=1.602 headroom=2.5x err<=3.35e-09 */
+    const int32_t x34 = -1264972285; /* -1.178097245 in Q30 */
+    const int32_t x35 = ivc_add_q(x33, 29, x34, 30, 29, flags); /* Q2.29 max|v|=1.209 headroom=3.31x err<=4.47e-09 */
+    const float t35 = (float)x35 * 1.8626451e-09f;
     const float t37 = 2.0279542e-13f;
     const float t38 = t9 * t37;
     const float t40 = 1.1139988e-12f;
@@ -132,28 +135,30 @@ void ivc_law_eval(const int32_t *enc, const int32_t *enc_prev, const int32_t *z,
     const float t75 = t72 * t74;
     const float t76 = t11 * t55;
     const float t77 = t75 + t76;
-    const float t78 = 4.1598652e-14f;
-    const float t79 = t9 * t78;
-    const float t80 = -2.5510995e-13f;
-    const float t81 = t79 + t80;
-    const float t82 = t9 * t81;
-    const float t83 = 6.2500173e-13f;
-    const float t84 = t82 + t83;
-    const float t85 = t9 * t84;
-    const float t86 = -7.789088e-13f;
-    const float t87 = t85 + t86;
-    const float t88 = t9 * t87;
-    const float t89 = 5.193133e-13f;
-    const float t90 = t88 + t89;
-    const float t91 = t9 * t90;
-    const float t92 = -1.7853697e-13f;
-    const float t93 = t91 + t92;
-    const float t94 = t9 * t93;
+    const int32_t x78 = 191840; /* 4.159865143e-14 in Q62 */
+    const int32_t x79 = ivc_mul_q(x9, 29, x78, 62, 62, flags); /* max|v|=6.665e-14 headroom=6.99e+03x err<=1.37e-19 */
+    const int32_t x80 = -1176487; /* -2.551099571e-13 in Q62 */
+    const int32_t x81 = ivc_add_q(x79, 62, x80, 62, 62, flags); /* max|v|=2.564e-13 headroom=1.82e+03x err<=1.41e-19 */
+    const int32_t x82 = ivc_mul_q(x9, 29, x81, 62, 62, flags); /* max|v|=3.02e-13 headroom=1.54e+03x err<=3.35e-19 */
+    const int32_t x83 = 2882312; /* 6.250017309e-13 in Q62 */
+    const int32_t x84 = ivc_add_q(x82, 62, x83, 62, 62, flags); /* max|v|=6.33e-13 headroom=736x err<=3.91e-19 */
+    const int32_t x85 = ivc_mul_q(x9, 29, x84, 62, 62, flags); /* max|v|=5.176e-13 headroom=900x err<=7.35e-19 */
+    const int32_t x86 = -3592083; /* -7.789087951e-13 in Q62 */
+    const int32_t x87 = ivc_add_q(x85, 62, x86, 62, 62, flags); /* max|v|=7.988e-13 headroom=583x err<=7.78e-19 */
+    const int32_t x88 = ivc_mul_q(x9, 29, x87, 62, 62, flags); /* max|v|=4.187e-13 headroom=1.11e+03x err<=1.35e-18 */
+    const int32_t x89 = 2394910; /* 5.193133232e-13 in Q62 */
+    const int32_t x90 = ivc_add_q(x88, 62, x89, 62, 62, flags); /* max|v|=5.444e-13 headroom=855x err<=1.36e-18 */
+    const int32_t x91 = ivc_mul_q(x9, 29, x90, 62, 62, flags); /* max|v|=1.612e-13 headroom=2.89e+03x err<=2.28e-18 */
+    const int32_t x92 = -823356; /* -1.785369689e-13 in Q62 */
+    const int32_t x93 = ivc_add_q(x91, 62, x92, 62, 62, flags); /* max|v|=1.956e-13 headroom=2.38e+03x err<=2.38e-18 */
+    const int32_t x94 = ivc_mul_q(x9, 29, x93, 62, 62, flags); /* max|v|=2.773e-14 headroom=1.68e+04x err<=3.92e-18 */
+    const int32_t x95 = 130415; /* 2.827924513e-14 in Q62 */
     const float t95 = 2.8279245e-14f;
-    const float t96 = t94 + t95;
-    const float t97 = t9 * t96;
-    const float t98 = 0.7853982f;
-    const float t99 = t97 + t98;
+    const int32_t x96 = ivc_add_q(x94, 62, x95, 62, 62, flags); /* max|v|=3.441e-14 headroom=1.35e+04x err<=3.92e-18 */
+    const int32_t x97 = ivc_mul_q(x9, 29, x96, 62, 62, flags); /* max|v|=1.883e-15 headroom=2.47e+05x err<=6.39e-18 */
+    const int32_t x98 = 1686629713; /* 0.7853981634 in Q31 */
+    const int32_t x99 = ivc_add_q(x97, 62, x98, 31, 30, flags); /* Q1.30 max|v|=0.7854 headroom=2.55x err<=4.96e-10 */
+    const float t99 = (float)x99 * 9.313226e-10f;
     const float t100 = 2.9119055e-13f;
     const float t101 = t9 * t100;
     const float t102 = -1.5306597e-12f;
@@ -258,21 +263,24 @@ void ivc_law_eval(const int32_t *enc, const int32_t *enc_prev, const int32_t *z,
     const float t206 = t204 + t205;
     const float t207 = t206 - t189;
     const float t208 = t203 + t207;
-    const float t209 = t0 - t2;
+    const int32_t x209 = ivc_sub_q(x0, 0, x2, 0, 0, flags); /* Q31.0 max|v|=1.41e+04 headroom=1.52e+05x err<=1 */
+    const float t209 = (float)x209 * 1.0f;
     const float t210 = 0.00011984225f;
     const float t211 = t209 * t210;
-    const float t212 = t209 * 0.5f;
-    const float t213 = t0 + t212;
-    const float t214 = 1.1984226e-07f;
-    const float t215 = t213 * t214;
-    const float t216 = t35 - t215;
-    const float t217 = 0.31369796f;
-    const float t218 = t216 * t217;
-    const float t219 = t7 + t218;
-    const float t220 = t4 + t219;
-    const float t221 = (t220 < -7.785214f) ? -7.785214f : ((t220 > 7.785214f) ? 7.785214f : t220);
-    const float t222 = t220 - t4;
-    const float t223 = t219 - t222;
+    const int32_t x212 = ivc_rescale_q(x209, 1, 1, flags); /* Q30.1 max|v|=7048 headroom=1.52e+05x err<=0.5 */
+    const int32_t x213 = ivc_add_q(x0, 0, x212, 1, 1, flags); /* Q30.1 max|v|=1.04e+07 headroom=103x err<=1 */
+    const int32_t x214 = 1079443016; /* 1.198422491e-07 in Q53 */
+    const int32_t x215 = ivc_mul_q(x213, 1, x214, 53, 29, flags); /* Q2.29 max|v|=1.246 headroom=3.21x err<=1.21e-07 */
+    const int32_t x216 = ivc_sub_q(x35, 29, x215, 29, 29, flags); /* Q2.29 max|v|=0.09971 headroom=40.1x err<=1.25e-07 */
+    const float t216 = (float)x216 * 1.8626451e-09f;
+    const int32_t x217 = 1347322558; /* 0.3136979783 in Q32 */
+    const int32_t x218 = ivc_mul_q(x216, 29, x217, 32, 34, flags); /* max|v|=0.03128 headroom=4x err<=3.94e-08 */
+    const int32_t x219 = ivc_add_q(x7, 36, x218, 34, 34, flags); /* max|v|=0.03128 headroom=4x err<=3.94e-08 */
+    const int32_t x220 = ivc_add_q(x4, 26, x219, 34, 26, flags); /* Q5.26 max|v|=7.811 headroom=4.1x err<=5.43e-08 */
+    const int32_t x221 = (x220 < -522456858) ? -522456858 : ((x220 > 522456858) ? 522456858 : x220); /* Q5.26 max|v|=7.785 headroom=4.11x err<=5.43e-08 */
+    const float t221 = (float)x221 * 1.4901161e-08f;
+    const int32_t x222 = ivc_sub_q(x220, 26, x4, 26, 26, flags); /* Q5.26 max|v|=0.03128 headroom=1.02e+03x err<=6.18e-08 */
+    const int32_t x223 = ivc_sub_q(x219, 34, x222, 26, 34, flags); /* max|v|=4.441e-16 headroom=2.81e+14x err<=1.01e-07 */
     const float t224 = 133.13756f;
     const float t225 = t216 * t224;
     const float t226 = t199 + t225;
@@ -283,19 +291,22 @@ void ivc_law_eval(const int32_t *enc, const int32_t *enc_prev, const int32_t *z,
     const float t231 = t221 + t230;
     const float t232 = t6 * t208;
     const float t233 = t231 + t232;
-    const float t234 = t1 - t3;
+    const int32_t x234 = ivc_sub_q(x1, 0, x3, 0, 0, flags); /* Q31.0 max|v|=1.244e+04 headroom=1.73e+05x err<=1 */
+    const float t234 = (float)x234 * 1.0f;
     const float t235 = t210 * t234;
-    const float t236 = t234 * 0.5f;
-    const float t237 = t1 + t236;
-    const float t238 = t214 * t237;
-    const float t239 = t99 - t238;
-    const float t240 = 0.07313373f;
-    const float t241 = t239 * t240;
-    const float t242 = t8 + t241;
-    const float t243 = t5 + t242;
-    const float t244 = (t243 < -7.785214f) ? -7.785214f : ((t243 > 7.785214f) ? 7.785214f : t243);
-    const float t245 = t243 - t5;
-    const float t246 = t242 - t245;
+    const int32_t x236 = ivc_rescale_q(x234, 1, 1, flags); /* Q30.1 max|v|=6220 headroom=1.73e+05x err<=0.5 */
+    const int32_t x237 = ivc_add_q(x1, 0, x236, 1, 1, flags); /* Q30.1 max|v|=7.878e+06 headroom=136x err<=1 */
+    const int32_t x238 = ivc_mul_q(x214, 53, x237, 1, 30, flags); /* Q1.30 max|v|=0.9441 headroom=2.12x err<=1.21e-07 */
+    const int32_t x239 = ivc_sub_q(x99, 30, x238, 30, 30, flags); /* Q1.30 max|v|=0.1594 headroom=12.5x err<=1.21e-07 */
+    const float t239 = (float)x239 * 9.313226e-10f;
+    const int32_t x240 = 1256427908; /* 0.07313372965 in Q34 */
+    const int32_t x241 = ivc_mul_q(x239, 30, x240, 34, 36, flags); /* max|v|=0.01166 headroom=2.68x err<=8.87e-09 */
+    const int32_t x242 = ivc_add_q(x8, 36, x241, 36, 36, flags); /* max|v|=0.01166 headroom=2.68x err<=8.88e-09 */
+    const int32_t x243 = ivc_add_q(x5, 26, x242, 36, 26, flags); /* Q5.26 max|v|=7.796 headroom=4.1x err<=2.38e-08 */
+    const int32_t x244 = (x243 < -522456858) ? -522456858 : ((x243 > 522456858) ? 522456858 : x243); /* Q5.26 max|v|=7.785 headroom=4.11x err<=2.38e-08 */
+    const float t244 = (float)x244 * 1.4901161e-08f;
+    const int32_t x245 = ivc_sub_q(x243, 26, x5, 26, 26, flags); /* Q5.26 max|v|=0.01166 headroom=2.75e+03x err<=3.12e-08 */
+    const int32_t x246 = ivc_sub_q(x242, 36, x245, 26, 36, flags); /* max|v|=4.441e-16 headroom=7.04e+13x err<=4.01e-08 */
     const float t247 = 31.03892f;
     const float t248 = t239 * t247;
     const float t249 = t198 + t248;
@@ -315,29 +326,31 @@ void ivc_law_eval(const int32_t *enc, const int32_t *enc_prev, const int32_t *z,
     const float t263 = (t262 < -1.0f) ? -1.0f : ((t262 > 1.0f) ? 1.0f : t262);
     const float t264 = t263 - t6;
     const float t265 = t208 * t264;
-    const float t266 = t221 - t265;
-    const float t267 = t266;
-    const float t268 = t221 - t267;
-    const float t269 = t268 - t265;
-    const float t270 = t223 + t269;
+    const int32_t x265 = ivc_f32_to_fixed(t265 * 1.717987e+10f, flags);
+    const int32_t x266 = ivc_sub_q(x221, 26, x265, 34, 27, flags); /* Q4.27 max|v|=7.781 headroom=2.06x err<=1.1e-07 */
+    const int32_t x267 = ivc_rescale_q(x266, 27, 26, flags); /* Q5.26 max|v|=7.781 headroom=4.11x err<=1.17e-07 */
+    const int32_t x268 = ivc_sub_q(x221, 26, x267, 26, 26, flags); /* Q5.26 max|v|=0.0373 headroom=858x err<=1.71e-07 */
+    const int32_t x269 = ivc_sub_q(x268, 26, x265, 34, 34, flags); /* max|v|=4.441e-16 headroom=2.81e+14x err<=2.24e-07 */
+    const int32_t x270 = ivc_add_q(x223, 34, x269, 34, 36, flags); /* max|v|=8.847e-16 headroom=3.53e+13x err<=3.24e-07 */
     const float t271 = t207 * t264;
-    const float t272 = t244 - t271;
-    const float t273 = t272;
-    const float t274 = t244 - t273;
-    const float t275 = t274 - t271;
-    const float t276 = t246 + t275;
+    const int32_t x271 = ivc_f32_to_fixed(t271 * 3.435974e+10f, flags);
+    const int32_t x272 = ivc_sub_q(x244, 26, x271, 35, 27, flags); /* Q4.27 max|v|=7.789 headroom=2.05x err<=5.67e-08 */
+    const int32_t x273 = ivc_rescale_q(x272, 27, 26, flags); /* Q5.26 max|v|=7.789 headroom=4.11x err<=6.42e-08 */
+    const int32_t x274 = ivc_sub_q(x244, 26, x273, 26, 26, flags); /* Q5.26 max|v|=0.02102 headroom=1.52e+03x err<=8.79e-08 */
+    const int32_t x275 = ivc_sub_q(x274, 26, x271, 35, 35, flags); /* max|v|=4.441e-16 headroom=1.41e+14x err<=1.17e-07 */
+    const int32_t x276 = ivc_add_q(x246, 36, x275, 35, 36, flags); /* max|v|=8.806e-16 headroom=3.55e+13x err<=1.57e-07 */
     const float t277 = t233;
     const float t278 = t256;
-    const float t279 = t267;
-    const float t280 = t273;
+    const int32_t x279 = ivc_rescale_q(x267, 26, 26, flags); /* Q5.26 max|v|=7.781 headroom=4.11x err<=1.17e-07 */
+    const int32_t x280 = ivc_rescale_q(x273, 26, 26, flags); /* Q5.26 max|v|=7.789 headroom=4.11x err<=6.42e-08 */
     const float t281 = t263;
-    const float t282 = t270;
-    const float t283 = t276;
+    const int32_t x282 = ivc_rescale_q(x270, 36, 36, flags); /* max|v|=8.847e-16 headroom=3.53e+13x err<=3.24e-07 */
+    const int32_t x283 = ivc_rescale_q(x276, 36, 36, flags); /* max|v|=8.806e-16 headroom=3.55e+13x err<=1.57e-07 */
     u[0] = ivc_f32_to_fixed(t277 * 8388608.0f, flags);
     u[1] = ivc_f32_to_fixed(t278 * 8388608.0f, flags);
-    z_next[0] = ivc_f32_to_fixed(t279 * 67108864.0f, flags);
-    z_next[1] = ivc_f32_to_fixed(t280 * 67108864.0f, flags);
+    z_next[0] = x279;
+    z_next[1] = x280;
     z_next[2] = ivc_f32_to_fixed(t281 * 2.6843546e+08f, flags);
-    z_next[3] = ivc_f32_to_fixed(t282 * 6.871948e+10f, flags);
-    z_next[4] = ivc_f32_to_fixed(t283 * 6.871948e+10f, flags);
+    z_next[3] = x282;
+    z_next[4] = x283;
 }
