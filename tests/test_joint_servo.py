@@ -211,6 +211,7 @@ def test_preset_robust_design_beats_computed_torque_and_arrives_on_corner_plants
     assert s["torque_change_ratio"] <= 0.05            # the bound; measured 4.66 %
     # chosen by the design (base_degree = 0): the septic's base alone is the design's torque change
     assert s["config"]["harmonics"]["base_degree"] == 0 and s["base_check"]["degree"] == 7
+    assert s["base_check"]["within_bound"] is True and s["base_check"]["dropped"] == []
     assert s["base_check"]["torque_change_ratio"] == pytest.approx(s["torque_change_ratio"], rel=1e-3)
     assert abs(s["natural_frequency_hz"]["psd"] - s["natural_frequency_hz"]["eigen"]) / s["natural_frequency_hz"]["eigen"] < 0.05
     assert all(r["loop"] == "real" for r in s["robustness"])

@@ -305,3 +305,21 @@ def test_automatic_base_degree_takes_the_septic_within_the_torque_bound(name):
     # an explicit degree is kept and not measured
     explicit = replace(problem, config=replace(problem.config, harmonics=replace(problem.config.harmonics, base_degree=5)))
     assert choose_base_degree(explicit) == (explicit, None)
+
+
+def test_automatic_base_degree_says_when_even_the_quintic_is_past_the_bound():
+    """The light long arm takes the quintic (the septic base alone: 10.5 %), whose ZVD-shaped torques are
+    themselves 5.54 % off computed torque's: design.json base_check says within_bound false, the design
+    warns, and the report says it; on the preset within_bound is true (test_joint_servo)."""
+    from dataclasses import replace
+    from codegen.design.pipeline import design
+    cfg = _light_long_arm()
+    cfg = replace(cfg, evaluation=replace(cfg.evaluation, stiffness_scales=(), shapers=(), damping_scales=(), delay_ticks=()))
+    said = []
+    res = design(cfg, said.append)
+    bc = res.summary["base_check"]
+    assert bc["degree"] == 5 and [d["degree"] for d in bc["dropped"]] == [7]
+    assert res.summary["torque_change_ratio"] > 0.05 and bc["within_bound"] is False
+    assert any(m.startswith("warning: harmonics.base_degree = 0 took the degree-5 base") for m in said), said
+    from codegen.report.design_report import base_choice
+    assert "still past that bound" in base_choice(bc)

@@ -174,6 +174,13 @@ def _design(cfg: DesignConfig, progress: Progress | None, pool: TaskPool | None,
     du = np.max(np.abs(inv.u[move] - ct.u[move]))
     torque_change = float(du / np.max(np.abs(ct.u[move])))
     att = 20 * math.log10(residual["computed_torque"]["peak_beam_deflection_m"] / max(residual["invariant"]["peak_beam_deflection_m"], 1e-300))
+    base_check = diag.get("base_check")
+    if base_check is not None:
+        base_check = {**base_check, "within_bound": torque_change <= base_check["max_torque_change"]}
+        if not base_check["within_bound"]:
+            say(f"warning: harmonics.base_degree = 0 took the degree-{base_check['degree']} base, and the design "
+                f"still changes the torque by {100 * torque_change:.2f} % (harmonics.max_torque_change "
+                f"{100 * base_check['max_torque_change']:g} %)")
 
     # invariance: p(T), pdot(T) with and without w_I
     pT = ref_inv.eval(np.array([problem.duration]))
@@ -222,8 +229,8 @@ def _design(cfg: DesignConfig, progress: Progress | None, pool: TaskPool | None,
     }
     if servo_check is not None:
         evaluation["servo_check"] = servo_check
-    if diag.get("base_check") is not None:
-        evaluation["base_check"] = diag["base_check"]
+    if base_check is not None:
+        evaluation["base_check"] = base_check
     if problem.servo is not None:
         # what the residual figures mean against the sensing: one count of the base joint's encoder moves
         # the controlled point by the arc's radius times the LSB

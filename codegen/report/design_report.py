@@ -70,8 +70,9 @@ def base_choice(bc: dict | None) -> str:
         return (f" The degree was chosen by the design: the septic base alone changes computed torque's torque by "
                 f"{100 * bc['torque_change_ratio']:.2f} %, within {bound}.")
     why = "; ".join(f"degree {d['degree']}: {100 * d['torque_change_ratio']:.2f} %" for d in bc["dropped"])
-    return (f" The degree was chosen by the design: the base alone changed computed torque's torque by more than "
-            f"{bound} ({why}), so `w_A` is the degree-{bc['degree']} polynomial.")
+    text = (f" The degree was chosen by the design: the base alone changed computed torque's torque by more than "
+            f"{bound} ({why}), so `w_A` is the degree-{bc['degree']} polynomial")
+    return text + ("." if bc.get("within_bound", True) else ", and the design's torque change is still past that bound.")
 
 
 def _fig_parameter(res: DesignResult, path: Path) -> None:

@@ -88,10 +88,12 @@ def frontier_markdown(data: dict) -> str:
         for b in bounds:
             cells += [_fmt(v[f"{b:g}"]["nominal_s"], f), _fmt(v[f"{b:g}"]["band_s"], f)]
         lines.append(f"| {METHOD_LABEL.get(m, m)} | " + " | ".join(cells) + " |")
-    per = ["| n | harmonics k | " + " | ".join(METHOD_LABEL.get(m, m) for m in METHODS) + " |",
-           "|" + "---|" * (2 + len(METHODS))]
+    per = ["| n | harmonics k | w_A degree | " + " | ".join(METHOD_LABEL.get(m, m) for m in METHODS) + " |",
+           "|" + "---|" * (3 + len(METHODS))]
     for p in data["points"]:
-        per.append(f"| {p['periods']} | {', '.join(f'{k:g}' for k in p['harmonics_k'])} | " + " | ".join(
+        # (frontier.json written before base_degree: the quintic)
+        per.append(f"| {p['periods']} | {', '.join(f'{k:g}' for k in p['harmonics_k'])} | {p.get('base_degree', 5)} | "
+                   + " | ".join(
             f"{p['methods'][m]['ratio_nominal']:.2e} / {p['methods'][m]['ratio_worst_band']:.2e}" for m in METHODS) + " |")
     lo, hi = min(data["band_stiffness_scales"]), max(data["band_stiffness_scales"])
     return f"""# invctl move-time frontier: {data['preset']}
