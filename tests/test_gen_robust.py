@@ -516,7 +516,7 @@ def test_float32_build_resolves_a_fine_encoder(fixture, tmp_path):
     of a 24-bit motor encoder through the 1:50 gear, and an integrator to 2^-24 of itself. With that
     encoder (the preset's) on the fixtures' configs (2 kHz / 6 periods, 1 kHz / 4 periods), designed
     here: the float32 C's closed loop lands within verify's 3 dB of the design and its torques within
-    1e-6 of their range of the float64 law. Measured on four configs: -1.1 to +0.4 dB and 1.4-1.7e-7;
+    1e-6 of their range of the float64 law. Measured on four configs: -1.3 to +2.0 dB and 1.4-1.7e-7;
     before, +8.9 to +12.9 dB and 2.3-8.9e-5."""
     from .fixture_designs import FIXTURES
     cfg = tmp_path / "c.toml"
@@ -531,3 +531,21 @@ def test_float32_build_resolves_a_fine_encoder(fixture, tmp_path):
     res = json.loads((d / "verify.json").read_text())
     assert res["checks"]["closed_loop_deflection_within_3db_of_design"], res["closed_loop"]
     assert res["max_rel_error"] < 1e-6, res["max_rel_error"]
+    # one IR, two backends: the integrators (z0, z1) and the payload estimate (z2) of the float32 build are
+    # the q31 integer model's on envelope states but for the payload regressor Y, which the float32 build
+    # takes from its float32 feedforward, rounded into Y's q31 format (preset: at most 3 / 2 / 1 LSB, 97-99 %
+    # of the states to the bit)
+    from codegen.ctrlgen import robust
+    from codegen.ctrlgen.emit import render_all
+    from codegen.ctrlgen.generate import Options, build_controller
+    from codegen.ctrlgen.verify import build
+    from codegen.ctrlgen.verify_robust import RobustCController, python_law
+    from codegen.fixedpoint import evaluate
+    c = build_controller(d, Options(numeric="float32"))
+    smp = robust.samples(c.spec, c.tables, c.nominal_x, 3000, seed=5)
+    qi = evaluate.quantize_inputs(c.program, c.formats, smp)
+    u_c, _ = RobustCController(*build(render_all(c))).law_batch(np.stack([qi[nm] for nm in robust.INPUTS], axis=1))
+    u_py, _ = python_law(c, qi)
+    dz = np.abs(u_c[:, [2, 3, 4]] - u_py[:, [2, 3, 4]])
+    assert dz.max() <= 6, dz.max(axis=0)
+    assert np.mean(dz == 0) > 0.9, np.mean(dz == 0, axis=0)

@@ -51,7 +51,7 @@ from codegen.ctrlgen.reference import RefTables, eval_ref
 from codegen.ctrlgen.spec import DesignSpec, GenerateError
 
 #: part of the cache key of the built IR: bump when the lowering changes
-ROBUST_IR_VERSION = 5
+ROBUST_IR_VERSION = 6
 INPUTS = ("enc0", "enc1", "enc_prev0", "enc_prev1", "z0", "z1", "z2", "z3", "z4", "p", "pd", "pdd")
 OUTPUTS = ("u0", "u1", "z0_next", "z1_next", "z2_next", "z3_next", "z4_next")
 #: states carried between ticks: two joint integrators, the payload estimate and the integrators' remainders
@@ -130,7 +130,7 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
 
     uff = joint_torques(Mn, Fn)
     Y = joint_torques(nodes["dM"], nodes["dF"]) if transfer else None
-    out: dict[str, int] = {}
+    out: dict[str, int] = {f"_Y{j}": Y[j].id for j in range(2)} if transfer else {}
     zn, u, rem = [], [], []
     for j in range(2):
         d = enc[j] - prev[j]
@@ -157,7 +157,6 @@ def _build(n1: int, n2: int, params: np.ndarray, servo: JointServo, counts_per_r
         z_out = []
         for j in range(2):
             dmy = dm * Y[j]
-            out[f"_dmy{j}"] = dmy.id
             zo = b.program.node(b.program.emit("rescale", ((zn[j] - dmy).id,)))   # rounded to the integrator's Q
             z_out.append(zo)
             out[f"_zout{j}"] = zo.id
@@ -186,16 +185,20 @@ def _ancestors(prog: Program, roots) -> set[int]:
 def float32_fixed_values(prog: Program, ids: dict[str, int]) -> frozenset[int]:
     """After :func:`attach`: the values the float32 build computes in fixed point, as the q31 build
     does: each joint's error e = th_r - th_m with everything it is made of (the counts, the reference
-    polynomial in p), and the integrators with their remainders. float32 carries a joint angle near
-    1 rad to 1.2e-7 rad, 16 counts of the preset's 2^29.6-count encoder, and the integrator to 2^-24
-    of itself, so the float32 law used to see every count change as a 16-count step and to drop the
-    increments below that rounding (its closed loop landed +9 to +11 dB above the design on the preset). The feedforward,
-    the PD terms' products and the payload transfer stay float32; the transfer's dm Y is rounded into
-    the integrator's format where the integrator reads it."""
+    polynomial in p), the integrators with their remainders and the payload transfer. float32 carries
+    a joint angle near 1 rad to 1.2e-7 rad, 16 counts of the preset's 2^29.6-count encoder, an
+    integrator to 2^-24 of itself and a 1 kg payload estimate to 6e-8 kg, so the float32 law used to
+    see every count change as a 16-count step, to drop the increments below that rounding (its closed
+    loop landed +9 to +11 dB above the design on the preset) and to move torque between the payload
+    estimate and the integrators in steps of 1e-6 N m. The feedforward, its payload regressor Y (rounded
+    into its q31 format where the transfer reads it) and the PD terms' products stay float32."""
     fixed = _ancestors(prog, [ids[f"_{nm}{j}"] for nm in ("e", "zn", "rem") for j in range(2)])
-    floats = _ancestors(prog, [ids[f"_dmy{j}"] for j in range(2)]) - fixed if "_dmy0" in ids else set()
-    # the outputs as attached (each rescaled into its state's format)
-    fixed |= _ancestors(prog, [prog.outputs[f"z{j}_next"] for j in (0, 1, 3, 4)]) - floats
+    transfer = "_msum" in ids
+    if transfer and "_Y0" not in ids:
+        raise ValueError("robust IR without its payload regressor markers (_Y0, _Y1): a stale cache entry")
+    floats = _ancestors(prog, [ids[f"_Y{j}"] for j in range(2)]) - fixed if transfer else set()
+    # the state outputs as attached (each rescaled into its state's format)
+    fixed |= _ancestors(prog, [prog.outputs[f"z{j}_next"] for j in range(5)]) - floats
     return frozenset(fixed)
 
 

@@ -66,6 +66,7 @@ void ivc_law_eval(const int32_t *enc, const int32_t *enc_prev, const int32_t *z,
     const int32_t x3 = enc_prev[1]; /* Q31.0 max|v|=7.882e+06 headroom=272x err<=0.5 */
     const int32_t x4 = z[0]; /* Q5.26 max|v|=7.785 headroom=4.11x err<=7.45e-09 */
     const int32_t x5 = z[1]; /* Q5.26 max|v|=7.785 headroom=4.11x err<=7.45e-09 */
+    const int32_t x6 = z[2]; /* Q3.28 max|v|=1 headroom=8x err<=1.86e-09 */
     const float t6 = ((float)z[2] * 0x1p-28f);
     const int32_t x7 = z[3]; /* max|v|=1.49e-08 headroom=2.1e+06x err<=7.28e-12 */
     const int32_t x8 = z[4]; /* max|v|=1.49e-08 headroom=2.1e+06x err<=7.28e-12 */
@@ -317,23 +318,23 @@ void ivc_law_eval(const int32_t *enc, const int32_t *enc_prev, const int32_t *z,
     const float t254 = t244 + t253;
     const float t255 = t6 * t207;
     const float t256 = t254 + t255;
-    const float t257 = t208 * t221;
-    const float t258 = t207 * t244;
-    const float t259 = t257 + t258;
-    const float t260 = 3.895662e-05f;
-    const float t261 = t259 * t260;
-    const float t262 = t6 + t261;
-    const float t263 = (t262 < -1.0f) ? -1.0f : ((t262 > 1.0f) ? 1.0f : t262);
-    const float t264 = t263 - t6;
-    const float t265 = t208 * t264;
-    const int32_t x265 = ivc_f32_to_fixed(t265 * 1.717987e+10f, flags);
+    const int32_t x208 = ivc_f32_to_fixed(t208 * 67108864.0f, flags);
+    const int32_t x257 = ivc_mul_q(x208, 26, x221, 26, 23, flags); /* Q8.23 max|v|=70.46 headroom=3.63x err<=1.49e-06 */
+    const int32_t x207 = ivc_f32_to_fixed(t207 * 1.3421773e+08f, flags);
+    const int32_t x258 = ivc_mul_q(x207, 27, x244, 26, 24, flags); /* Q7.24 max|v|=39.69 headroom=3.23x err<=6.18e-07 */
+    const int32_t x259 = ivc_add_q(x257, 23, x258, 24, 23, flags); /* Q8.23 max|v|=106.3 headroom=2.41x err<=2.14e-06 */
+    const int32_t x260 = 1370664222; /* 3.895662024e-05 in Q45 */
+    const int32_t x261 = ivc_mul_q(x259, 23, x260, 45, 37, flags); /* max|v|=0.00414 headroom=3.77x err<=8.76e-11 */
+    const int32_t x262 = ivc_add_q(x6, 28, x261, 37, 28, flags); /* Q3.28 max|v|=1.003 headroom=7.98x err<=3.81e-09 */
+    const int32_t x263 = (x262 < -268435456) ? -268435456 : ((x262 > 268435456) ? 268435456 : x262); /* Q3.28 max|v|=1 headroom=8x err<=3.81e-09 */
+    const int32_t x264 = ivc_sub_q(x263, 28, x6, 28, 28, flags); /* Q3.28 max|v|=0.00414 headroom=1.93e+03x err<=5.68e-09 */
+    const int32_t x265 = ivc_mul_q(x208, 26, x264, 28, 34, flags); /* max|v|=0.0373 headroom=3.35x err<=5.21e-08 */
     const int32_t x266 = ivc_sub_q(x221, 26, x265, 34, 27, flags); /* Q4.27 max|v|=7.781 headroom=2.06x err<=1.1e-07 */
     const int32_t x267 = ivc_rescale_q(x266, 27, 26, flags); /* Q5.26 max|v|=7.781 headroom=4.11x err<=1.17e-07 */
     const int32_t x268 = ivc_sub_q(x221, 26, x267, 26, 26, flags); /* Q5.26 max|v|=0.0373 headroom=858x err<=1.71e-07 */
     const int32_t x269 = ivc_sub_q(x268, 26, x265, 34, 34, flags); /* max|v|=4.441e-16 headroom=2.81e+14x err<=2.24e-07 */
     const int32_t x270 = ivc_add_q(x223, 34, x269, 34, 36, flags); /* max|v|=8.847e-16 headroom=3.53e+13x err<=3.24e-07 */
-    const float t271 = t207 * t264;
-    const int32_t x271 = ivc_f32_to_fixed(t271 * 3.435974e+10f, flags);
+    const int32_t x271 = ivc_mul_q(x207, 27, x264, 28, 35, flags); /* max|v|=0.02102 headroom=2.97x err<=2.92e-08 */
     const int32_t x272 = ivc_sub_q(x244, 26, x271, 35, 27, flags); /* Q4.27 max|v|=7.789 headroom=2.05x err<=5.67e-08 */
     const int32_t x273 = ivc_rescale_q(x272, 27, 26, flags); /* Q5.26 max|v|=7.789 headroom=4.11x err<=6.42e-08 */
     const int32_t x274 = ivc_sub_q(x244, 26, x273, 26, 26, flags); /* Q5.26 max|v|=0.02102 headroom=1.52e+03x err<=8.79e-08 */
@@ -343,14 +344,14 @@ void ivc_law_eval(const int32_t *enc, const int32_t *enc_prev, const int32_t *z,
     const float t278 = t256;
     const int32_t x279 = ivc_rescale_q(x267, 26, 26, flags); /* Q5.26 max|v|=7.781 headroom=4.11x err<=1.17e-07 */
     const int32_t x280 = ivc_rescale_q(x273, 26, 26, flags); /* Q5.26 max|v|=7.789 headroom=4.11x err<=6.42e-08 */
-    const float t281 = t263;
+    const int32_t x281 = ivc_rescale_q(x263, 28, 28, flags); /* Q3.28 max|v|=1 headroom=8x err<=3.81e-09 */
     const int32_t x282 = ivc_rescale_q(x270, 36, 36, flags); /* max|v|=8.847e-16 headroom=3.53e+13x err<=3.24e-07 */
     const int32_t x283 = ivc_rescale_q(x276, 36, 36, flags); /* max|v|=8.806e-16 headroom=3.55e+13x err<=1.57e-07 */
     u[0] = ivc_f32_to_fixed(t277 * 8388608.0f, flags);
     u[1] = ivc_f32_to_fixed(t278 * 8388608.0f, flags);
     z_next[0] = x279;
     z_next[1] = x280;
-    z_next[2] = ivc_f32_to_fixed(t281 * 2.6843546e+08f, flags);
+    z_next[2] = x281;
     z_next[3] = x282;
     z_next[4] = x283;
 }
