@@ -110,10 +110,9 @@ def law_printed_robust(c: Controller):
     # the joint errors and the integrators with their remainders in fixed point (robust.float32_fixed_values:
     # float32 cannot carry a count of a fine encoder near 1 rad), the rest in float32
     out_q = [c.q_torque, c.q_torque, c.q_integrator, c.q_integrator, c.q_payload, c.q_remainder, c.q_remainder]
-    outs = list(prog.outputs.values())
-    for j in range(len(outs)):
-        if outs[j] in c.fixed_values and c.formats.q(outs[j]) != out_q[j]:
-            raise ValueError(f"robust float32 law: output {j} in Q{c.formats.q(outs[j])}, its state in Q{out_q[j]}")
+    for j, (vid, q) in enumerate(zip(prog.outputs.values(), out_q)):
+        if vid in c.fixed_values and c.formats.q(vid) != q:     # fixed outputs are written as they are
+            raise ValueError(f"robust float32 law: output {j} in Q{c.formats.q(vid)}, its state in Q{q}")
     printed = print_float(prog, input_expr=lambda nm, i: f"((float){src(nm, i)} * {_pow2_float(qs[names[i]])})",
                           output_stmt=lambda nm, j, v: f"{dest(j)} = ivc_f32_to_fixed({v} * "
                                                        f"{float_literal(2.0 ** out_q[j])}, flags);",

@@ -478,21 +478,21 @@ def choose_base_degree(problem: Problem, progress: Progress | None = None) -> tu
     if hc.base_degree != 0:
         return problem, None
     say = progress or (lambda s: None)
-    dropped = []
-    for degree in AUTO_BASE_DEGREES:
-        pr = replace(problem, config=replace(problem.config, harmonics=replace(hc, base_degree=degree)))
-        if degree == AUTO_BASE_DEGREES[-1]:
-            break
+
+    def on(degree: int) -> Problem:
+        return replace(problem, config=replace(problem.config, harmonics=replace(hc, base_degree=degree)))
+
+    rec = {"automatic": True, "max_torque_change": hc.max_torque_change, "dropped": []}
+    *tried, last = AUTO_BASE_DEGREES
+    for degree in tried:
+        pr = on(degree)
         change = base_torque_change(pr)
         if change <= hc.max_torque_change:
-            break
-        dropped.append({"degree": degree, "torque_change_ratio": change})
+            return pr, {**rec, "degree": degree, "torque_change_ratio": change}
+        rec["dropped"].append({"degree": degree, "torque_change_ratio": change})
         say(f"harmonics.base_degree = 0: the degree-{degree} base changes the torque by {100 * change:.2f} % "
-            f"(harmonics.max_torque_change {100 * hc.max_torque_change:g} %); trying degree {AUTO_BASE_DEGREES[-1]}")
-    rec = {"automatic": True, "degree": degree, "max_torque_change": hc.max_torque_change, "dropped": dropped}
-    if degree != AUTO_BASE_DEGREES[-1]:
-        rec["torque_change_ratio"] = change
-    return pr, rec
+            f"(harmonics.max_torque_change {100 * hc.max_torque_change:g} %); trying degree {last}")
+    return on(last), {**rec, "degree": last}
 
 
 def _servo(cfg: DesignConfig, model: ArmModel, p: np.ndarray, path: ArcPath, q_start, u_start, q_end, u_end,
