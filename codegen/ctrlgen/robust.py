@@ -190,7 +190,7 @@ def float32_fixed_values(prog: Program, ids: dict[str, int]) -> frozenset[int]:
     integrator to 2^-24 of itself and a 1 kg payload estimate to 6e-8 kg, so the float32 law used to
     see every count change as a 16-count step, to drop the increments below that rounding (its closed
     loop landed +9 to +11 dB above the design on the preset) and to move torque between the payload
-    estimate and the integrators in steps of 1e-6 N m. The feedforward, its payload regressor Y (rounded
+    estimate and the integrators in float32 steps of the estimate. The feedforward, its payload regressor Y (rounded
     into its q31 format where the transfer reads it) and the PD terms' products stay float32."""
     fixed = _ancestors(prog, [ids[f"_{nm}{j}"] for nm in ("e", "zn", "rem") for j in range(2)])
     transfer = "_msum" in ids
