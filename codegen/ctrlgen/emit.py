@@ -153,7 +153,9 @@ def render_all(c: Controller) -> dict[str, str]:
         _macro("IVC_NX", n, "generalized coordinates: 2 joints + modal coordinates"),
     ] if not robust else [
         _macro("IVC_N_JOINTS", 2, "joint encoders (th = phi1, phi2 - phi1)"),
-        _macro("IVC_ENCODER_COUNTS_PER_REV", f"{s.encoder_counts_per_rev}u",
+        # 2^32 (the limit) needs 64 bits; every other count keeps its unsigned int form
+        _macro("IVC_ENCODER_COUNTS_PER_REV", f"{s.encoder_counts_per_rev}u" if s.encoder_counts_per_rev <= 0xFFFFFFFF
+               else f"UINT64_C({s.encoder_counts_per_rev})",
                "ivc_sensors_t.enc: round(th / (2 pi) * IVC_ENCODER_COUNTS_PER_REV)"),
         _macro("IVC_N_Z", N_Z, "law states between ticks: z[0..1] joint integrators, z[2] payload estimate, "
                "z[3..4] the integrators' rounding remainders"),

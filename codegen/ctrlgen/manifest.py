@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from codegen.model.names import coord_names
+from codegen.model.params import ENCODER_MAX_COUNTS_PER_REV
 
 MANIFEST_FILE = "controller.json"
 SCHEMA_VERSION = 1
@@ -151,8 +152,8 @@ class ControllerManifest:
         if structure == "exact":
             if len(q_shifts) != nx or len(qd_shifts) != nx:
                 raise ManifestError(f"{where}: q_shifts/qd_shifts need {nx} entries each (one per coordinate)")
-        elif not (isinstance(enc, int) and not isinstance(enc, bool) and 2 <= enc <= 2**30):
-            raise ManifestError(f"{where}: field 'encoder_counts_per_rev' = {enc!r} is not an integer in 2..2^30")
+        elif not (isinstance(enc, int) and not isinstance(enc, bool) and 2 <= enc <= ENCODER_MAX_COUNTS_PER_REV):
+            raise ManifestError(f"{where}: field 'encoder_counts_per_rev' = {enc!r} is not an integer in 2..2^32")
         sources = tuple(get("sources", list, lambda v: v and all(isinstance(x, str) and x.endswith(".c")
                                                                  and "/" not in x for x in v), "a list of .c file names"))
         m = cls(structure=structure,

@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from codegen.model.params import ArmParams
+from codegen.model.params import ENCODER_MAX_COUNTS_PER_REV, ArmParams
 
 from codegen.ctrlgen.spec import DesignSpec, GenerateError
 # the --plant pass criterion, shared with the design's automatic servo bandwidth
@@ -65,8 +65,8 @@ def parse_plant(text: str) -> PlantSpec:
                 raise GenerateError(f"--plant: {k} must be an integer, got {v!r}") from None
             if k == "delay_ticks" and not 0 <= iv <= MAX_DELAY:
                 raise GenerateError(f"--plant: delay_ticks must be in [0, {MAX_DELAY}], got {iv}")
-            if k == "encoder_counts_per_rev" and not 16 <= iv <= 2**30:
-                raise GenerateError(f"--plant: encoder_counts_per_rev must be in [16, 2^30], got {iv}")
+            if k == "encoder_counts_per_rev" and not 16 <= iv <= ENCODER_MAX_COUNTS_PER_REV:
+                raise GenerateError(f"--plant: encoder_counts_per_rev must be in [16, 2^32], got {iv}")
             if k == "seed" and iv < 0:
                 raise GenerateError(f"--plant: seed must be >= 0, got {iv}")
             vals[k] = iv

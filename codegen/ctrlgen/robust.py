@@ -280,6 +280,23 @@ def samples(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, seed: int) 
     return {nm: np.concatenate([fwd[nm], back[nm], hold[nm]]) for nm in INPUTS}
 
 
+#: largest count the C and the sensor frame carry (int32)
+COUNT_MAX = 2**31 - 1
+
+
+def check_counts_fit(spec: DesignSpec, smp: dict[str, np.ndarray]) -> None:
+    """The encoder counts are int32 in the C and on the bus: every envelope sample's count (the nominal
+    motion with the envelope's margins, and the holds) must fit, or :class:`GenerateError` names the joint.
+    Up to 2^32 counts per revolution this holds for joint angles inside (-pi, pi) less the margins."""
+    for j in range(2):
+        worst = max(float(np.max(np.abs(smp[f"enc{j}"]))), float(np.max(np.abs(smp[f"enc_prev{j}"]))))
+        if worst > COUNT_MAX:
+            rad = worst * encoder_lsb(spec.encoder_counts_per_rev)
+            raise GenerateError(f"joint {j + 1} reaches {rad:.4g} rad with the envelope's margins: {worst:.0f} counts at "
+                                f"{spec.encoder_counts_per_rev} counts/rev leave int32, the C's and the sensor "
+                                f"frame's count (use fewer counts per revolution, sensors.encoder_counts_per_rev)")
+
+
 def _samples_forward(spec: DesignSpec, tab: RefTables, x: np.ndarray, n: int, seed: int) -> dict[str, np.ndarray]:
     cpr = spec.encoder_counts_per_rev
     lsb = encoder_lsb(cpr)

@@ -27,7 +27,7 @@ from codegen.control.joint_servo import DEGREE, JointServo
 from codegen.design.config import ConfigError, DesignConfig, config_from_dict
 from codegen.design.schema import DESIGN_SCHEMA_VERSION
 from codegen.model.names import param_names
-from codegen.model.params import ArmParams, LinkParams
+from codegen.model.params import ENCODER_MAX_COUNTS_PER_REV, ArmParams, LinkParams
 from codegen.motion.path import ArcPath
 from codegen.motion.trajectory import BASE_DEGREES, BASE_SHAPES, BASES, Harmonic, Quintic, Shaper, rest_to_rest
 
@@ -415,8 +415,8 @@ def _servo(ctl: dict) -> tuple[JointServo, int]:
         raise ArtifactError(f"design.json: control.servo.ik_polynomial must be 2 lists of {DEGREE + 1} finite numbers")
     bw = _num(_get(sv, "bandwidth_hz", at="control.servo"), "control.servo.bandwidth_hz", positive=True)
     cpr = _get(ctl, "encoder_counts_per_rev", at="control")
-    if isinstance(cpr, bool) or not isinstance(cpr, int) or not 16 <= cpr <= 2**30:
-        raise ArtifactError(f"design.json: control.encoder_counts_per_rev must be an integer in [16, 2^30], got {cpr!r}")
+    if isinstance(cpr, bool) or not isinstance(cpr, int) or not 16 <= cpr <= ENCODER_MAX_COUNTS_PER_REV:
+        raise ArtifactError(f"design.json: control.encoder_counts_per_rev must be an integer in [16, 2^32], got {cpr!r}")
     gain = _num(_get(sv, "payload_transfer_gain", at="control.servo"), "control.servo.payload_transfer_gain")
     m_lim = _num(_get(sv, "payload_limit_kg", at="control.servo"), "control.servo.payload_limit_kg")
     if gain < 0 or m_lim < 0 or (gain > 0) != (m_lim > 0):

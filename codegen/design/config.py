@@ -19,7 +19,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from codegen.model.params import ArmParams, LinkParams
+from codegen.model.params import ENCODER_MAX_COUNTS_PER_REV, ArmParams, LinkParams
 from codegen.motion.trajectory import BASE_DEGREES, BASE_SHAPES, BASES
 
 
@@ -363,8 +363,8 @@ def _check_range(path: str, key: str, v: Any) -> None:
         bad("must be 0 (automatic) or in [0.1, 100] Hz")
     if key == "integrator_limit_nm" and not 0 <= v <= 1e4:
         bad("must be in [0, 10000] N m (0: half the largest design torque)")
-    if key == "encoder_counts_per_rev" and not (v == 0 and path.startswith("plant")) and not 16 <= v <= 2**30:
-        bad("must be in [16, 2^30] counts per revolution" + (" (or 0: the [sensors] value)" if path.startswith("plant") else ""))
+    if key == "encoder_counts_per_rev" and not (v == 0 and path.startswith("plant")) and not 16 <= v <= ENCODER_MAX_COUNTS_PER_REV:
+        bad("must be in [16, 2^32] counts per revolution" + (" (or 0: the [sensors] value)" if path.startswith("plant") else ""))
     if key == "strain_gauge_offset_m" and not 0 < v <= 0.5:
         bad("must be in (0, 0.5] m (the gauge's distance from the neutral axis)")
     if key == "strain_lsb" and not 1e-12 <= v <= 1e-4:

@@ -9,6 +9,11 @@ import numpy as np
 from codegen.model.beam_modes import modal_integrals
 from codegen.model.names import SCALAR_PARAMS, param_names
 
+#: finest joint encoder accepted (counts per joint revolution). The counts are int32 on the bus and in
+#: the C, so 2^32 per revolution still holds any joint angle in (-pi, pi): a 26-bit motor encoder (the
+#: finest servo motors now carry) through the preset's 1:50 gear is 3,355,443,200
+ENCODER_MAX_COUNTS_PER_REV = 2**32
+
 
 @dataclass(frozen=True)
 class LinkParams:
