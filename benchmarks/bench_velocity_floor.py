@@ -33,8 +33,15 @@ from robust_config import robust_config  # noqa: E402
 VARIANTS = ("diff", "mt", "os4", "os16", "truev", "exact")
 
 
-def run(c, method: str, samples_per_tick: int) -> dict[str, float]:
-    """Peak residual [m] of computed torque and the invariant reference with the D term's ``method``."""
+def run(c, method: str, samples_per_tick: int, resolution: float = 1.0, prior: np.ndarray | None = None) -> dict:
+    """Peak residual [m] of computed torque and the invariant reference with the D term's ``method``
+    (``"computed_torque"``, ``"invariant"``), and the joint angles at each tick's start (``"angles"``,
+    ``(ticks + 1, 2, 2)``: tick, reference, joint).
+
+    ``resolution``: encoders that many times finer than the configured one (counts stay in units of the
+    configured count). ``prior`` (method ``"diff"`` only): angles ``(ticks + 1, 2, 2)`` the arm is expected
+    at; the law then reads the point of the measured count's cell nearest to them (the expected angle
+    while the arm is inside the cell, the cell's edge otherwise) instead of the cell's centre."""
     from codegen.ctrlgen import robust
     from codegen.ctrlgen.encoders import encoder_lsb
     from codegen.ctrlgen.plant import ZohPlant
@@ -57,12 +64,20 @@ def run(c, method: str, samples_per_tick: int) -> dict[str, float]:
     z = np.zeros((P, 3))
     z[:, 0], z[:, 1] = spec.servo.z0
     angles = lambda x: np.stack([x[:, 0], x[:, 1] - x[:, 0]], axis=1)  # noqa: E731
-    cnt_prev = np.floor(angles(x) / lsb + 0.5)
+    grid = lsb / resolution
+    count = lambda th: np.floor(th / grid + 0.5) / resolution  # noqa: E731  (in configured counts)
+    # the prior's estimate: the point of the measured count's cell nearest the expected angle
+    nearest = lambda th, k: np.clip(prior[k], count(th) * lsb - 0.5 * grid, count(th) * lsb + 0.5 * grid) / lsb  # noqa: E731
+    if prior is not None and method != "diff":
+        raise ValueError(f"a prior goes with the differenced counts, not {method!r}")
+    cnt_prev = count(angles(x)) if prior is None else nearest(angles(x), 0)
+    rec = np.zeros((ticks + 1, P, 2))
     mean_prev, mean_now = cnt_prev.copy(), cnt_prev.copy()
     last_change, v = np.zeros((P, 2)), np.zeros((P, 2))
     for k in range(ticks):
         th = angles(x)
-        cnt = np.floor(th / lsb + 0.5)
+        rec[k] = th
+        cnt = count(th) if prior is None else nearest(th, k)
         if method in ("diff", "mt"):
             d = cnt - cnt_prev
             if method == "mt":
@@ -94,12 +109,13 @@ def run(c, method: str, samples_per_tick: int) -> dict[str, float]:
             x, ok = plant.step_many(x, out[:, :2])
             if not ok.all():
                 raise RuntimeError(f"{method}: the plant diverged at tick {k}")
-            acc += np.floor(angles(x) / lsb + 0.5)
+            acc += count(angles(x))
         mean_prev, mean_now = mean_now, acc / N
         xs[:, k + 1] = x
+    rec[ticks] = angles(x)
     t = np.arange(ticks + 1) / rate
     peaks = [loop_metrics(c, {"t": t, "x": xs[i]})["peak_beam_deflection_m"] for i in range(P)]
-    return {"computed_torque": peaks[0], "invariant": peaks[1]}
+    return {"computed_torque": peaks[0], "invariant": peaks[1], "angles": rec}
 
 
 def main() -> None:
