@@ -125,3 +125,31 @@ def test_generate_for_cortex_m4_prints_the_budget(tmp_path, capsys, cpu_hz, warn
     mk = (d / "c" / "Makefile").read_text()
     assert [ln for ln in mk.splitlines() if ln.startswith("CFLAGS = ")] == ["CFLAGS = " + " ".join(CORTEX_M4_FLAGS)]
     assert all((d / "c" / n).is_file() and n in mk for n in FIRMWARE_SOURCES)
+
+
+def test_verify_json_records_of_the_same_sources_are_kept_and_others_dropped(robust_target, tmp_path, capsys):
+    """Plain verify after ``--target`` keeps the emulator's record of the same C (it used to drop it) and drops
+    one of other sources; ``--target`` drops a host verification of other sources instead of merging into it."""
+    import shutil
+    _, doc, d0 = robust_target
+    d = tmp_path / "d"
+    shutil.copytree(d0, d)
+    m4 = doc["cortex_m4"]
+    assert len(m4["sources_sha256"]) == 64
+    assert main(["verify", str(d), "--no-mismatch", "--quiet"]) == 0
+    host = json.loads((d / "verify.json").read_text())
+    assert host["sources_sha256"] == m4["sources_sha256"] and host["cortex_m4"] == m4
+    assert "kept" not in host                      # the earlier host record is replaced by this one
+    host["cortex_m4"]["sources_sha256"] = "0" * 64
+    (d / "verify.json").write_text(json.dumps(host))
+    capsys.readouterr()
+    assert main(["verify", str(d), "--no-mismatch"]) == 0
+    again = json.loads((d / "verify.json").read_text())
+    assert "cortex_m4" not in again and again["ok"]
+    assert "cortex_m4 record was of other sources and is dropped" in capsys.readouterr().err
+    again["sources_sha256"] = "f" * 64
+    (d / "verify.json").write_text(json.dumps(again))
+    assert main(["verify", str(d), "--target", "cortex-m4"]) == 0
+    last = json.loads((d / "verify.json").read_text())
+    assert set(last) == {"cortex_m4"} and last["cortex_m4"]["sources_sha256"] == m4["sources_sha256"]
+    assert "host verification there was of other sources and is dropped" in capsys.readouterr().err

@@ -1,6 +1,7 @@
 """CLI glue for ``invctl generate`` and ``invctl verify``."""
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import asdict
@@ -57,6 +58,24 @@ def _fresh_controller(design_dir: str, c_dir: str | None, say):
     return c, files
 
 
+def sources_sha256(files: dict[str, str]) -> str:
+    """Fingerprint of a generated controller's files (names and texts): which C a verify.json record
+    verified, so that plain verify and ``--target`` keep each other's record only for the same C."""
+    h = hashlib.sha256()
+    for name in sorted(files):
+        h.update(name.encode() + b"\0" + files[name].encode() + b"\0")
+    return h.hexdigest()
+
+
+def _read_doc(path: Path) -> dict:
+    """An existing verify.json as a dict; {} when absent or unreadable (then it is replaced, not merged)."""
+    try:
+        doc = json.loads(path.read_text()) if path.is_file() else {}
+    except json.JSONDecodeError:
+        doc = {}
+    return doc if isinstance(doc, dict) else {}
+
+
 def _write_json(path: Path, res: dict) -> None:
     tmp = path.with_name("." + path.name + ".tmp")
     tmp.write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
@@ -80,25 +99,36 @@ def verify(design_dir: str, c_dir: str | None, say, sanitize: bool = True, misma
                                   "mismatch_none_faulted": summary["none_faulted"],
                                   "mismatch_end_error_below_bound": summary["end_error_within_bound"]})
             res["ok"] = all(res["checks"].values())
-    _write_json(Path(design_dir) / "verify.json", res)
+    res["sources_sha256"] = sources_sha256(files)
+    path = Path(design_dir) / "verify.json"
+    m4 = _read_doc(path).get("cortex_m4")
+    if isinstance(m4, dict):
+        if m4.get("sources_sha256") == res["sources_sha256"]:
+            res["cortex_m4"] = m4          # the emulator's record of this same C stays
+        else:
+            say("verify.json: the cortex_m4 record was of other sources and is dropped "
+                "(run 'invctl verify DIR --target cortex-m4' again)")
+    _write_json(path, res)
     return res
 
 
 def verify_target(design_dir: str, c_dir: str | None, target: str, say) -> dict:
     """``invctl verify --target cortex-m4``: both numerics in the Cortex-M4 emulator; the result goes
-    into DESIGN_DIR/verify.json as ``cortex_m4`` (the rest of an existing verify.json is kept)."""
+    into DESIGN_DIR/verify.json as ``cortex_m4``; the rest of an existing verify.json is kept unless it records
+    other sources (``sources_sha256``). Plain :func:`verify` keeps a ``cortex_m4`` record of the same sources."""
     from codegen.ctrlgen.verify_m4 import verify_target as run
     if target != "cortex-m4":
         raise GenerateError(f"--target: only cortex-m4 is emulated, got {target!r}")
     c, files = _fresh_controller(design_dir, c_dir, say)
     cdir = Path(c_dir) if c_dir else Path(design_dir) / "c"
     res = run(design_dir, c, files, cdir, say)
+    res["sources_sha256"] = sources_sha256(files)
     path = Path(design_dir) / "verify.json"
-    try:
-        doc = json.loads(path.read_text()) if path.is_file() else {}
-    except json.JSONDecodeError:
-        doc = {}          # an unreadable verify.json is replaced, not merged
-    doc = doc if isinstance(doc, dict) else {}
+    doc = _read_doc(path)
+    if doc.get("sources_sha256", res["sources_sha256"]) != res["sources_sha256"]:
+        say("verify.json: the host verification there was of other sources and is dropped "
+            "(run 'invctl verify DIR' again)")
+        doc = {}
     doc["cortex_m4"] = res
     _write_json(path, doc)
     return res
