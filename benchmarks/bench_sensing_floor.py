@@ -3,12 +3,14 @@ estimator on the configured counts gets below them.
 
     python benchmarks/bench_sensing_floor.py [--config FILE.toml] [--preset NAME]
 
-Designs twice (robust structure): with the config's optimizer, and keeping every direction of the
+Prints the servoed arm's modes (joint_servo.loop_frequencies) and designs twice (robust structure): with the
+config's optimizer, and keeping every direction of the
 sensitivity (``optimizer.rcond = 1e-4``, ``memory_tol = 0``). For each design it runs the float64 robust law
 (codegen.ctrlgen.robust.float_law, the generated C's reference) on verify's ZOH plant, nominal, for computed
 torque and the designed invariant reference, with the joint angles counted on encoders 1, 4, 16 and 2^20 times
 finer than the configured one (the last: exact angles for this purpose), and prints the peak residual tip
-deflection over the hold and the dB below computed torque.
+deflection over the hold, the dB below computed torque, and the invariant reference's peak in the first
+0.1 s after arrival and from then on (a lightly damped link mode ringing at arrival shows in the first).
 
 Then the reference-aided estimate on the configured counts: the law reads, instead of the count's centre, the
 point of the measured count's cell nearest to the angles of the exact-angle run (the arm's expected angles, a
@@ -29,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_velocity_floor import run  # noqa: E402
+from bench_velocity_floor import RING_WINDOW_S, run  # noqa: E402
 from robust_config import robust_config  # noqa: E402
 
 #: encoders this many times finer than the configured one (2**20: exact angles for the purpose)
@@ -58,6 +60,8 @@ def db(r: dict) -> float:
 def main() -> None:
     cfg = robust_config("bench_sensing_floor", "the sensing floor")
     full = dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, rcond=1e-4, memory_tol=0.0))
+    from codegen.control.joint_servo import loop_frequencies
+    from codegen.model.arm import ArmModel
     cpr = cfg.sensors.encoder_counts_per_rev
     print(f"{cfg.move.control_rate_hz:g} Hz, {cpr} counts/rev ({math.log2(cpr):.1f} bits at the joint)")
     for label, c_ in (("the config's optimizer", cfg), ("every direction (rcond 1e-4, memory_tol 0)", full)):
@@ -65,13 +69,20 @@ def main() -> None:
         summary, c = controller(c_)
         print(f"\n{label}: design {time.perf_counter() - t0:.0f} s, {summary['attenuation_db']:.1f} dB below "
               f"computed torque in the design's loop")
-        print(f"{'encoder':>22} {'computed torque [m]':>20} {'invariant [m]':>14} {'dB below':>9} {'wall [s]':>9}")
+        if c_ is cfg:
+            sp = c.spec
+            f, zeta = loop_frequencies(ArmModel.get(*sp.n_modes), sp.params, sp.q_end, sp.servo)
+            print("the servoed arm's modes: " + ", ".join(f"{a:.2f} Hz (damping {b:.3f})" for a, b in zip(f, zeta)))
+        ring = f"invariant <{RING_WINDOW_S:g} s / later"
+        print(f"{'encoder':>22} {'computed torque [m]':>20} {'invariant [m]':>14} {'dB below':>9} {ring:>24} "
+              f"{'wall [s]':>9}")
         for f in RESOLUTIONS:
             t = time.perf_counter()
             r = run(c, "diff", 1, float(f))
             name = f"{f}x ({math.log2(cpr * f):.1f} bits)" if f < 2**20 else "exact angles"
+            early, late = r["invariant_split"]
             print(f"{name:>22} {r['computed_torque']:20.3e} {r['invariant']:14.3e} {db(r):9.1f} "
-                  f"{time.perf_counter() - t:9.1f}")
+                  f"{early:11.3e} / {late:10.3e} {time.perf_counter() - t:9.1f}")
     # the prior: the exact-angle run of the last design (every direction)
     rate = c.opts.rate_hz
     lsb = 2 * math.pi / cpr

@@ -31,6 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from robust_config import robust_config  # noqa: E402
 
 VARIANTS = ("diff", "mt", "os4", "os16", "truev", "exact")
+#: run()'s "invariant_split": the invariant residual's peak before and after this long past arrival [s]
+RING_WINDOW_S = 0.1
 
 
 def run(c, method: str, samples_per_tick: int, resolution: float = 1.0, prior: np.ndarray | None = None) -> dict:
@@ -65,19 +67,23 @@ def run(c, method: str, samples_per_tick: int, resolution: float = 1.0, prior: n
     z[:, 0], z[:, 1] = spec.servo.z0
     angles = lambda x: np.stack([x[:, 0], x[:, 1] - x[:, 0]], axis=1)  # noqa: E731
     grid = lsb / resolution
-    count = lambda th: np.floor(th / grid + 0.5) / resolution  # noqa: E731  (in configured counts)
-    # the prior's estimate: the point of the measured count's cell nearest the expected angle
-    nearest = lambda th, k: np.clip(prior[k], count(th) * lsb - 0.5 * grid, count(th) * lsb + 0.5 * grid) / lsb  # noqa: E731
     if prior is not None and method != "diff":
         raise ValueError(f"a prior goes with the differenced counts, not {method!r}")
-    cnt_prev = count(angles(x)) if prior is None else nearest(angles(x), 0)
-    rec = np.zeros((ticks + 1, P, 2))
+
+    def count(th: np.ndarray, k: int) -> np.ndarray:
+        """The encoders' reading in configured counts; with a prior, the point of the measured count's
+        cell nearest the expected angle."""
+        centre = np.floor(th / grid + 0.5) / resolution
+        if prior is None:
+            return centre
+        return np.clip(prior[k], centre * lsb - 0.5 * grid, centre * lsb + 0.5 * grid) / lsb
+
+    cnt_prev = count(angles(x), 0)
     mean_prev, mean_now = cnt_prev.copy(), cnt_prev.copy()
     last_change, v = np.zeros((P, 2)), np.zeros((P, 2))
     for k in range(ticks):
         th = angles(x)
-        rec[k] = th
-        cnt = count(th) if prior is None else nearest(th, k)
+        cnt = count(th, k)
         if method in ("diff", "mt"):
             d = cnt - cnt_prev
             if method == "mt":
@@ -109,13 +115,18 @@ def run(c, method: str, samples_per_tick: int, resolution: float = 1.0, prior: n
             x, ok = plant.step_many(x, out[:, :2])
             if not ok.all():
                 raise RuntimeError(f"{method}: the plant diverged at tick {k}")
-            acc += count(angles(x))
+            acc += count(angles(x), k)      # oversampled methods have no prior
         mean_prev, mean_now = mean_now, acc / N
         xs[:, k + 1] = x
-    rec[ticks] = angles(x)
     t = np.arange(ticks + 1) / rate
     peaks = [loop_metrics(c, {"t": t, "x": xs[i]})["peak_beam_deflection_m"] for i in range(P)]
-    return {"computed_torque": peaks[0], "invariant": peaks[1], "angles": rec}
+    # the invariant reference's peak in the first RING_WINDOW_S after arrival and from then on
+    arrival = c.tables.move_ticks
+    ring = arrival + int(round(RING_WINDOW_S * rate))
+    split = [model.peak_residual_deflection_m(xs[1, a:b, :n], spec.q_end, spec.params)
+             for a, b in ((arrival, ring), (ring, ticks + 1))]
+    return {"computed_torque": peaks[0], "invariant": peaks[1], "invariant_split": split,
+            "angles": np.stack([xs[:, :, 0], xs[:, :, 1] - xs[:, :, 0]], axis=-1).transpose(1, 0, 2)}
 
 
 def main() -> None:
